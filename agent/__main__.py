@@ -1,0 +1,63 @@
+"""`python -m agent --id K --scenario FILE --planner NAME --connect ENDPOINT`: one drone's process."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from agent.node import NodeConfig, run_agent
+from agent.planners import PLANNERS, DroneConfig, make_planner
+from agent.projection import Limits
+from comms.session import ZenohOptions, add_zenoh_args
+from world.scenarios import ScenarioError, load_scenario
+
+
+def drone_config_from_scenario(path: str | Path) -> DroneConfig:
+    """The drone's own parameters from a scenario file: limits and sensing only (the obstacles in the
+    file are the world's business)."""
+    scenario = load_scenario(path)
+    lim = scenario.limits
+    return DroneConfig(
+        limits=Limits(v_max=lim.v_max, a_max=lim.a_max),
+        horizon=lim.horizon,
+        sensing_range=scenario.sensing.range,
+        radius=lim.radius,
+    )
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="python -m agent", description=__doc__)
+    parser.add_argument("--id", type=int, required=True, help="this drone's id (0..N-1)")
+    parser.add_argument("--scenario", required=True, help="scenario YAML (for limits and sensing)")
+    parser.add_argument("--planner", default="direct", choices=sorted(PLANNERS))
+    parser.add_argument("--checkpoint", default=None, help="trained model (learned planner)")
+    parser.add_argument("--sim-time", action="store_true", help="lockstep with the world's ticks")
+    parser.add_argument("--stats-out", default=None, help="write this agent's own stats (JSON) at exit")
+    parser.add_argument("--log-level", default="WARNING")
+    add_zenoh_args(parser)
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format=f"agent {args.id}: %(levelname)s %(message)s")
+    if args.id < 0:
+        print(f"agent: --id must be >= 0, got {args.id}", file=sys.stderr)
+        return 2
+    try:
+        config = drone_config_from_scenario(args.scenario)
+        # Sim time must repeat exactly: cold QP solves (see agent.projection.Projector).
+        planner = make_planner(args.planner, config, checkpoint=args.checkpoint, warm_start=not args.sim_time)
+    except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
+        print(f"agent {args.id}: {err}", file=sys.stderr)
+        return 2
+    node_config = NodeConfig(
+        agent_id=args.id, sim_time=args.sim_time, stats_path=Path(args.stats_out) if args.stats_out else None
+    )
+    return run_agent(node_config, planner, ZenohOptions.from_args(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

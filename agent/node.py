@@ -1,0 +1,201 @@
+"""One drone's process: the adapter between comms (Zenoh) and a planner.
+
+Data path: swarm/<id>/scan -> planner.infer (with the neighbours' layer messages of the previous
+tick) -> swarm/<id>/layer<k> -> planner.project (the QP) -> swarm/<id>/traj. Zenoh callbacks only
+store messages (newest scan, neighbour table); planning runs on the main thread, so a slow QP
+never blocks message handling.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from agent.planners import Plan, Planner, ScanInput
+from agent.trajectory import control_points_from_q
+from comms import keys
+from comms.bus import Bus
+from comms.neighbours import NeighbourTable
+from comms.session import ZenohOptions
+
+log = logging.getLogger(__name__)
+
+# Trajectories travel with micrometre resolution. ProxQP's solutions vary in their last bits with
+# heap alignment (Eigen's vectorised loops), so unrounded control points would make sim-time runs
+# differ from one process start to the next; a 1e-6 m grid absorbs that (a last-bit difference
+# crosses a grid boundary about once in 1e8 numbers) and is far below any physical scale here.
+WIRE_QUANTUM_M = 1e-6
+
+
+@dataclass
+class AgentStats:
+    """What one agent measured of itself; written to its stats file at exit."""
+
+    plans: int = 0
+    plan_ms: list[float] = field(default_factory=list)
+    statuses: dict[str, int] = field(default_factory=dict)
+    skipped_scans: int = 0  # scans superseded by a newer one before planning started
+    neighbour_wait_timeouts: int = 0
+
+    def record(self, plan: Plan, elapsed_ms: float) -> None:
+        self.plans += 1
+        self.plan_ms.append(elapsed_ms)
+        self.statuses[plan.status.value] = self.statuses.get(plan.status.value, 0) + 1
+
+    def summary(self) -> dict:
+        ms = np.asarray(self.plan_ms) if self.plan_ms else np.zeros(1)
+        return {
+            "plans": self.plans,
+            "plan_ms": {p: float(np.percentile(ms, q)) for p, q in (("p50", 50), ("p90", 90), ("p99", 99))},
+            "statuses": dict(sorted(self.statuses.items())),
+            "skipped_scans": self.skipped_scans,
+            "neighbour_wait_timeouts": self.neighbour_wait_timeouts,
+        }
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    agent_id: int
+    sim_time: bool = False
+    # Sim time: how long to wait for the neighbours' previous-tick layer messages before planning
+    # without the missing ones (a dead neighbour's token outlives it by up to the lease).
+    neighbour_wait_s: float = 2.0
+    stats_path: Path | None = None
+
+
+class AgentNode:
+    def __init__(self, config: NodeConfig, planner: Planner, bus: Bus) -> None:
+        self.config = config
+        self.planner = planner
+        self.bus = bus
+        self.stats = AgentStats()
+        self.stop = threading.Event()
+        self.table = NeighbourTable()
+        self._last_tick = -1
+        me = config.agent_id
+        self.scans = bus.mailbox("scan", keys.scan(me))
+        bus.declare_presence(keys.presence(me))
+        if planner.uses_layers:
+            bus.subscribe("layer", keys.ALL_LAYERS, self._on_layer)
+            bus.watch_presence(keys.ALL_PRESENCE, on_join=lambda key: None, on_leave=self._on_leave)
+
+    # Zenoh callbacks: store only.
+    def _on_layer(self, key: str, msg: dict) -> None:
+        sender, layer = keys.parse_layer(key)
+        if sender != self.config.agent_id:
+            self.table.update(sender, layer, msg["tick"], msg["position"], msg["features"])
+
+    def _on_leave(self, key: str) -> None:
+        try:
+            self.table.remove(keys.parse_agent_id(key))
+        except ValueError:
+            pass  # the world's token, or another non-agent process
+
+    def _alive_peers(self) -> set[int]:
+        peers = set()
+        for key in self.bus.alive():
+            try:
+                peers.add(keys.parse_agent_id(key))
+            except ValueError:
+                continue
+        peers.discard(self.config.agent_id)
+        return peers
+
+    def _wait_for_neighbours(self, tick: int) -> None:
+        """Sim time: hold planning until every live peer's layer messages of tick-1 are in (or the
+        deadline passes), so the unit-delay aggregation, and hence the run, is deterministic."""
+        if tick == 0:
+            return
+        deadline = time.monotonic() + self.config.neighbour_wait_s
+        me = self.config.agent_id
+        while time.monotonic() < deadline and not self.stop.is_set():
+            heard = self.table.neighbours(me, np.zeros(3), np.inf, tick)  # every sender, any distance
+            if self._alive_peers() <= heard.keys():
+                return
+            time.sleep(0.0005)
+        self.stats.neighbour_wait_timeouts += 1
+
+    def step(self, msg: dict) -> None:
+        scan = ScanInput.from_message(msg)
+        me = self.config.agent_id
+        started = time.perf_counter()
+        if self.planner.uses_layers and self.config.sim_time:
+            self._wait_for_neighbours(scan.tick)
+        neighbours = {}
+        if self.planner.uses_layers:
+            heard = self.table.neighbours(me, scan.position, self.planner.config.sensing_range, scan.tick)
+            neighbours = {sender: messages.features for sender, messages in heard.items()}
+        inference = self.planner.infer(scan, neighbours)
+        if inference.outgoing is not None:
+            for k, features in enumerate(inference.outgoing, start=1):
+                self.bus.publish(
+                    "layer",
+                    keys.layer(me, k),
+                    {"tick": scan.tick, "position": scan.position, "features": features},
+                )
+        plan = self.planner.project(scan, inference)
+        elapsed_ms = (time.perf_counter() - started) * 1e3
+        control_points = control_points_from_q(plan.q) + scan.position[None, :]
+        control_points = np.round(control_points / WIRE_QUANTUM_M) * WIRE_QUANTUM_M
+        self.bus.publish(
+            "traj",
+            keys.traj(me),
+            {
+                "tick": scan.tick,
+                "t0": scan.t,
+                "duration": self.planner.config.horizon,
+                "control_points": control_points,
+                "status": plan.status.value,
+                "plan_ms": elapsed_ms,
+            },
+        )
+        self.stats.record(plan, elapsed_ms)
+
+    def run(self) -> None:
+        me = keys.scan(self.config.agent_id)
+        while not self.stop.is_set():
+            if not self.scans.wait(lambda latest: me in latest and latest[me]["tick"] > self._last_tick, 0.2):
+                continue
+            msg = self.scans.get(me)
+            if msg["tick"] > self._last_tick + 1 and self._last_tick >= 0:
+                self.stats.skipped_scans += msg["tick"] - self._last_tick - 1
+            self._last_tick = msg["tick"]
+            self.step(msg)
+
+    def write_stats(self) -> None:
+        if self.config.stats_path is None:
+            return
+        doc = {
+            "agent": self.config.agent_id,
+            "pid": os.getpid(),
+            "planner": self.planner.name,
+            **self.stats.summary(),
+            "messages": self.bus.stats.as_dict(),
+        }
+        path = self.config.stats_path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(json.dumps(doc, indent=2, sort_keys=True))
+        os.replace(tmp, path)
+
+
+def run_agent(config: NodeConfig, planner: Planner, zenoh: ZenohOptions) -> int:
+    """Run until SIGTERM/SIGINT; returns the process exit code."""
+    with Bus(zenoh, name=f"agent-{config.agent_id}") as bus:
+        node = AgentNode(config, planner, bus)
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: node.stop.set())
+        log.info("agent %d up (planner %s)", config.agent_id, planner.name)
+        try:
+            node.run()
+        finally:
+            node.write_stats()
+    return 0

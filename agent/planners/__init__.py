@@ -1,0 +1,58 @@
+"""Planners an agent process can run, by name: one registry whose error lists what exists.
+
+Every planner turns one scan (the drone's own sensing and state) plus its neighbours' encoded
+messages into an ego-frame trajectory q (30 numbers, docs/INTERFACES.md). `direct` is a runtime
+test planner (it does not avoid obstacles); `learned` is the paper's network; `expert` is the
+privileged MADER-style baseline (not built yet).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from agent.planners.base import DroneConfig, Inference, Plan, Planner, ScanInput, local_goal
+from agent.planners.direct import DirectPlanner
+
+__all__ = [
+    "DroneConfig",
+    "Inference",
+    "Plan",
+    "Planner",
+    "ScanInput",
+    "local_goal",
+    "make_planner",
+    "PLANNERS",
+]
+
+
+def _learned(config: DroneConfig, options: dict[str, Any]) -> Planner:
+    from agent.planners.learned import LearnedPlanner  # torch is imported only by learned agents
+
+    return LearnedPlanner(
+        config, checkpoint=options.get("checkpoint"), warm_start=options.get("warm_start", True)
+    )
+
+
+def _expert(config: DroneConfig, options: dict[str, Any]) -> Planner:
+    raise NotImplementedError(
+        "the 'expert' planner (MADER-style privileged baseline) is not built yet; "
+        "use --planner direct or --planner learned"
+    )
+
+
+PLANNERS: dict[str, Callable[[DroneConfig, dict[str, Any]], Planner]] = {
+    "direct": lambda config, options: DirectPlanner(config, warm_start=options.get("warm_start", True)),
+    "learned": _learned,
+    "expert": _expert,
+}
+
+
+def make_planner(name: str, config: DroneConfig, **options: Any) -> Planner:
+    """Build a planner by name; unknown names raise a ValueError listing the valid ones. Options:
+    `checkpoint` (learned), `warm_start` (False in sim time: see agent.projection.Projector)."""
+    try:
+        factory = PLANNERS[name]
+    except KeyError:
+        raise ValueError(f"unknown planner {name!r}; valid planners: {', '.join(sorted(PLANNERS))}") from None
+    return factory(config, options)

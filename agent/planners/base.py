@@ -1,0 +1,86 @@
+"""What every planner takes and returns, and the drone configuration they share.
+
+A planner sees only what the drone could sense or receive: its scan, its own state and goal, and
+its neighbours' encoded messages. It returns an ego-frame trajectory and, for the learned planner,
+the messages to send on swarm/<id>/layer<k>.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from agent.projection import Limits
+from agent.trajectory import BSpline
+from comms.messages import PlanStatus
+
+
+@dataclass(frozen=True)
+class DroneConfig:
+    """One drone's planning parameters (from the scenario's limits and sensing sections)."""
+
+    limits: Limits
+    horizon: float  # s, t_f
+    sensing_range: float  # m, R (also the communication radius)
+    radius: float  # m, d
+
+    @property
+    def spline(self) -> BSpline:
+        return BSpline(self.horizon)
+
+
+@dataclass(frozen=True)
+class ScanInput:
+    """One swarm/<id>/scan message, as the planner sees it (world frame, SI units)."""
+
+    tick: int
+    t: float
+    points: np.ndarray  # (m, 3) offsets from the drone
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    quaternion: np.ndarray  # (w, x, y, z)
+    goal: np.ndarray
+
+    @classmethod
+    def from_message(cls, msg: Mapping) -> ScanInput:
+        return cls(**{name: msg[name] for name in cls.__dataclass_fields__})
+
+
+@dataclass(frozen=True)
+class Inference:
+    """The first stage of a plan: the guess q* (ego frame), the learned row g (or None) and the
+    messages for the neighbours, available before the QP runs."""
+
+    q_star: np.ndarray
+    g: np.ndarray | None = None
+    outgoing: np.ndarray | None = None  # (L, G) float32; None for planners that send nothing
+    timings: dict[str, float] = field(default_factory=dict)  # ms
+
+
+@dataclass(frozen=True)
+class Plan:
+    q: np.ndarray  # (30,) axis-major, ego frame
+    status: PlanStatus
+    timings: dict[str, float] = field(default_factory=dict)  # ms
+
+
+class Planner(Protocol):
+    """Two stages so that the node can send the layer messages before the QP runs."""
+
+    name: str
+    uses_layers: bool  # does it exchange swarm/<id>/layer<k> messages?
+
+    def infer(self, scan: ScanInput, neighbours: Mapping[int, np.ndarray]) -> Inference: ...
+
+    def project(self, scan: ScanInput, inference: Inference) -> Plan: ...
+
+
+def local_goal(goal_rel: np.ndarray, sensing_range: float) -> np.ndarray:
+    """The goal relative to the drone, projected onto the sensing sphere when farther than R."""
+    goal_rel = np.asarray(goal_rel, dtype=float)
+    distance = float(np.linalg.norm(goal_rel))
+    return goal_rel if distance <= sensing_range else goal_rel * (sensing_range / distance)

@@ -1,0 +1,199 @@
+"""The `expert` planner: the privileged MADER-style baseline and data source (agent/expert/) behind the
+Planner protocol. Privileged: it reads the world's exact obstacles (`observe_obstacles`) and the other
+drones' committed trajectories (`observe_trajectory`), never the LiDAR points.
+
+`infer` optimises against what it knows then; `project` is MADER's check-recheck: the candidate is
+checked against every trajectory received since `infer` began (and again if more arrived during the
+check); on a conflict, or when nothing feasible was found, it keeps the previously committed plan
+(status PREVIOUS), which must be re-published unchanged: `ExpertPlan` carries it in world frame.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.expert.config import ExpertConfig
+from agent.expert.core import Expert, Replan, Trajectory
+from agent.expert.search import pinned_points
+from agent.planners.base import DroneConfig, Inference, Plan, ScanInput
+from agent.projection import Projector
+from agent.trajectory import N_CONTROL_POINTS, BSpline, control_points_from_q, q_from_control_points
+from comms.messages import PlanStatus
+
+
+@dataclass(frozen=True)
+class ExpertPlan(Plan):
+    """A Plan that also says exactly what to publish, world frame: start time `t0`, control points
+    (10, 3) and duration. For OK / BRAKING they equal (scan.t, q + position, horizon); for PREVIOUS they
+    are the previous commit, unchanged, and `q` is only its remainder re-fitted from the current state
+    (an approximation, for consumers that can only take an ego-frame q)."""
+
+    t0: float | None = None
+    control_points_world: np.ndarray | None = None
+    duration: float | None = None
+
+
+class ExpertPlanner:
+    name = "expert"
+    uses_layers = False
+    privileged = True
+
+    def __init__(
+        self,
+        config: DroneConfig,
+        agent_id: int = 0,
+        budget_s: float | None = None,
+        expert_config: ExpertConfig | None = None,
+    ) -> None:
+        self.config = config
+        self.agent_id = int(agent_id)
+        self.budget_s = budget_s
+        self.expert = Expert(config, expert_config)
+        self._projector = Projector(config.spline, config.limits)
+        self._lock = threading.Lock()
+        self._obstacles: dict | None = None
+        self._trajectories: dict[int, Trajectory] = {}
+        self._received: list[tuple[int, int]] = []  # (sequence number, sender), in arrival order
+        self._seq = 0
+        self._infer_seq = 0
+        self._pending: tuple[int, Replan] | None = None  # (scan tick, replan) from the last infer
+        self.previous: Trajectory | None = None  # the last trajectory this planner committed
+        self.last_stats: dict[str, float] = {}
+        self._basis = _basis_matrix(config.spline, np.linspace(0.0, config.horizon, 21))
+
+    # --- what the drone receives -------------------------------------------------------------
+
+    def observe_obstacles(self, msg: Mapping) -> None:
+        """The privileged `obstacles` message (exact shapes and motion)."""
+        with self._lock:
+            self._obstacles = dict(msg)
+
+    def observe_trajectory(self, sender: int, msg: Mapping) -> None:
+        """Another drone's committed trajectory (a decoded `traj` message); its own is ignored."""
+        if int(sender) == self.agent_id:
+            return
+        traj = Trajectory(float(msg["t0"]), np.array(msg["control_points"], float), float(msg["duration"]))
+        with self._lock:
+            old = self._trajectories.get(int(sender))
+            if old is not None and traj.t0 < old.t0:
+                return  # an older plan arriving late changes nothing (the world refuses it too)
+            self._trajectories[int(sender)] = traj
+            self._seq += 1
+            self._received.append((self._seq, int(sender)))
+
+    # --- the two stages ----------------------------------------------------------------------
+
+    def infer(self, scan: ScanInput, neighbours: Mapping[int, np.ndarray]) -> Inference:
+        start = time.perf_counter()
+        with self._lock:
+            obstacles = self._obstacles
+            others = dict(self._trajectories)
+            self._infer_seq = self._seq
+            self._received = []
+        replan = self.expert.plan(
+            scan.t,
+            scan.position,
+            scan.velocity,
+            scan.acceleration,
+            scan.goal,
+            obstacles,
+            others,
+            self.budget_s,
+        )
+        self._pending = (scan.tick, replan)
+        q_star = q_from_control_points(replan.cp) if replan.cp is not None else np.zeros(3 * N_CONTROL_POINTS)
+        return Inference(q_star=q_star, timings={"expert": (time.perf_counter() - start) * 1e3})
+
+    def project(self, scan: ScanInput, inference: Inference) -> ExpertPlan:
+        start = time.perf_counter()
+        pending, self._pending = self._pending, None
+        replan = pending[1] if pending is not None and pending[0] == scan.tick else None
+        stats = dict(replan.stats) if replan is not None else {}
+        status = PlanStatus.OK
+        if replan is None or replan.cp is None:
+            status = PlanStatus.PREVIOUS
+        else:
+            cp_world = replan.cp + scan.position[None, :]
+            checked: set[int] = set()
+            # Check, then recheck while trajectories keep arriving during the check.
+            while True:
+                with self._lock:
+                    new = {s for _, s in self._received} - checked
+                    fresh = {s: self._trajectories[s] for s in new}
+                if not fresh:
+                    break
+                checked |= new
+                if self.expert.conflicts(cp_world, scan.t, fresh):
+                    stats["check_failed"] = 1.0
+                    status = PlanStatus.PREVIOUS
+                    break
+        if status is PlanStatus.OK:
+            plan = self._commit(scan, replan.cp, PlanStatus.OK)
+        elif self.previous is not None:
+            plan = self._keep_previous(scan)
+        else:
+            # Nothing committed yet: the closest limit-feasible trajectory to hovering here.
+            projection = self._projector.project(
+                np.zeros(3 * N_CONTROL_POINTS), scan.velocity, scan.acceleration
+            )
+            cp = control_points_from_q(projection.q)
+            plan = self._commit(scan, cp, PlanStatus.BRAKING)
+        stats["check_ms"] = (time.perf_counter() - start) * 1e3
+        self.last_stats = stats
+        return ExpertPlan(
+            plan.q,
+            plan.status,
+            {**inference.timings, "check": stats["check_ms"]},
+            plan.t0,
+            plan.control_points_world,
+            plan.duration,
+        )
+
+    # --- internals -----------------------------------------------------------------------------
+
+    def _commit(self, scan: ScanInput, cp_ego: np.ndarray, status: PlanStatus) -> ExpertPlan:
+        cp_world = np.asarray(cp_ego, float) + scan.position[None, :]
+        self.previous = Trajectory(float(scan.t), cp_world, self.config.horizon)
+        return ExpertPlan(
+            q_from_control_points(cp_ego), status, {}, float(scan.t), cp_world, self.config.horizon
+        )
+
+    def _keep_previous(self, scan: ScanInput) -> ExpertPlan:
+        prev = self.previous
+        assert prev is not None
+        q = self._refit(prev, scan)
+        return ExpertPlan(q, PlanStatus.PREVIOUS, {}, prev.t0, prev.control_points.copy(), prev.duration)
+
+    def _refit(self, prev: Trajectory, scan: ScanInput) -> np.ndarray:
+        """The previous plan's remainder as an ego-frame spline from now: least squares on positions,
+        the first three control points pinned to the current state (exact initial conditions)."""
+        spline = self.config.spline
+        tau = scan.t - prev.t0 + np.linspace(0.0, self.config.horizon, self._basis.shape[0])
+        target = _held_positions(prev, tau) - scan.position[None, :]
+        pins = pinned_points(spline, scan.velocity, scan.acceleration)
+        rhs = target - self._basis[:, :3] @ pins
+        free, *_ = np.linalg.lstsq(self._basis[:, 3:], rhs, rcond=None)
+        return q_from_control_points(np.vstack([pins, free]))
+
+
+def _held_positions(traj: Trajectory, tau: np.ndarray) -> np.ndarray:
+    p = BSpline(traj.duration).evaluate(traj.control_points, tau)
+    p[tau > traj.duration] = traj.control_points[-1]
+    return p
+
+
+def _basis_matrix(spline: BSpline, times: np.ndarray) -> np.ndarray:
+    """(T, n) B-spline basis values at `times` (evaluate on unit control points, one axis)."""
+    eye = np.eye(spline.n_control)
+    return np.stack(
+        [
+            spline.evaluate(np.repeat(eye[:, i : i + 1], 3, axis=1), times)[:, 0]
+            for i in range(spline.n_control)
+        ],
+        axis=1,
+    )

@@ -1,0 +1,54 @@
+"""The `learned` planner: the paper's network (agent/policy) then the QP projection of eq. (1).
+
+It refuses to start without a checkpoint: random weights never fly by default.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from agent.planners.base import DroneConfig, Inference, Plan, ScanInput
+from agent.policy.runtime import LearnedPolicy
+from agent.projection import Projector
+
+
+class LearnedPlanner:
+    name = "learned"
+    uses_layers = True
+
+    def __init__(self, config: DroneConfig, checkpoint: str | Path | None, warm_start: bool = True) -> None:
+        if checkpoint is None:
+            raise ValueError(
+                "the learned planner needs a trained checkpoint (--checkpoint PATH); "
+                "none was given, and random weights never fly by default"
+            )
+        if not Path(checkpoint).is_file():
+            raise FileNotFoundError(f"checkpoint not found: {checkpoint}")
+        self.policy = LearnedPolicy(checkpoint)
+        self.config = config
+        self.projector = Projector(config.spline, config.limits, warm_start=warm_start)
+
+    @property
+    def message_shape(self) -> tuple[int, int]:
+        return self.policy.message_shape
+
+    def infer(self, scan: ScanInput, neighbours: Mapping[int, np.ndarray]) -> Inference:
+        out = self.policy.plan(
+            scan.points,
+            scan.velocity,
+            scan.acceleration,
+            scan.quaternion,
+            scan.goal - scan.position,
+            neighbours,
+        )
+        return Inference(q_star=out.q_star, g=out.g, outgoing=out.outgoing, timings=dict(out.timings))
+
+    def project(self, scan: ScanInput, inference: Inference) -> Plan:
+        start = time.perf_counter()
+        projection = self.projector.project(inference.q_star, scan.velocity, scan.acceleration, inference.g)
+        timings = dict(inference.timings, qp=(time.perf_counter() - start) * 1e3)
+        return Plan(projection.q, projection.status, timings)

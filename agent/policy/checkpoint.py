@@ -1,0 +1,106 @@
+"""Saving and loading PolicyNet checkpoints: weights plus the PolicyConfig that built them (and free
+metadata), so a checkpoint alone rebuilds the network. Training writes them; runtime.py loads them.
+
+Files are written atomically (temporary file in the same directory, then os.replace), so a reader
+never sees half a checkpoint, and read with torch.load(weights_only=True), which runs no pickled code.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from agent.policy.config import ConfigError, PolicyConfig
+from agent.policy.model import PolicyNet
+
+CHECKPOINT_FORMAT = "pcswarm-policy"
+CHECKPOINT_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file exists but cannot be used; the message names the file."""
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    model: PolicyNet
+    config: PolicyConfig
+    meta: dict[str, Any]
+
+
+def save_checkpoint(
+    path: str | Path,
+    model: PolicyNet,
+    config: PolicyConfig | None = None,
+    meta: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write model weights, its config and `meta` (JSON-like: numbers, strings, lists, dicts) to path."""
+    path = Path(path)
+    config = model.config if config is None else config
+    if config != model.config:
+        raise ValueError(f"{path}: the config given differs from the one the model was built with")
+    meta = dict(meta or {})
+    try:
+        json.dumps(meta)  # the safe loader reads plain types only; fail here, not at load time
+    except TypeError as exc:
+        raise ValueError(f"{path}: checkpoint meta must be JSON-like: {exc}") from None
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "version": CHECKPOINT_VERSION,
+        "config": config.to_dict(),
+        "state_dict": {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()},
+        "meta": meta,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes it 0600; a checkpoint is meant to be shared
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_checkpoint(path: str | Path) -> Checkpoint:
+    """Read a checkpoint; FileNotFoundError if absent, CheckpointError if it is not a valid one."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"policy checkpoint not found: {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for truncated or foreign files
+        raise CheckpointError(f"{path}: not a policy checkpoint ({type(exc).__name__}: {exc})") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: not a {CHECKPOINT_FORMAT} checkpoint")
+    if payload.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(
+            f"{path}: checkpoint version {payload.get('version')!r}, this code reads {CHECKPOINT_VERSION}"
+        )
+    try:
+        config = PolicyConfig.from_dict(payload["config"])
+    except (KeyError, ConfigError, TypeError) as exc:
+        raise CheckpointError(f"{path}: bad config in checkpoint: {exc}") from None
+    model = PolicyNet(config)
+    try:
+        model.load_state_dict(payload["state_dict"], strict=True)
+    except (KeyError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: weights do not match the stored config: {exc}") from None
+    model.eval()
+    return Checkpoint(model, config, dict(payload.get("meta") or {}))
+
+
+def load_policy(path: str | Path) -> PolicyNet:
+    """The PolicyNet stored at path, in eval mode (see load_checkpoint for the errors)."""
+    return load_checkpoint(path).model

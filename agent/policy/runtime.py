@@ -1,0 +1,133 @@
+"""The learned planner as one drone process runs it: load a checkpoint once, then `plan()` per scan.
+
+agent/node.py calls `LearnedPolicy.plan` with the scan, the drone's state and the neighbours' last
+messages, publishes `outgoing` on swarm/<id>/layer<k>, and projects q* with agent/projection.py's
+Projector (not done here, so the QP can run asynchronously).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import logging
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from numpy.typing import ArrayLike
+
+from agent.policy.checkpoint import load_checkpoint
+from agent.policy.config import PolicyConfig
+from agent.policy.features import build_observation
+from agent.policy.model import PolicyNet
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PolicyOutput:
+    q_star: np.ndarray  # (30,) float64, axis-major, ego frame (m): the QP's guess
+    g: np.ndarray | None  # (30,) float64 collision coefficients, None for "ours w/o opt"
+    outgoing: np.ndarray  # (L, G) float32: row k goes on swarm/<id>/layer<k>
+    timings: dict[str, float] = field(default_factory=dict)  # ms: features, network, total
+    n_dropped_points: int = 0  # non-finite scan points removed
+    n_truncated_points: int = 0  # points beyond n_points (the farthest) left out
+    n_rejected_messages: int = 0  # neighbour messages of the wrong shape or not finite, ignored
+
+
+def keep_freed_heap_memory() -> bool:
+    """Ask glibc to serve the plan's activations (up to 1.5 MB each) from the heap and not give freed
+    memory back to the kernel. With glibc's defaults such blocks are mmap'ed and unmapped on every
+    plan, and the fresh pages' faults cost about a third of a 1500-point plan. Process-wide; returns
+    False (and changes nothing) where there is no glibc mallopt."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3  # from <malloc.h>
+    return bool(mallopt(m_mmap_threshold, 16 << 20)) and bool(mallopt(m_trim_threshold, 64 << 20))
+
+
+class LearnedPolicy:
+    """A PolicyNet on one thread for one drone. Construct from a checkpoint path (or `from_model`).
+
+    Sets torch's intra-op threads to `threads` for the whole process (each drone is its own process
+    and N of them share the machine's cores, so one thread each avoids oversubscription).
+    """
+
+    def __init__(self, checkpoint: str | Path, threads: int = 1, tune_allocator: bool = True) -> None:
+        ckpt = load_checkpoint(checkpoint)
+        self._setup(ckpt.model, threads, tune_allocator)
+        self.meta = ckpt.meta
+        self.checkpoint_path = Path(checkpoint)
+
+    @classmethod
+    def from_model(cls, model: PolicyNet, threads: int = 1, tune_allocator: bool = True) -> LearnedPolicy:
+        self = cls.__new__(cls)
+        self._setup(model, threads, tune_allocator)
+        self.meta = {}
+        self.checkpoint_path = None
+        return self
+
+    def _setup(self, model: PolicyNet, threads: int, tune_allocator: bool) -> None:
+        torch.set_num_threads(threads)
+        if tune_allocator and not keep_freed_heap_memory():
+            log.debug("mallopt not available; plans will page-fault their activations")
+        self.model = model.eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+        self.config: PolicyConfig = model.config
+
+    @property
+    def message_shape(self) -> tuple[int, int]:
+        """(L, G): what each neighbour must send per tick (L = 0 for "ours w/o GNN")."""
+        return (self.config.n_message_layers, self.config.G)
+
+    def _accept(self, messages: Mapping[int, ArrayLike] | None) -> tuple[dict[int, torch.Tensor], int]:
+        accepted: dict[int, torch.Tensor] = {}
+        rejected = 0
+        if not messages or self.config.n_message_layers == 0:
+            return accepted, 0
+        shape = self.message_shape
+        for sender, value in messages.items():
+            try:
+                arr = np.asarray(value, dtype=np.float32)
+            except (TypeError, ValueError):
+                rejected += 1
+                continue
+            if arr.shape != shape or not np.all(np.isfinite(arr)):
+                rejected += 1
+                continue
+            accepted[int(sender)] = torch.from_numpy(arr)
+        return accepted, rejected
+
+    def plan(
+        self,
+        scan_points: ArrayLike,
+        velocity: ArrayLike,
+        acceleration: ArrayLike,
+        quaternion: ArrayLike,
+        goal_rel: ArrayLike,
+        neighbour_messages: Mapping[int, ArrayLike] | None = None,
+    ) -> PolicyOutput:
+        """One tick of the network (no QP). scan_points (m, 3): world-frame offsets from the drone (m);
+        velocity, acceleration (3,) world frame; quaternion (w, x, y, z); goal_rel = goal - position (m);
+        neighbour_messages: sender id -> (L, G) from the previous tick (the node keeps only neighbours
+        within R). Invalid scan points and messages are dropped and counted, never raised on."""
+        t0 = time.perf_counter()
+        obs = build_observation(scan_points, velocity, acceleration, quaternion, goal_rel, self.config)
+        heard, rejected = self._accept(neighbour_messages)
+        t1 = time.perf_counter()
+        with torch.inference_mode():
+            out = self.model.forward_agent(obs, heard)
+        t2 = time.perf_counter()
+        q_star = out.q_star.numpy().astype(np.float64)
+        g = None if out.g is None else out.g.numpy().astype(np.float64)
+        outgoing = np.ascontiguousarray(out.outgoing.numpy(), dtype=np.float32)
+        t3 = time.perf_counter()
+        timings = {"features": (t1 - t0) * 1e3, "network": (t2 - t1) * 1e3, "total": (t3 - t0) * 1e3}
+        return PolicyOutput(q_star, g, outgoing, timings, obs.n_dropped, obs.n_truncated, rejected)

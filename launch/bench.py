@@ -1,0 +1,94 @@
+"""`python launch/bench.py --json`: measured figures, each beside its baseline from the same run.
+
+Sections (select with --only): projection (ProxQP vs OSQP on flight-like QP sequences), codec
+(scan message encode+decode), zenoh (put-to-callback latency between two processes vs a TCP echo),
+lidar (16 drones x 1500 rays, mj_multiRay vs a Python mj_ray loop), world (step rate), policy (one
+learned plan, FLOPs vs sgemm rate, memory). Speed figures are not asserted by tests: run this by
+hand and read the ratios.
+"""
+
+from __future__ import annotations
+
+if __package__ in (None, ""):  # run as a file: make the project importable without installing it
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+
+
+def _sections() -> dict[str, Callable[[], dict]]:
+    # Imported lazily so that one section's heavy imports do not slow another's figures.
+    def projection() -> dict:
+        from agent.benchmarks import bench_projection
+
+        return bench_projection()
+
+    def codec() -> dict:
+        from comms.benchmarks import bench_codec
+
+        return bench_codec()
+
+    def zenoh() -> dict:
+        from comms.benchmarks import bench_zenoh_latency
+
+        return bench_zenoh_latency()
+
+    def lidar() -> dict:
+        from world.benchmarks import bench_lidar
+
+        return bench_lidar()
+
+    def world() -> dict:
+        from world.benchmarks import bench_world_step
+
+        return bench_world_step()
+
+    def policy() -> dict:
+        from agent.policy.benchmarks import bench_memory, bench_policy
+
+        return {"plan": bench_policy(), "memory": bench_memory()}
+
+    return {
+        "projection": projection,
+        "codec": codec,
+        "zenoh": zenoh,
+        "lidar": lidar,
+        "world": world,
+        "policy": policy,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    sections = _sections()
+    parser = argparse.ArgumentParser(prog="launch/bench.py", description=__doc__)
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--only", action="append", choices=sorted(sections), help="run only these sections")
+    args = parser.parse_args(argv)
+    chosen = args.only or list(sections)
+    out: dict = {
+        "machine": {
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "load_avg_1m": os.getloadavg()[0],
+        }
+    }
+    for name in chosen:
+        start = time.perf_counter()
+        if not args.json:
+            print(f"bench: {name}...", file=sys.stderr, flush=True)
+        out[name] = sections[name]()
+        out[name]["bench_s"] = round(time.perf_counter() - start, 2)
+    print(json.dumps(out, indent=None if args.json else 2, sort_keys=True))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,301 @@
+"""Run a swarm: `python launch/swarm.py --n 16`.
+
+Starts a Zenoh router on loopback, the world process and one OS process per drone (each in its own
+process group), prints the router endpoint (attach your own subscribers to swarm/**) and a live
+progress line, injects the faults asked for (--kill ID@SECONDS), and writes one result file. On
+exit or Ctrl-C every child is stopped: SIGTERM, then SIGKILL after a grace period.
+"""
+
+from __future__ import annotations
+
+if __package__ in (None, ""):  # run as a file: make the project importable without installing it
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import argparse
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from comms import keys
+from comms.bus import Bus
+from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions
+from launch.processes import ProcessGroup
+from world.scenarios import ScenarioError, expand, load_scenario
+from world.sim import write_result
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_SCENARIO = ROOT / "scenarios" / "default.yaml"
+# The default until a trained model ships (issue: training); then it becomes "learned".
+DEFAULT_PLANNER = "direct"
+
+
+@dataclass(frozen=True)
+class KillSpec:
+    agent: int
+    at_s: float  # sim time
+
+    @classmethod
+    def parse(cls, text: str) -> KillSpec:
+        try:
+            agent, at = text.split("@")
+            spec = cls(int(agent), float(at))
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"--kill expects ID@SECONDS (e.g. 2@3.0), got {text!r}"
+            ) from None
+        if spec.agent < 0 or spec.at_s < 0:
+            raise argparse.ArgumentTypeError(f"--kill needs a non-negative id and time, got {text!r}")
+        return spec
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="launch/swarm.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--n", type=int, default=None, help="number of drones (default: the scenario's)")
+    parser.add_argument(
+        "--scenario", default=str(DEFAULT_SCENARIO), help="scenario YAML (default: %(default)s)"
+    )
+    parser.add_argument("--planner", default=DEFAULT_PLANNER, help="direct | learned | expert")
+    parser.add_argument("--checkpoint", default=None, help="model for the learned planner")
+    parser.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
+    parser.add_argument("--sim-time", action="store_true", help="lockstep ticks (deterministic per seed)")
+    parser.add_argument("--timeout", type=float, default=None, help="mission timeout in sim seconds")
+    parser.add_argument("--out", default=str(ROOT / "runs"), help="runs are written under this folder")
+    parser.add_argument(
+        "--listen",
+        default=LOOPBACK_ANY_PORT,
+        help="router endpoint (default: %(default)s, a free loopback port)",
+    )
+    parser.add_argument(
+        "--kill",
+        type=KillSpec.parse,
+        action="append",
+        default=[],
+        metavar="ID@SECONDS",
+        help="SIGKILL that agent at that sim time (repeatable)",
+    )
+    parser.add_argument("--grace", type=float, default=3.0, help="seconds between SIGTERM and SIGKILL")
+    parser.add_argument("--quiet", action="store_true", help="no live progress line")
+    return parser.parse_args(argv)
+
+
+class Progress:
+    """Follows swarm/world/** to print a live line and to know the sim time for --kill."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.clock = bus.mailbox("clock", keys.WORLD_CLOCK)
+        self.poses = bus.mailbox("poses", keys.WORLD_POSES)
+        self.result_seen = threading.Event()
+        bus.subscribe("result", keys.WORLD_RESULT, lambda key, msg: self.result_seen.set())
+
+    def sim_time(self) -> float | None:
+        msg = self.clock.get(keys.WORLD_CLOCK)
+        return None if msg is None else float(msg["t"])
+
+    def line(self) -> str:
+        clock, poses = self.clock.get(keys.WORLD_CLOCK), self.poses.get(keys.WORLD_POSES)
+        if clock is None or poses is None:
+            return "waiting for the world..."
+        statuses = list(poses["statuses"])
+        count = {s: statuses.count(s) for s in set(statuses)}
+        return (
+            f"tick {clock['tick']:5d}  t={clock['t']:6.2f}s  flying {count.get('flying', 0):3d}  "
+            f"reached {count.get('reached', 0):3d}  collided {count.get('collided', 0):3d}  "
+            f"killed/lost {count.get('killed', 0) + count.get('lost', 0):3d}"
+        )
+
+
+def run_dir_for(out: str, scenario_name: str) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    base = Path(out) / f"{stamp}-{scenario_name}"
+    path, k = base, 1
+    while path.exists():
+        path, k = Path(f"{base}-{k}"), k + 1
+    path.mkdir(parents=True)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    # Validate everything before any process starts.
+    try:
+        scenario = load_scenario(args.scenario)
+        expanded = expand(scenario, n_agents=args.n, seed=args.seed)
+    except (ScenarioError, ValueError, OSError) as err:
+        print(f"swarm: {err}", file=sys.stderr)
+        return 2
+    n = expanded.n_agents
+    for spec in args.kill:
+        if spec.agent >= n:
+            print(
+                f"swarm: --kill {spec.agent}@{spec.at_s}: there are only agents 0..{n - 1}", file=sys.stderr
+            )
+            return 2
+    if args.planner == "direct":
+        print(
+            "swarm: planner 'direct' (runtime test planner: flies straight at the goal, avoids nothing; "
+            "no trained model ships yet)"
+        )
+
+    run_dir = run_dir_for(args.out, scenario.name)
+    group = ProcessGroup(run_dir / "logs")
+    interrupted = threading.Event()
+    previous = {
+        sig: signal.signal(sig, lambda *_: interrupted.set()) for sig in (signal.SIGINT, signal.SIGTERM)
+    }
+    try:
+        with Router(listen=args.listen) as router:
+            print(
+                f"swarm: router at {router.endpoint}  "
+                f"(attach: python launch/monitor.py --connect {router.endpoint})"
+            )
+            print(
+                f"swarm: {n} agents, scenario {scenario.name}, seed {expanded.seed}, "
+                f"{'sim time' if args.sim_time else 'real time'}; run folder {run_dir}"
+            )
+            common = ["--scenario", str(args.scenario), "--connect", router.endpoint]
+            world_argv = [
+                sys.executable,
+                "-m",
+                "world",
+                *common,
+                "--n",
+                str(n),
+                "--seed",
+                str(expanded.seed),
+                "--planner",
+                args.planner,
+                "--result",
+                str(run_dir / "world_result.json"),
+            ]
+            if args.sim_time:
+                world_argv.append("--sim-time")
+            if args.timeout is not None:
+                world_argv += ["--timeout", str(args.timeout)]
+            env = dict(
+                os.environ,
+                PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
+            )
+            world = group.spawn("world", world_argv, env)
+            for i in range(n):
+                agent_argv = [
+                    sys.executable,
+                    "-m",
+                    "agent",
+                    "--id",
+                    str(i),
+                    *common,
+                    "--planner",
+                    args.planner,
+                    "--stats-out",
+                    str(run_dir / "agents" / f"{i}.json"),
+                ]
+                if args.checkpoint:
+                    agent_argv += ["--checkpoint", args.checkpoint]
+                if args.sim_time:
+                    agent_argv.append("--sim-time")
+                group.spawn(f"agent-{i}", agent_argv, env)
+            with Bus(ZenohOptions(connect=[router.endpoint]), name="launcher") as bus:
+                supervise(bus, group, world, args, interrupted)
+    finally:
+        group.stop_all(grace_s=args.grace)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return finish(run_dir, group, interrupted.is_set())
+
+
+def supervise(
+    bus: Bus, group: ProcessGroup, world, args: argparse.Namespace, interrupted: threading.Event
+) -> None:
+    progress = Progress(bus)
+    pending_kills = sorted(args.kill, key=lambda s: s.at_s)
+    last_print = 0.0
+    while world.alive() and not interrupted.is_set():
+        t = progress.sim_time()
+        while pending_kills and t is not None and t >= pending_kills[0].at_s:
+            spec = pending_kills.pop(0)
+            name = f"agent-{spec.agent}"
+            if group.children[name].alive():
+                # Tell the world first, so it records a kill rather than a loss.
+                bus.publish(
+                    "event",
+                    keys.LAUNCH_KILLS,
+                    {
+                        "tick": -1,
+                        "t": t,
+                        "kind": "killed",
+                        "agent": spec.agent,
+                        "partner": "",
+                        "detail": "launch/swarm.py --kill",
+                    },
+                )
+                group.kill(name)
+                print(
+                    f"\nswarm: killed agent {spec.agent} (pid {group.children[name].pid}) at sim t={t:.2f}s"
+                )
+        now = time.monotonic()
+        if not args.quiet and now - last_print > 0.5:
+            print("\r" + progress.line(), end="", flush=True)
+            last_print = now
+        time.sleep(0.02)
+    if not args.quiet:
+        print("\r" + progress.line())
+
+
+def finish(run_dir: Path, group: ProcessGroup, interrupted: bool) -> int:
+    world_result = run_dir / "world_result.json"
+    if not world_result.exists():
+        reason = "interrupted" if interrupted else f"the world exited with {group.exit_codes().get('world')}"
+        print(f"swarm: no result ({reason}); logs in {run_dir / 'logs'}", file=sys.stderr)
+        tail = (run_dir / "logs" / "world.log").read_text(errors="replace").splitlines()[-15:]
+        if tail:
+            print("\n".join("  world.log: " + line for line in tail), file=sys.stderr)
+        return 130 if interrupted else 1
+    result = json.loads(world_result.read_text())
+    agent_stats = {}
+    for path in sorted((run_dir / "agents").glob("*.json")):
+        agent_stats[path.stem] = json.loads(path.read_text())
+    result["processes"] = {
+        name: {"pid": c.pid, "exit_code": c.popen.returncode, "killed_on_purpose": c.killed_on_purpose}
+        for name, c in group.children.items()
+    }
+    result["measurements"]["agents"] = agent_stats
+    write_result(run_dir / "result.json", result)
+    world_result.unlink()
+    print_summary(result, run_dir / "result.json")
+    return 0
+
+
+def print_summary(result: dict, path: Path) -> None:
+    agents = result["agents"]
+    reached = sum(a["reached"] for a in agents)
+    collided = sum(a["collided"] for a in agents)
+    print(
+        f"swarm: {'SUCCESS' if result['success'] else 'FAILURE'}: {reached}/{len(agents)} reached, "
+        f"{collided} collided, t_end {result['t_end']:.2f}s, mean travel time "
+        f"{result['mean_travel_time_s'] or float('nan'):.2f}s"
+    )
+    answers = result.get("answers", {})
+    if answers:
+        fractions = [a["answered"] / max(1, a["asked"]) for a in answers.values()]
+        print(
+            f"swarm: scan ticks answered in time per agent: min {min(fractions):.0%}, "
+            f"mean {sum(fractions) / len(fractions):.0%}"
+        )
+    latency = result["measurements"].get("planning_latency_ms")
+    if latency:
+        print(f"swarm: planning latency p50 {latency['p50']:.2f} ms, p99 {latency['p99']:.2f} ms")
+    print(f"swarm: result {path}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,85 @@
+"""Checkpoints: round trip, atomic writes, and clear errors for missing or bad files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from agent.policy.checkpoint import CheckpointError, load_checkpoint, load_policy, save_checkpoint
+from agent.policy.config import default_config
+from agent.policy.features import build_observation
+from agent.policy.model import PolicyNet
+
+CFG = default_config().replace(n_points=64, use_constraint=False)
+
+
+def _obs():
+    rng = np.random.default_rng(0)
+    return build_observation(rng.normal(size=(40, 3)), [1, 0, 0], [0, 0, 1], [1, 0, 0, 0], [3, 1, 0], CFG)
+
+
+def test_round_trip(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    net = PolicyNet(CFG)
+    path = save_checkpoint(tmp_path / "p.pt", net, CFG, {"epoch": 7, "data": ["forest"]})
+    ckpt = load_checkpoint(path)
+    assert ckpt.config == CFG and ckpt.meta == {"epoch": 7, "data": ["forest"]}
+    loaded = load_policy(path)
+    assert not loaded.training
+    msgs = {2: torch.randn(3, 5)}
+    with torch.inference_mode():
+        a, b = net.eval().forward_agent(_obs(), msgs), loaded.forward_agent(_obs(), msgs)
+    torch.testing.assert_close(a.q_star, b.q_star, rtol=0, atol=0)
+    assert [p.name for p in tmp_path.iterdir()] == ["p.pt"]  # no temporary left behind
+
+
+def test_overwrite_is_atomic_replace(tmp_path: Path) -> None:
+    path = tmp_path / "p.pt"
+    save_checkpoint(path, PolicyNet(CFG), meta={"v": 1})
+    save_checkpoint(path, PolicyNet(CFG), meta={"v": 2})
+    assert load_checkpoint(path).meta == {"v": 2}
+    assert len(list(tmp_path.iterdir())) == 1
+
+
+def test_missing_file_names_the_path(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="nope.pt"):
+        load_policy(tmp_path / "nope.pt")
+
+
+def test_corrupt_files_name_the_path(tmp_path: Path) -> None:
+    good = save_checkpoint(tmp_path / "good.pt", PolicyNet(CFG))
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(good.read_bytes()[:2000])
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint at all")
+    for bad in (truncated, junk):
+        with pytest.raises(CheckpointError, match=bad.name):
+            load_policy(bad)
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.zeros(3)}, foreign)
+    with pytest.raises(CheckpointError, match="not a pcswarm-policy checkpoint"):
+        load_policy(foreign)
+
+
+def test_config_and_weights_must_agree(tmp_path: Path) -> None:
+    path = save_checkpoint(tmp_path / "p.pt", PolicyNet(CFG))
+    payload = torch.load(path, weights_only=True)
+    payload["config"]["n_clusters"] = 40  # the stored weights are for 51 clusters
+    torch.save(payload, tmp_path / "mismatch.pt")
+    with pytest.raises(CheckpointError, match="mismatch.pt.*do not match"):
+        load_policy(tmp_path / "mismatch.pt")
+    payload["config"]["point_encoder"] = "voxels"
+    torch.save(payload, tmp_path / "badconfig.pt")
+    with pytest.raises(CheckpointError, match="badconfig.pt.*point_encoder"):
+        load_policy(tmp_path / "badconfig.pt")
+
+
+def test_save_rejects_bad_meta_and_mismatched_config(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="JSON-like"):
+        save_checkpoint(tmp_path / "p.pt", PolicyNet(CFG), meta={"array": np.zeros(3)})
+    with pytest.raises(ValueError, match="differs"):
+        save_checkpoint(tmp_path / "p.pt", PolicyNet(CFG), CFG.replace(G=4))
+    assert list(tmp_path.iterdir()) == []

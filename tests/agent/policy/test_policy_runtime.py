@@ -1,0 +1,97 @@
+"""LearnedPolicy: what the agent process runs per scan."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from agent.policy.checkpoint import save_checkpoint
+from agent.policy.config import default_config
+from agent.policy.features import build_observation
+from agent.policy.model import PolicyNet
+from agent.policy.runtime import LearnedPolicy
+
+CFG = default_config().replace(n_points=256)
+
+
+@pytest.fixture(scope="module")
+def policy_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.manual_seed(0)
+    return save_checkpoint(
+        tmp_path_factory.mktemp("ckpt") / "policy.pt", PolicyNet(CFG), meta={"note": "test"}
+    )
+
+
+def _inputs(rng: np.random.Generator) -> dict:
+    return {
+        "scan_points": rng.uniform(-4, 4, size=(300, 3)),
+        "velocity": rng.uniform(-3, 3, 3),
+        "acceleration": rng.uniform(-5, 5, 3),
+        "quaternion": [0.9, 0.1, 0.0, 0.2],
+        "goal_rel": [10.0, -3.0, 1.0],
+    }
+
+
+def test_plan_equals_the_network(policy_path: Path) -> None:
+    before = torch.get_num_threads()
+    try:
+        policy = LearnedPolicy(policy_path)
+        assert torch.get_num_threads() == 1
+        assert policy.meta == {"note": "test"} and policy.message_shape == (5, 5)
+        rng = np.random.default_rng(0)
+        args = _inputs(rng)
+        msgs = {4: rng.normal(size=(5, 5)), 9: rng.normal(size=(5, 5)).astype(np.float32)}
+        out = policy.plan(**args, neighbour_messages=msgs)
+        assert out.q_star.shape == (30,) and out.q_star.dtype == np.float64
+        assert out.g.shape == (30,) and out.outgoing.shape == (5, 5) and out.outgoing.dtype == np.float32
+        assert out.n_truncated_points == 44 and out.n_rejected_messages == 0
+        assert set(out.timings) == {"features", "network", "total"} and out.timings["total"] > 0
+        obs = build_observation(
+            args["scan_points"],
+            args["velocity"],
+            args["acceleration"],
+            args["quaternion"],
+            args["goal_rel"],
+            CFG,
+        )
+        with torch.inference_mode():
+            ref = policy.model.forward_agent(
+                obs, {k: torch.tensor(v, dtype=torch.float32) for k, v in msgs.items()}
+            )
+        np.testing.assert_allclose(out.q_star, ref.q_star.numpy(), rtol=0, atol=1e-7)
+        np.testing.assert_allclose(out.outgoing, ref.outgoing.numpy(), rtol=0, atol=1e-7)
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_bad_messages_and_points_are_dropped_and_counted(policy_path: Path) -> None:
+    before = torch.get_num_threads()
+    try:
+        policy = LearnedPolicy(policy_path)
+        rng = np.random.default_rng(1)
+        args = _inputs(rng)
+        args["scan_points"][:7] = np.nan
+        good = rng.normal(size=(5, 5))
+        bad = {1: good, 2: np.zeros((4, 5)), 3: np.full((5, 5), np.inf), 5: "garbage"}
+        out = policy.plan(**args, neighbour_messages=bad)
+        assert out.n_dropped_points == 7 and out.n_rejected_messages == 3
+        clean = policy.plan(**args, neighbour_messages={1: good})
+        np.testing.assert_array_equal(out.q_star, clean.q_star)
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_ablations_send_fewer_layers() -> None:
+    before = torch.get_num_threads()
+    try:
+        no_gnn = LearnedPolicy.from_model(PolicyNet(CFG.replace(gnn=False)))
+        out = no_gnn.plan(**_inputs(np.random.default_rng(2)), neighbour_messages={1: np.zeros((5, 5))})
+        assert out.outgoing.shape == (0, 5) and no_gnn.message_shape == (0, 5)
+        no_opt = LearnedPolicy.from_model(PolicyNet(CFG.replace(use_constraint=False)))
+        out = no_opt.plan(**_inputs(np.random.default_rng(3)))
+        assert out.g is None and out.outgoing.shape == (3, 5)
+    finally:
+        torch.set_num_threads(before)

@@ -1,0 +1,60 @@
+"""The planner registry and the direct runtime test planner (no network involved)."""
+
+import numpy as np
+import pytest
+
+from agent.planners import DroneConfig, ScanInput, local_goal, make_planner
+from agent.projection import Limits
+from agent.trajectory import control_points_from_q
+from comms.messages import PlanStatus
+
+CONFIG = DroneConfig(limits=Limits([3.5] * 3, [20.0, 20.0, 9.6]), horizon=1.0, sensing_range=4.0, radius=0.15)
+
+
+def scan_at(position, goal, velocity=(0.0, 0.0, 0.0)) -> ScanInput:
+    return ScanInput(
+        tick=0,
+        t=0.0,
+        points=np.zeros((0, 3), np.float32),
+        position=np.asarray(position, float),
+        velocity=np.asarray(velocity, float),
+        acceleration=np.zeros(3),
+        quaternion=np.array([1.0, 0, 0, 0]),
+        goal=np.asarray(goal, float),
+    )
+
+
+def test_unknown_planner_lists_the_valid_ones():
+    with pytest.raises(ValueError, match="valid planners: direct, expert, learned"):
+        make_planner("magic", CONFIG)
+
+
+def test_expert_says_it_is_not_built_yet():
+    with pytest.raises(NotImplementedError, match="not built yet"):
+        make_planner("expert", CONFIG)
+
+
+def test_learned_refuses_to_start_without_a_checkpoint(tmp_path):
+    with pytest.raises(ValueError, match="needs a trained checkpoint"):
+        make_planner("learned", CONFIG)
+    with pytest.raises(FileNotFoundError, match="checkpoint not found"):
+        make_planner("learned", CONFIG, checkpoint=str(tmp_path / "missing.pt"))
+
+
+def test_local_goal_is_projected_on_the_sensing_sphere():
+    np.testing.assert_allclose(local_goal(np.array([10.0, 0, 0]), 4.0), [4.0, 0, 0])
+    np.testing.assert_allclose(local_goal(np.array([1.0, 2.0, 0]), 4.0), [1.0, 2.0, 0])
+
+
+def test_direct_planner_heads_for_the_goal_within_limits():
+    planner = make_planner("direct", CONFIG)
+    scan = scan_at([0, 0, 2], [10, 0, 2], velocity=[0, 1.0, 0])
+    plan = planner.project(scan, planner.infer(scan, {}))
+    assert plan.status is PlanStatus.OK
+    cp = control_points_from_q(plan.q)
+    spline = CONFIG.spline
+    end = spline.evaluate(cp, 1.0)[0]
+    assert end[0] > 1.5 and abs(end[2]) < 0.1, "moves toward +x"
+    np.testing.assert_allclose(spline.evaluate(cp, 0.0, 1)[0], [0, 1.0, 0], atol=1e-9)
+    speeds = np.abs(spline.evaluate(cp, np.linspace(0, 1, 200), 1))
+    assert speeds.max() <= 3.5 + 1e-3

@@ -1,0 +1,266 @@
+"""End-to-end runs of launch/swarm.py: real router, world and agent processes on loopback."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+SWARM = ROOT / "launch" / "swarm.py"
+
+# Crossing paths whose crossings are separated in time: drone 0 passes the origin about 1.6 s in,
+# drone 1 (starting 9 m out) about 3 s in, drone 2 and 3 fly parallel lanes far from both.
+CROSSING = """\
+version: 1
+name: timed-crossing
+seed: 0
+dynamics: kinematic
+limits: {v_max: [3.5, 3.5, 3.5], a_max: [20.0, 20.0, 9.6], radius: 0.15, horizon: 1.0}
+sensing: {range: 4.0, rate_hz: 15, max_points: 1500}
+timeout_s: 20
+world: {generator: none}
+agents:
+  placement: explicit
+  explicit:
+    - {start: [-5.0, 0.0, 2.0], goal: [5.0, 0.0, 2.0]}
+    - {start: [0.0, -9.0, 2.0], goal: [0.0, 9.0, 2.0]}
+    - {start: [-6.0, 6.0, 2.0], goal: [6.0, 6.0, 2.0]}
+    - {start: [6.0, -6.0, 2.0], goal: [-6.0, -6.0, 2.0]}
+"""
+
+
+def run_swarm(
+    tmp_path: Path, *args: str, timeout: float = 240
+) -> tuple[subprocess.CompletedProcess, dict | None]:
+    out = tmp_path / "runs"
+    proc = subprocess.run(
+        [sys.executable, str(SWARM), "--out", str(out), "--quiet", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        start_new_session=True,
+    )
+    results = sorted(out.glob("*/result.json"))
+    return proc, (json.loads(results[-1].read_text()) if results else None)
+
+
+def processes_mentioning(text: str) -> list[int]:
+    """Pids of live processes whose command line contains text (our run folders are unique)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (entry / "stat").read_text().split()[2]
+        except OSError:
+            continue
+        if text in cmdline and state != "Z":
+            pids.append(int(entry.name))
+    return pids
+
+
+@pytest.fixture
+def crossing(tmp_path: Path) -> Path:
+    path = tmp_path / "crossing.yaml"
+    path.write_text(CROSSING)
+    return path
+
+
+def without_measurements(result: dict) -> dict:
+    return {k: v for k, v in result.items() if k not in ("measurements", "processes")}
+
+
+@pytest.mark.slow
+def test_direct_planner_flies_crossing_scene_to_success(tmp_path, crossing):
+    proc, result = run_swarm(
+        tmp_path, "--n", "4", "--planner", "direct", "--sim-time", "--scenario", str(crossing)
+    )
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    assert result["success"], json.dumps(result["agents"], indent=1)
+    assert all(a["reached"] and not a["collided"] for a in result["agents"])
+    assert result["planner"] == "direct" and result["mode"] == "sim_time"
+    assert "SUCCESS" in proc.stdout and "router at tcp/127.0.0.1:" in proc.stdout
+    assert not processes_mentioning(str(tmp_path))
+
+
+@pytest.mark.slow
+def test_collision_is_detected_end_to_end(tmp_path):
+    proc, result = run_swarm(
+        tmp_path, "--planner", "direct", "--sim-time", "--scenario", str(ROOT / "scenarios" / "collide.yaml")
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert not result["success"]
+    collided = [a for a in result["agents"] if a["collided"]]
+    assert len(collided) == 2
+    assert collided[0]["collisions"][0]["with"] == "agent:1"
+    assert 0.5 < collided[0]["collisions"][0]["t"] < 5.0
+
+
+@pytest.mark.slow
+def test_sim_time_runs_are_deterministic(tmp_path, crossing):
+    _, first = run_swarm(tmp_path / "a", "--n", "4", "--sim-time", "--scenario", str(crossing), "--seed", "3")
+    _, second = run_swarm(
+        tmp_path / "b", "--n", "4", "--sim-time", "--scenario", str(crossing), "--seed", "3"
+    )
+    assert json.dumps(without_measurements(first), sort_keys=True) == json.dumps(
+        without_measurements(second), sort_keys=True
+    )
+
+
+def test_bad_scenario_fails_before_any_process_starts(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(CROSSING.replace("rate_hz: 15", "rate_hz: fast"))
+    proc, result = run_swarm(tmp_path, "--scenario", str(bad), timeout=60)
+    assert proc.returncode == 2
+    assert "sensing.rate_hz" in proc.stderr and "bad.yaml" in proc.stderr
+    assert result is None and not (tmp_path / "runs").exists()
+
+
+def test_bad_kill_spec_is_rejected(tmp_path, crossing):
+    proc, _ = run_swarm(tmp_path, "--scenario", str(crossing), "--kill", "two@3", timeout=60)
+    assert proc.returncode == 2 and "ID@SECONDS" in proc.stderr
+    proc, _ = run_swarm(tmp_path, "--scenario", str(crossing), "--n", "4", "--kill", "9@3", timeout=60)
+    assert proc.returncode == 2 and "only agents 0..3" in proc.stderr
+
+
+@pytest.mark.slow
+def test_killing_an_agent_mid_run(tmp_path, crossing):
+    proc, result = run_swarm(
+        tmp_path, "--n", "4", "--sim-time", "--scenario", str(crossing), "--kill", "2@1.0"
+    )
+    assert proc.returncode == 0, proc.stderr
+    killed = result["agents"][2]
+    assert killed["killed"]["reason"] == "killed" and 1.0 <= killed["killed"]["t"] < 2.5
+    assert killed["status"] == "killed"
+    others = [a for a in result["agents"] if a["id"] != 2]
+    assert all(a["reached"] for a in others), "the others carry on"
+    assert result["processes"]["agent-2"]["killed_on_purpose"]
+    assert not processes_mentioning(str(tmp_path))
+
+
+@pytest.mark.slow
+def test_interrupt_stops_every_child(tmp_path, crossing):
+    out = tmp_path / "runs"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            str(SWARM),
+            "--out",
+            str(out),
+            "--quiet",
+            "--n",
+            "4",
+            "--scenario",
+            str(crossing),
+            "--timeout",
+            "60",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(processes_mentioning(str(out))) < 5:
+            time.sleep(0.2)
+        assert len(processes_mentioning(str(out))) >= 5, "world and 4 agents should be up"
+        time.sleep(2.0)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and processes_mentioning(str(out)):
+        time.sleep(0.1)
+    assert not processes_mentioning(str(out)), "no orphans after Ctrl-C"
+
+
+@pytest.mark.slow
+def test_sixteen_agents_in_real_time(tmp_path):
+    proc, result = run_swarm(tmp_path, "--n", "16", "--timeout", "20", timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert result["n_agents"] == 16 and result["mode"] == "real_time"
+    answered = [a["answered"] / max(1, a["asked"]) for a in result["answers"].values()]
+    assert min(answered) > 0.0, answered  # reported, not judged: a shared 2-core box sets it
+    assert "answered in time" in proc.stdout
+    assert not processes_mentioning(str(tmp_path))
+
+
+def test_crossing_fixture_is_a_valid_scenario(crossing):
+    from world.scenarios import expand, load_scenario
+
+    expanded = expand(load_scenario(crossing))
+    assert expanded.n_agents == 4
+
+
+def test_swarm_help_lists_the_flags():
+    proc = subprocess.run([sys.executable, str(SWARM), "--help"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0
+    for flag in (
+        "--n",
+        "--scenario",
+        "--planner",
+        "--seed",
+        "--sim-time",
+        "--timeout",
+        "--out",
+        "--listen",
+        "--kill",
+    ):
+        assert flag in proc.stdout
+
+
+@pytest.mark.slow
+def test_monitor_attaches_to_a_running_swarm(tmp_path, crossing):
+    out = tmp_path / "runs"
+    swarm = subprocess.Popen(
+        [
+            sys.executable,
+            str(SWARM),
+            "--out",
+            str(out),
+            "--quiet",
+            "--n",
+            "4",
+            "--scenario",
+            str(crossing),
+            "--timeout",
+            "20",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        endpoint = None
+        for line in swarm.stdout:
+            if "router at " in line:
+                endpoint = line.split("router at ")[1].split()[0]
+                break
+        assert endpoint and endpoint.startswith("tcp/127.0.0.1:")
+        monitor = subprocess.run(
+            [sys.executable, str(ROOT / "launch" / "monitor.py"), "--connect", endpoint, "--once", "4"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert monitor.returncode == 0, monitor.stderr
+        table = monitor.stdout
+        assert "speed" in table and "rates (msg/s)" in table
+        rows = [line for line in table.splitlines() if line[:3].strip().isdigit()]
+        assert len(rows) == 4, table
+    finally:
+        swarm.send_signal(signal.SIGINT)
+        swarm.wait(timeout=60)
+    assert not processes_mentioning(str(out))

@@ -1,0 +1,126 @@
+"""LiDAR: known obstacles at the right distance, other drones seen, own body excluded, the one-call
+mj_multiRay scan equal to the per-ray mj_ray loop."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+from world_test_helpers import SCENARIO_DIR, make_world
+
+from world.lidar import fibonacci_directions, scan_multiray, scan_python_loop
+from world.scenarios import expand, load_scenario
+from world.sim import World
+
+
+def test_fibonacci_pattern_is_unit_and_spread():
+    dirs = fibonacci_directions(1504)
+    assert dirs.shape == (1504, 3)
+    np.testing.assert_allclose(np.linalg.norm(dirs, axis=1), 1.0)
+    assert np.linalg.norm(dirs.mean(axis=0)) < 1e-2  # no bias towards any side
+    # Every direction on the sphere has a ray within ~0.1 rad.
+    probe = np.random.default_rng(0).normal(size=(2000, 3))
+    probe /= np.linalg.norm(probe, axis=1, keepdims=True)
+    assert np.arccos(np.clip(probe @ dirs.T, -1, 1)).min(axis=1).max() < 0.1
+
+
+def test_sees_a_known_sphere_at_the_right_distance():
+    w = make_world(
+        [([0, 0, 0], [0, 0, 5])], obstacles=[{"shape": "sphere", "center": [2.0, 0, 0], "radius": 0.5}]
+    )
+    pts = w.scan(0)
+    assert pts.dtype == np.float32 and pts.ndim == 2 and pts.shape[1] == 3
+    assert len(pts) > 0
+    dist = np.linalg.norm(pts, axis=1)
+    assert abs(dist.min() - 1.5) < 0.02  # the sphere's near side
+    np.testing.assert_allclose(
+        np.linalg.norm(pts - [2.0, 0, 0], axis=1), 0.5, atol=1e-5
+    )  # all on its surface
+
+
+def test_range_limit_and_cap():
+    far = make_world(
+        [([0, 0, 0], [0, 0, 5])], obstacles=[{"shape": "sphere", "center": [4.6, 0, 0], "radius": 0.5}]
+    )
+    assert len(far.scan(0)) == 0  # the surface is 4.1 m away: out of range
+    # Inside a closed box every ray hits; the scan keeps the nearest max_points.
+    boxed = make_world(
+        [([0, 0, 0], [0, 0, 5])],
+        obstacles=[
+            {"shape": "box", "center": [0, 0, 2.0], "half_size": [3, 3, 0.05]},
+            {"shape": "box", "center": [0, 0, -2.0], "half_size": [3, 3, 0.05]},
+            {"shape": "box", "center": [2.0, 0, 0], "half_size": [0.05, 3, 3]},
+            {"shape": "box", "center": [-2.0, 0, 0], "half_size": [0.05, 3, 3]},
+            {"shape": "box", "center": [0, 2.0, 0], "half_size": [3, 0.05, 3]},
+            {"shape": "box", "center": [0, -2.0, 0], "half_size": [3, 0.05, 3]},
+        ],
+        sensing={"range": 4.0, "rate_hz": 15, "max_points": 1000},
+    )
+    pts = boxed.scan(0)
+    assert len(pts) == 1000
+    d = np.linalg.norm(pts, axis=1)
+    assert d.max() <= 1.95 * np.sqrt(3) + 1e-6
+    # The dropped ones are the farthest: everything kept is nearer than the 1000th nearest of all rays.
+    assert d.max() < 3.0
+
+
+def test_sees_another_drone_and_never_itself():
+    w = make_world([([0, 0, 0], [0, 0, 5]), ([1.5, 0, 0], [1.5, 0, 5])])
+    pts = w.scan(0)
+    assert len(pts) > 0
+    # Every hit is on the other drone's hull (radius d around its centre), none on drone 0's own.
+    np.testing.assert_allclose(np.linalg.norm(pts - [1.5, 0, 0], axis=1), 0.15, atol=1e-5)
+    assert np.linalg.norm(pts, axis=1).min() > 1.3
+    alone = make_world([([0, 0, 0], [0, 0, 5])])
+    assert len(alone.scan(0)) == 0  # its own body is excluded
+
+
+def test_collided_drone_leaves_the_scans():
+    w = make_world([([0, 0, 0], [0, 0, 5]), ([1.5, 0, 0], [1.5, 0, 5]), ([1.5, 1.0, 0], [1.5, 1.0, 5])])
+    w.commit(2, 0.0, np.tile([1.5, 0.1, 0.0], (10, 1)), 1.0)  # a (perfectly tracked) jump onto drone 1
+    w.advance()
+    assert w.status(1).value == "collided" and w.status(2).value == "collided"
+    assert len(w.scan(0)) == 0 and len(w.scan(1)) == 0
+
+
+def test_scan_follows_moving_obstacle():
+    obstacle = {
+        "shape": "sphere",
+        "center": [2.0, 0, 0],
+        "radius": 0.4,
+        "motion": {"kind": "trefoil", "speed": 2.0, "width": 1.0, "phase": 0.0},
+    }
+    w = make_world([([0, 0, 0], [0, 0, 5])], obstacles=[obstacle])
+    for _ in range(7):
+        w.advance()
+    center = w.expanded.obstacles[0].position(w.t)
+    pts = w.scan(0)
+    np.testing.assert_allclose(np.linalg.norm(pts - center, axis=1), 0.4, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["default", "corridor-d10-n8"])
+def test_multiray_equals_python_loop(name):
+    w = World(expand(load_scenario(SCENARIO_DIR / f"{name}.yaml"), n_agents=6))
+    # Put drones in the thick of it, tilted, so that the pattern rotation is exercised too.
+    rng = np.random.default_rng(1)
+    for i in range(w.n_agents):
+        mocap = w.index.drone_mocap[i]
+        w.data.mocap_pos[mocap] = rng.uniform(-3, 3, 3) + ([0, 0, 2] if name != "default" else 0)
+        q = rng.normal(size=4)
+        w.data.mocap_quat[mocap] = q / np.linalg.norm(q)
+    mujoco.mj_kinematics(w.model, w.data)
+    total = 0
+    for i in range(w.n_agents):
+        body = int(w.index.drone_body[i])
+        fast = w.lidar.scan(w.data, body)
+        slow = w.lidar.scan_loop(w.data, body)
+        assert fast.shape == slow.shape
+        np.testing.assert_allclose(fast, slow, atol=1e-6)
+        total += len(fast)
+    assert total > 0
+    # The free functions agree too, with a cap that truncates.
+    body = int(w.index.drone_body[0])
+    dirs = w.lidar.world_directions(w.data, body)
+    a = scan_multiray(w.model, w.data, w.data.xpos[body], dirs, body, 4.0, 50)
+    b = scan_python_loop(w.model, w.data, w.data.xpos[body], dirs, body, 4.0, 50)
+    np.testing.assert_array_equal(a, b)

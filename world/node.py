@@ -1,0 +1,279 @@
+"""The world's process: the adapter between comms (Zenoh) and the world core (world/sim.py).
+
+Each tick it publishes every flying drone's scan on swarm/<id>/scan, takes the trajectories that
+came back on swarm/<id>/traj, advances the physics and publishes clock, poses and events on
+swarm/world/**. Sim time: lockstep, waiting (up to a wall-clock deadline) for each live agent's
+answer to the current tick, so a seed gives the same result file run after run. Real time: the
+tick follows the wall clock and agents answer when they can.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from comms import keys
+from comms.bus import Bus
+from comms.messages import ClockMode
+from world.sim import Event, World, result_to_json, write_result
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class WorldNodeConfig:
+    sim_time: bool = False
+    planner: str = "unknown"  # for the result file
+    tick_deadline_s: float = 10.0  # sim time: longest wall-clock wait for one tick's trajectories
+    startup_timeout_s: float = 60.0  # longest wait for every agent's presence before tick 0
+    result_path: Path | None = None
+
+
+@dataclass
+class AgentLink:
+    """What the world knows of one agent's messages."""
+
+    asked: int = 0  # scans published to it
+    answered: int = 0  # trajectories for the tick they were asked
+    late: int = 0  # trajectories older than the tick being flown, or missing at the deadline
+    plan_ms: list[float] = field(default_factory=list)
+    statuses: dict[str, int] = field(default_factory=dict)
+    last_tick: int = -1
+
+
+class WorldNode:
+    def __init__(self, world: World, bus: Bus, config: WorldNodeConfig) -> None:
+        self.world = world
+        self.bus = bus
+        self.config = config
+        self.stop = threading.Event()
+        self.links = [AgentLink() for _ in range(world.n_agents)]
+        self.scans_published = 0
+        self._left: set[int] = set()  # agents whose presence vanished (set from a Zenoh thread)
+        self._killed_notices: set[int] = set()
+        self._lock = threading.Lock()
+        self._clock_mode = ClockMode.SIMTIME if config.sim_time else ClockMode.REALTIME
+        self.trajs = bus.mailbox("traj", keys.ALL_TRAJS)
+        bus.declare_presence(keys.WORLD_PRESENCE)
+        bus.watch_presence(keys.ALL_PRESENCE, on_join=lambda key: None, on_leave=self._on_leave)
+        bus.subscribe("event", keys.LAUNCH_KILLS, self._on_kill_notice)
+
+    # Zenoh callbacks: store only.
+    def _on_leave(self, key: str) -> None:
+        try:
+            agent = keys.parse_agent_id(key)
+        except ValueError:
+            return
+        with self._lock:
+            self._left.add(agent)
+
+    def _on_kill_notice(self, key: str, msg: dict) -> None:
+        with self._lock:
+            self._killed_notices.add(int(msg["agent"]))
+
+    def _alive_agents(self) -> set[int]:
+        alive = set()
+        for key in self.bus.alive():
+            try:
+                alive.add(keys.parse_agent_id(key))
+            except ValueError:
+                continue
+        return alive
+
+    def wait_for_agents(self) -> set[int]:
+        """Block until every agent's presence token is seen (or the startup timeout); returns those seen."""
+        deadline = time.monotonic() + self.config.startup_timeout_s
+        expected = set(self.world.possible_agents)
+        while time.monotonic() < deadline and not self.stop.is_set():
+            alive = self._alive_agents()
+            if expected <= alive:
+                return alive
+            time.sleep(0.02)
+        alive = self._alive_agents()
+        log.warning(
+            "started without agents %s (not up after %.0f s)",
+            sorted(expected - alive),
+            self.config.startup_timeout_s,
+        )
+        return alive
+
+    def _handle_departures(self) -> list[Event]:
+        with self._lock:
+            left, notices = set(self._left), set(self._killed_notices)
+        events = []
+        for agent in sorted(left | notices):
+            # A kill announced by the launcher is a kill; a token that vanished unannounced is a loss.
+            event = self.world.kill(agent, "killed" if agent in notices else "lost")
+            if event is not None:
+                events.append(event)
+        return events
+
+    def _publish_obstacles(self) -> None:
+        # Privileged ground truth for the expert: exact shapes and motion (the learned planner never
+        # subscribes to it).
+        self.bus.publish("obstacles", keys.WORLD_OBSTACLES, self.world.obstacle_snapshot())
+
+    def _publish_scans(self) -> None:
+        w = self.world
+        for i in w.flying():
+            s = w.state(i)
+            self.bus.publish(
+                "scan",
+                keys.scan(i),
+                {
+                    "tick": w.tick,
+                    "t": w.t,
+                    "points": w.scan(i),
+                    "position": s.position,
+                    "velocity": s.velocity,
+                    "acceleration": s.acceleration,
+                    "quaternion": s.quaternion,
+                    "goal": s.goal,
+                },
+            )
+            self.scans_published += 1
+            self.links[i].asked += 1
+
+    def _take_trajectories(self, tick: int) -> None:
+        """Commit every trajectory newer than the last one taken from its agent. One answering an
+        older scan than this tick's is late: flown in real time, dropped in sim time."""
+        for key, msg in self.trajs.latest().items():
+            agent = keys.parse_agent_id(key)
+            if not 0 <= agent < self.world.n_agents:
+                continue
+            link = self.links[agent]
+            if msg["tick"] <= link.last_tick:
+                continue
+            link.last_tick = msg["tick"]
+            if msg["tick"] < tick:
+                link.late += 1
+                if self.config.sim_time:
+                    continue
+            else:
+                link.answered += 1
+            link.plan_ms.append(float(msg["plan_ms"]))
+            link.statuses[msg["status"]] = link.statuses.get(msg["status"], 0) + 1
+            try:
+                self.world.commit(agent, float(msg["t0"]), msg["control_points"], float(msg["duration"]))
+            except ValueError as err:  # validated by the codec already; keep flying the previous plan
+                log.warning("agent %d: trajectory rejected: %s", agent, err)
+
+    def _wait_for_answers(self) -> None:
+        """Sim time: until each flying, present agent has answered this tick, or the deadline."""
+        tick = self.world.tick
+        deadline = time.monotonic() + self.config.tick_deadline_s
+
+        def answered(latest: dict) -> bool:
+            if self.stop.is_set():
+                return True
+            with self._lock:
+                gone = self._left | self._killed_notices
+            for i in self.world.flying():
+                if i in gone:
+                    continue
+                msg = latest.get(keys.traj(i))
+                if msg is None or msg["tick"] < tick:
+                    return False
+            return True
+
+        while not self.trajs.wait(answered, timeout=0.25):
+            if time.monotonic() > deadline:
+                log.warning("tick %d: deadline passed without every trajectory", tick)
+                break
+
+    def _publish_world(self, events: list[Event]) -> None:
+        w = self.world
+        for ev in events:
+            self.bus.publish(
+                "event",
+                keys.WORLD_EVENTS,
+                {
+                    "tick": ev.tick,
+                    "t": ev.t,
+                    "kind": str(ev.kind),
+                    "agent": ev.agent,
+                    "partner": ev.partner or "",
+                    "detail": ev.detail,
+                },
+            )
+        poses = w.poses()
+        self.bus.publish("clock", keys.WORLD_CLOCK, {"tick": w.tick, "t": w.t, "mode": self._clock_mode})
+        states = [w.state(i) for i in w.possible_agents]
+        self.bus.publish(
+            "poses",
+            keys.WORLD_POSES,
+            {
+                "tick": w.tick,
+                "t": w.t,
+                "ids": np.arange(w.n_agents, dtype=np.int64),
+                "positions": poses["agent_positions"],
+                "velocities": np.array([s.velocity for s in states]),
+                "statuses": poses["agent_status"],
+            },
+        )
+
+    def run(self) -> dict:
+        """Fly the mission to the end; returns the result document (also written and published)."""
+        self.wait_for_agents()
+        w = self.world
+        start_wall = time.monotonic()
+        self._publish_world([])
+        while not self.stop.is_set() and not w.done():
+            events = self._handle_departures()
+            tick = w.tick
+            self._publish_obstacles()
+            self._publish_scans()
+            if self.config.sim_time:
+                self._wait_for_answers()
+            else:
+                time.sleep(max(0.0, start_wall + (tick + 1) * w.tick_dt - time.monotonic()))
+            self._take_trajectories(tick)
+            events += w.advance()
+            self._publish_world(events)
+        result = self.result(wall_s=time.monotonic() - start_wall)
+        if self.config.result_path is not None:
+            write_result(self.config.result_path, result)
+        self.bus.publish("result", keys.WORLD_RESULT, {"json": result_to_json(result)})
+        return result
+
+    def result(self, wall_s: float) -> dict:
+        """The world's part of the result file. In sim time everything outside `measurements` is a
+        function of the scenario and seed alone; `measurements` holds wall-clock figures (planning
+        latency, message counts, wall time), which no two runs share."""
+        plan_ms = np.concatenate(
+            [np.asarray(link.plan_ms, dtype=float) for link in self.links] + [np.zeros(0)]
+        )
+        latency = None
+        if plan_ms.size:
+            latency = {f"p{q}": float(np.percentile(plan_ms, q)) for q in (50, 90, 99)} | {
+                "max": float(plan_ms.max())
+            }
+        answers = {
+            str(i): {
+                "asked": link.asked,
+                "answered": link.answered,
+                "late": link.late,
+                "statuses": dict(sorted(link.statuses.items())),
+            }
+            for i, link in enumerate(self.links)
+        }
+        extra = {
+            "planner": self.config.planner,
+            "mode": "sim_time" if self.config.sim_time else "real_time",
+            "answers": answers,
+            "measurements": {
+                "planning_latency_ms": latency,
+                "plan_ms_p50_per_agent": {
+                    str(i): float(np.median(link.plan_ms)) if link.plan_ms else None
+                    for i, link in enumerate(self.links)
+                },
+                "messages": {"world": self.bus.stats.as_dict(), "scans_published": self.scans_published},
+                "wall_s": wall_s,
+            },
+        }
+        return self.world.result(extra)

@@ -1,0 +1,532 @@
+"""The world core: one MuJoCo model of an expanded scenario, advanced tick by tick. It tracks each
+drone's committed B-spline, moves the dynamic obstacles on their trefoils, scans a LiDAR per drone,
+detects contacts and goal arrivals, and writes the result file. No Zenoh: `world/node.py` adapts it.
+
+Rules (also in world/README.md): an agent flies until it reaches its goal (centre within the scenario's
+goal tolerance), collides (it stops where it touched; its hull leaves the other drones' scans and the
+contact checks), is killed or lost (its tracker keeps flying the last committed trajectory, then
+holds: a non-cooperative obstacle to the others), or times out. Only flying agents are judged; reached,
+killed and lost drones stay in the air as partners for the others.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from agent.trajectory import N_CONTROL_POINTS, BSpline
+from comms.messages import AgentStatus, EventKind, MotionColumn, MotionKind, ObstacleShape
+from world import geometry
+from world.collisions import ObstacleGeometry, check_contacts
+from world.lidar import Lidar
+from world.model import GROUP_VISUAL, build_model
+from world.scenarios import ExpandedScenario
+
+RESULT_SCHEMA_VERSION = 1
+GRAVITY = 9.81
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something that happened to `agent` during tick `tick` (the tick counter after the advance),
+    at sim time `t`. `partner` names the other party: 'agent:<j>' or 'obstacle:<k>'. Kinds used:
+    COLLISION, BREACH (entering the 2d safety margin of an obstacle), REACHED, KILLED, LOST, TIMEOUT.
+    `kind` is a `comms.messages.EventKind` (a str Enum: write `kind.value`, not `str(kind)`)."""
+
+    tick: int
+    t: float
+    kind: EventKind
+    agent: int
+    partner: str | None = None
+    detail: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "tick": self.tick,
+            "t": self.t,
+            "kind": self.kind.value,
+            "agent": self.agent,
+            "partner": self.partner or "",
+            "detail": self.detail,
+        }
+
+
+@dataclass(frozen=True)
+class AgentState:
+    """What a drone knows of itself (paper, assumption 2), world frame; quaternion (w, x, y, z)."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    quaternion: np.ndarray
+    goal: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Commit:
+    t0: float
+    control_points: np.ndarray  # (10, 3) world frame
+    duration: float
+    spline: BSpline
+
+    def evaluate(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        tau = times - self.t0
+        p = self.spline.evaluate(self.control_points, tau, 0)
+        v = self.spline.evaluate(self.control_points, tau, 1)
+        a = self.spline.evaluate(self.control_points, tau, 2)
+        # Past the end the tracker holds the end point at rest.
+        after = tau > self.duration
+        p[after] = self.control_points[-1]
+        v[after] = 0.0
+        a[after] = 0.0
+        return p, v, a
+
+
+@dataclass
+class _Agent:
+    goal: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    acceleration: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    quaternion: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    status: AgentStatus = AgentStatus.FLYING
+    active: _Commit | None = None
+    pending: _Commit | None = None
+    present: bool = True  # False once collided: out of scans and contact checks
+    reached_t: float | None = None
+    collisions: list[dict[str, Any]] = field(default_factory=list)
+    min_obstacle: float = math.inf
+    min_agent: float = math.inf
+    breaches: int = 0
+    breaching: set[int] = field(default_factory=set)
+    killed: dict[str, Any] | None = None
+    commits: int = 0
+
+
+def attitude_from_acceleration(acceleration: np.ndarray) -> np.ndarray:
+    """Quaternion (w, x, y, z) of a quadrotor following `acceleration` with zero yaw (differential
+    flatness: the thrust axis is parallel to a + g e_z)."""
+    thrust = np.asarray(acceleration, dtype=float) + np.array([0.0, 0.0, GRAVITY])
+    norm = np.linalg.norm(thrust)
+    if norm < 1e-6:  # free fall: attitude undefined, keep level
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    z_b = thrust / norm
+    # y_b = z_b x e_x and x_b = y_b x z_b, written out (np.cross costs more than the rest together).
+    n = math.hypot(z_b[1], z_b[2])
+    if n < 1e-6:  # thrust along x: any heading orthogonal to it
+        y_b = np.array([-z_b[2], 0.0, z_b[0]]) / math.hypot(z_b[0], z_b[2])
+        x_b = np.cross(y_b, z_b)
+    else:
+        y_b = np.array([0.0, z_b[2], -z_b[1]]) / n
+        x_b = np.array([n * n, -z_b[1] * z_b[0], -z_b[2] * z_b[0]]) / n
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.column_stack([x_b, y_b, z_b]).reshape(-1))
+    return quat
+
+
+class World:
+    """The world core for one run. `advance(dt)` moves time; agents interact through `commit` and
+    read `state` and `scan`. Kinematic mode: perfect tracking of each committed B-spline. Crazyflie mode:
+    the free-joint Crazyflies are, for now, placed on the same reference (the controller on their
+    actuators is a later issue), so every scenario can be flown."""
+
+    def __init__(self, expanded: ExpandedScenario) -> None:
+        self.expanded = expanded
+        self.scenario = expanded.scenario
+        self.model, self.index = build_model(expanded)
+        self.data = mujoco.MjData(self.model)
+        sc = self.scenario
+        self.n_agents = expanded.n_agents
+        self.possible_agents = tuple(range(self.n_agents))
+        self.tick_dt = 1.0 / sc.sensing.rate_hz
+        self.physics_dt = min(sc.physics_dt, self.tick_dt)
+        self.radius = sc.limits.radius
+        self.goal_tolerance = sc.agents.goal_tolerance
+        self.t = 0.0
+        self.tick = 0
+        self.events: list[Event] = []
+        self.lidar = Lidar(self.model, sc.sensing.rays, sc.sensing.range, sc.sensing.max_points)
+        self._geometry = ObstacleGeometry.from_obstacles(expanded.obstacles)
+        dyn = [ob for ob in expanded.obstacles if ob.is_dynamic]
+        self._dyn_center = np.array([ob.center for ob in dyn], dtype=float).reshape(-1, 3)
+        self._dyn_width = np.array([ob.motion.width for ob in dyn], dtype=float)
+        self._dyn_speed = np.array([ob.motion.speed for ob in dyn], dtype=float)
+        self._dyn_phase = np.array([ob.motion.phase for ob in dyn], dtype=float)
+        self._dynamic = np.array(
+            [k for k, ob in enumerate(expanded.obstacles) if ob.is_dynamic], dtype=np.int64
+        )
+        self._static_centers = np.array([ob.position(0.0) for ob in expanded.obstacles], dtype=float).reshape(
+            -1, 3
+        )
+        self._agents = [
+            _Agent(goal=np.array(g, dtype=float), position=np.array(s, dtype=float))
+            for s, g in zip(expanded.starts, expanded.goals, strict=True)
+        ]
+        self._write_model_state()
+
+    # --- reading -----------------------------------------------------------------------------
+
+    def state(self, i: int) -> AgentState:
+        a = self._agents[i]
+        return AgentState(
+            position=a.position.copy(),
+            velocity=a.velocity.copy(),
+            acceleration=a.acceleration.copy(),
+            quaternion=a.quaternion.copy(),
+            goal=a.goal.copy(),
+        )
+
+    def status(self, i: int) -> AgentStatus:
+        return self._agents[i].status
+
+    def flying(self) -> list[int]:
+        """The agents still flying (the roster is `possible_agents`)."""
+        return [i for i, a in enumerate(self._agents) if a.status is AgentStatus.FLYING]
+
+    def scan(self, i: int) -> np.ndarray:
+        """Drone i's LiDAR scan now: (m, 3) float32 world-frame offsets from its centre; empty once it
+        collided (no sensor left)."""
+        if not self._agents[i].present:
+            return np.zeros((0, 3), dtype=np.float32)
+        return self.lidar.scan(self.data, int(self.index.drone_body[i]))
+
+    def obstacle_centers(self, t: float | None = None) -> np.ndarray:
+        """Every obstacle's centre at time t (default now): (k, 3)."""
+        return self._centers_at(np.array([self.t if t is None else t]))[0]
+
+    def _centers_at(self, times: np.ndarray) -> np.ndarray:
+        """Every obstacle's centre at each of `times`: (T, k, 3), dynamic ones in one array operation."""
+        centers = np.repeat(self._static_centers[None], len(times), axis=0)
+        if self._dynamic.size:
+            offsets = geometry.trefoil_offset(
+                self._dyn_width[None], self._dyn_speed[None], self._dyn_phase[None], times[:, None]
+            )
+            centers[:, self._dynamic] = self._dyn_center[None] + offsets
+        return centers
+
+    def poses(self) -> dict[str, Any]:
+        """All bodies now, for `swarm/world/poses` and viewers."""
+        return {
+            "t": self.t,
+            "tick": self.tick,
+            "agent_positions": np.array([a.position for a in self._agents]),
+            "agent_quaternions": np.array([a.quaternion for a in self._agents]),
+            "agent_status": [a.status.value for a in self._agents],
+            "obstacle_positions": self.obstacle_centers(),
+        }
+
+    def obstacle_snapshot(self) -> dict[str, Any]:
+        """Privileged (expert only): every obstacle's exact shape and motion now, in the layout of the
+        `obstacles` message (comms/messages.py): `shapes` (K,) ObstacleShape codes, `centers` (K, 3) at
+        time t, `sizes` (K, 3), `axes` (K, 3), `motion` (K, 7) columns MotionColumn (code, base xyz,
+        width, speed, phase). `geometry.motion_positions(motion, t)` gives the centres at any time t."""
+        obstacles = self.expanded.obstacles
+        k = len(obstacles)
+        shapes = np.zeros(k, dtype=np.int64)
+        sizes = np.zeros((k, 3))
+        axes = np.tile([0.0, 0.0, 1.0], (k, 1))
+        motion = np.zeros((k, len(MotionColumn)))
+        codes = {"sphere": ObstacleShape.SPHERE, "box": ObstacleShape.BOX, "cylinder": ObstacleShape.CYLINDER}
+        base = [MotionColumn.BASE_X, MotionColumn.BASE_Y, MotionColumn.BASE_Z]
+        for j, ob in enumerate(obstacles):
+            shapes[j] = int(codes[ob.shape])
+            if ob.shape == "sphere":
+                sizes[j] = [ob.radius, 0.0, 0.0]
+            elif ob.shape == "box":
+                sizes[j] = ob.half_size
+            else:
+                sizes[j] = [ob.radius, ob.half_length, 0.0]
+                axes[j] = ob.axis
+            motion[j, base] = ob.center
+            if ob.motion is not None:
+                motion[j, MotionColumn.CODE] = int(MotionKind.TREFOIL)
+                motion[j, MotionColumn.WIDTH] = ob.motion.width
+                motion[j, MotionColumn.SPEED] = ob.motion.speed
+                motion[j, MotionColumn.PHASE] = ob.motion.phase
+        return {
+            "tick": self.tick,
+            "t": self.t,
+            "shapes": shapes,
+            "centers": self.obstacle_centers(),
+            "sizes": sizes,
+            "axes": axes,
+            "motion": motion,
+        }
+
+    # --- acting --------------------------------------------------------------------------------
+
+    def commit(self, i: int, t0: float, control_points: np.ndarray, duration: float) -> bool:
+        """Agent i commits a trajectory: a clamped uniform cubic B-spline with world-frame control points
+        (10, 3) over [t0, t0 + duration]. It takes over at t0 (at once if t0 is not in the future).
+        Returns False (and changes nothing) for a collided agent or a commit older than the one
+        flown; raises ValueError for malformed input."""
+        cp = np.array(control_points, dtype=float)
+        if cp.shape != (N_CONTROL_POINTS, 3) or not np.all(np.isfinite(cp)):
+            raise ValueError(f"control points must be a finite (10, 3) array, got shape {cp.shape}")
+        if not (math.isfinite(t0) and math.isfinite(duration) and duration > 0):
+            raise ValueError(f"need a finite t0 and a positive duration, got t0={t0}, duration={duration}")
+        a = self._agents[i]
+        if not a.present or a.status in (AgentStatus.KILLED, AgentStatus.LOST):
+            return False
+        if a.active is not None and t0 < a.active.t0:
+            return False
+        c = _Commit(float(t0), cp, float(duration), BSpline(float(duration)))
+        if t0 <= self.t:
+            a.active, a.pending = c, None
+        else:
+            a.pending = c
+        a.commits += 1
+        return True
+
+    def kill(self, i: int, reason: str = "killed") -> Event | None:
+        """Mark agent i killed (its process died) or lost (unheard of). Its tracker keeps flying its last
+        trajectory. Returns the event, or None if the agent had already finished."""
+        kinds = {"killed": (AgentStatus.KILLED, EventKind.KILLED), "lost": (AgentStatus.LOST, EventKind.LOST)}
+        if reason not in kinds:
+            raise ValueError(f"reason must be 'killed' or 'lost', got {reason!r}")
+        a = self._agents[i]
+        if a.killed is None:
+            a.killed = {"reason": reason, "t": self.t}
+        if a.status is not AgentStatus.FLYING:
+            return None
+        status, kind = kinds[reason]
+        a.status = status
+        ev = Event(self.tick, self.t, kind, i)
+        self.events.append(ev)
+        return ev
+
+    def done(self) -> bool:
+        """Every agent finished one way or another, or the timeout passed."""
+        return self.t >= self.scenario.timeout_s - 1e-9 or all(
+            a.status is not AgentStatus.FLYING for a in self._agents
+        )
+
+    def advance(self, dt: float | None = None) -> list[Event]:
+        """Move time by dt (default one tick, 1 / rate) in inner steps of at most physics_dt: track,
+        move obstacles, check contacts, margins and goals at every inner step. Returns its events."""
+        dt = self.tick_dt if dt is None else float(dt)
+        if not dt > 0:
+            raise ValueError(f"dt must be positive, got {dt}")
+        n_sub = max(1, math.ceil(dt / self.physics_dt - 1e-9))
+        times = self.t + dt * np.arange(1, n_sub + 1) / n_sub
+        tick = self.tick + 1
+        events: list[Event] = []
+
+        refs = [self._reference(a, times) for a in self._agents]
+        centers = self._centers_at(times)
+        stop: list[int | None] = [None] * self.n_agents  # inner step at which a drone collided
+
+        for s, ts in enumerate(times):
+            ts = float(ts)
+            positions = np.array(
+                [refs[i][0][s] if stop[i] is None else refs[i][0][stop[i]] for i in range(self.n_agents)]
+            )
+            present = np.array([a.present for a in self._agents])
+            rep = check_contacts(positions, self.radius, self._geometry, centers[s], present)
+            flying = [i for i, a in enumerate(self._agents) if a.status is AgentStatus.FLYING]
+            for i in flying:
+                a = self._agents[i]
+                a.min_obstacle = min(a.min_obstacle, float(rep.min_obstacle_distance[i]))
+                a.min_agent = min(a.min_agent, float(rep.min_agent_distance[i]))
+            now_breaching: dict[int, set[int]] = {i: set() for i in flying}
+            for i, k in rep.breaches:
+                if i in now_breaching:
+                    now_breaching[i].add(k)
+            for i in flying:
+                a = self._agents[i]
+                for k in sorted(now_breaching[i] - a.breaching):
+                    a.breaches += 1
+                    d = float(rep.obstacle_distance[i, k])
+                    events.append(
+                        Event(
+                            tick,
+                            ts,
+                            EventKind.BREACH,
+                            i,
+                            f"obstacle:{k}",
+                            f"safety margin: distance {d:.3f} m",
+                        )
+                    )
+                a.breaching = now_breaching[i]
+            touched: dict[int, list[tuple[str, float]]] = {}
+            for i, j in rep.agent_contacts:
+                d = float(rep.agent_distance[i, j])
+                touched.setdefault(i, []).append((f"agent:{j}", d))
+                touched.setdefault(j, []).append((f"agent:{i}", d))
+            for i, k in rep.obstacle_contacts:
+                touched.setdefault(i, []).append((f"obstacle:{k}", float(rep.obstacle_distance[i, k])))
+            for i in sorted(touched):
+                a = self._agents[i]
+                if a.status is not AgentStatus.FLYING:
+                    continue
+                for partner, d in touched[i]:
+                    a.collisions.append({"t": ts, "tick": tick, "with": partner, "distance": d})
+                    events.append(Event(tick, ts, EventKind.COLLISION, i, partner, f"distance {d:.3f} m"))
+                a.status = AgentStatus.COLLIDED
+                stop[i] = s
+            for i in flying:
+                a = self._agents[i]
+                if (
+                    a.status is AgentStatus.FLYING
+                    and np.linalg.norm(positions[i] - a.goal) <= self.goal_tolerance
+                ):
+                    a.status, a.reached_t = AgentStatus.REACHED, ts
+                    events.append(Event(tick, ts, EventKind.REACHED, i, None, f"travel time {ts:.3f} s"))
+            for i in range(self.n_agents):
+                if stop[i] is not None and self._agents[i].present:
+                    self._agents[i].present = False  # out of later checks, even within this tick
+
+        t_end = float(times[-1])
+        for i, a in enumerate(self._agents):
+            p, v, acc = refs[i]
+            if stop[i] is not None:
+                a.position, a.velocity, a.acceleration = p[stop[i]].copy(), np.zeros(3), np.zeros(3)
+                a.active = a.pending = None
+            elif a.present:
+                a.position, a.velocity, a.acceleration = p[-1].copy(), v[-1].copy(), acc[-1].copy()
+                if a.pending is not None and a.pending.t0 <= t_end:
+                    a.active, a.pending = a.pending, None
+            a.quaternion = attitude_from_acceleration(a.acceleration)
+        self.t, self.tick = t_end, tick
+        if self.t >= self.scenario.timeout_s - 1e-9:
+            for i, a in enumerate(self._agents):
+                if a.status is AgentStatus.FLYING:
+                    a.status = AgentStatus.TIMED_OUT
+                    events.append(Event(tick, self.t, EventKind.TIMEOUT, i))
+        self._write_model_state()
+        self.events.extend(events)
+        return events
+
+    # --- results -------------------------------------------------------------------------------
+
+    def result(self, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The run's result (DESIGN.md "Results"), JSON-ready. `extra` (planner name, latency
+        percentiles, message counts, ...) is merged at the top level; it may not override a world key
+        except `planner`."""
+        agents = []
+        for i, a in enumerate(self._agents):
+            agents.append(
+                {
+                    "id": i,
+                    "status": a.status.value,
+                    "reached": a.status is AgentStatus.REACHED,
+                    "travel_time_s": a.reached_t,
+                    "collided": bool(a.collisions),
+                    "collisions": [dict(c) for c in a.collisions],
+                    "min_distance_obstacles_m": _finite_or_none(a.min_obstacle),
+                    "min_distance_agents_m": _finite_or_none(a.min_agent),
+                    "margin_breaches": a.breaches,
+                    "killed": None if a.killed is None else dict(a.killed),
+                    "commits": a.commits,
+                    "start": [float(x) for x in self.expanded.starts[i]],
+                    "goal": [float(x) for x in a.goal],
+                }
+            )
+        counts = {s.value: sum(a.status is s for a in self._agents) for s in AgentStatus}
+        reached = [a.reached_t for a in self._agents if a.reached_t is not None]
+        out: dict[str, Any] = {
+            "schema_version": RESULT_SCHEMA_VERSION,
+            "scenario": self.scenario.name,
+            "seed": self.expanded.seed,
+            "planner": None,
+            "dynamics": self.scenario.dynamics,
+            "n_agents": self.n_agents,
+            "n_obstacles": len(self.expanded.obstacles),
+            "n_dynamic_obstacles": len(self._dynamic),
+            "density": self.expanded.density,
+            "success": all(a.status is AgentStatus.REACHED and not a.collisions for a in self._agents),
+            "t_end": self.t,
+            "ticks": self.tick,
+            "timeout_s": self.scenario.timeout_s,
+            "status_counts": counts,
+            "mean_travel_time_s": float(np.mean(reached)) if reached else None,
+            "agents": agents,
+        }
+        for key, value in (extra or {}).items():
+            if key in out and key != "planner":
+                raise ValueError(f"extra key {key!r} would override the world's own result field")
+            out[key] = value
+        return out
+
+    # --- internals -----------------------------------------------------------------------------
+
+    def _reference(self, a: _Agent, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Tracker reference (position, velocity, acceleration) at `times`: (T, 3) each."""
+        n = len(times)
+        if not a.present:
+            return np.repeat(a.position[None], n, 0), np.zeros((n, 3)), np.zeros((n, 3))
+        if a.active is None:  # before any commit: hover where it is
+            p, v, acc = np.repeat(a.position[None], n, 0), np.zeros((n, 3)), np.zeros((n, 3))
+        else:
+            p, v, acc = a.active.evaluate(times)
+        if a.pending is not None:
+            later = times >= a.pending.t0
+            if later.any():
+                pp, pv, pa = a.pending.evaluate(times[later])
+                p[later], v[later], acc[later] = pp, pv, pa
+        return p, v, acc
+
+    def _write_model_state(self) -> None:
+        m, d, idx = self.model, self.data, self.index
+        if self._dynamic.size:
+            d.mocap_pos[idx.obstacle_mocap[self._dynamic]] = self.obstacle_centers()[self._dynamic]
+        for i, a in enumerate(self._agents):
+            if not a.present:
+                # A wreck stays where it hit for viewers but leaves the LiDAR's geom groups.
+                m.geom_group[idx.drone_hull_geom[i]] = GROUP_VISUAL
+            if idx.dynamics == "crazyflie":
+                q, v = idx.drone_qpos[i], idx.drone_qvel[i]
+                d.qpos[q : q + 3], d.qpos[q + 3 : q + 7] = a.position, a.quaternion
+                d.qvel[v : v + 3], d.qvel[v + 3 : v + 6] = a.velocity, 0.0
+            else:
+                d.mocap_pos[idx.drone_mocap[i]] = a.position
+                d.mocap_quat[idx.drone_mocap[i]] = a.quaternion
+        mujoco.mj_kinematics(m, d)
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def write_result(path: str | Path, result: dict[str, Any]) -> None:
+    """Write a result dict as JSON atomically (temp file in the same folder, then os.replace):
+    sorted keys, no NaN, nothing added (no timestamps unless the caller put them in)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = result_to_json(result, indent=2) + "\n"
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def result_to_json(result: dict[str, Any], indent: int | None = None) -> str:
+    """The canonical JSON text of a result: sorted keys, no NaN, numpy values as plain numbers."""
+    return json.dumps(result, sort_keys=True, indent=indent, allow_nan=False, default=_json_default)
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.floating):
+        return float(x)
+    if isinstance(x, Enum):
+        return x.value
+    raise TypeError(f"not JSON-serialisable: {type(x).__name__}")
