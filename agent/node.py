@@ -43,6 +43,7 @@ class AgentStats:
     plan_ms: list[float] = field(default_factory=list)
     statuses: dict[str, int] = field(default_factory=dict)
     skipped_scans: int = 0  # scans superseded by a newer one before planning started
+    neighbours_heard: int = 0  # sum over plans of the neighbours whose messages were aggregated
     neighbour_wait_timeouts: int = 0
 
     def record(self, plan: Plan, elapsed_ms: float) -> None:
@@ -57,6 +58,7 @@ class AgentStats:
             "plan_ms": {p: float(np.percentile(ms, q)) for p, q in (("p50", 50), ("p90", 90), ("p99", 99))},
             "statuses": dict(sorted(self.statuses.items())),
             "skipped_scans": self.skipped_scans,
+            "mean_neighbours": self.neighbours_heard / max(1, self.plans),
             "neighbour_wait_timeouts": self.neighbour_wait_timeouts,
         }
 
@@ -79,19 +81,32 @@ class AgentNode:
         self.stats = AgentStats()
         self.stop = threading.Event()
         self.table = NeighbourTable()
+        self._lock = threading.Lock()
         self._last_tick = -1
         me = config.agent_id
         self.scans = bus.mailbox("scan", keys.scan(me))
         bus.declare_presence(keys.presence(me))
+        # Sim time: which peers the world asked at each tick (from its poses), so a neighbour that
+        # finished (reached, collided) is not waited for.
+        self._flying_by_tick: dict[int, set[int]] = {}
         if planner.uses_layers:
             bus.subscribe("layer", keys.ALL_LAYERS, self._on_layer)
             bus.watch_presence(keys.ALL_PRESENCE, on_join=lambda key: None, on_leave=self._on_leave)
+            if config.sim_time:
+                bus.subscribe("poses", keys.WORLD_POSES, self._on_poses)
 
     # Zenoh callbacks: store only.
     def _on_layer(self, key: str, msg: dict) -> None:
         sender, layer = keys.parse_layer(key)
         if sender != self.config.agent_id:
             self.table.update(sender, layer, msg["tick"], msg["position"], msg["features"])
+
+    def _on_poses(self, key: str, msg: dict) -> None:
+        flying = {int(i) for i, status in zip(msg["ids"], msg["statuses"], strict=True) if status == "flying"}
+        with self._lock:
+            self._flying_by_tick[int(msg["tick"])] = flying
+            for old in [t for t in self._flying_by_tick if t < msg["tick"] - 8]:
+                del self._flying_by_tick[old]
 
     def _on_leave(self, key: str) -> None:
         try:
@@ -109,16 +124,24 @@ class AgentNode:
         peers.discard(self.config.agent_id)
         return peers
 
+    def _expected_peers(self, tick: int) -> set[int]:
+        """Live peers the world asked at `tick` (all live peers if its poses of that tick are missing)."""
+        with self._lock:
+            asked = self._flying_by_tick.get(tick)
+        alive = self._alive_peers()
+        return alive if asked is None else alive & asked
+
     def _wait_for_neighbours(self, tick: int) -> None:
-        """Sim time: hold planning until every live peer's layer messages of tick-1 are in (or the
-        deadline passes), so the unit-delay aggregation, and hence the run, is deterministic."""
+        """Sim time: hold planning until the layer messages of tick-1 are in from every live peer the
+        world asked at tick-1 (or the deadline passes), so the unit-delay aggregation, and hence the
+        run, is deterministic."""
         if tick == 0:
             return
         deadline = time.monotonic() + self.config.neighbour_wait_s
         me = self.config.agent_id
         while time.monotonic() < deadline and not self.stop.is_set():
             heard = self.table.neighbours(me, np.zeros(3), np.inf, tick)  # every sender, any distance
-            if self._alive_peers() <= heard.keys():
+            if self._expected_peers(tick - 1) - {me} <= heard.keys():
                 return
             time.sleep(0.0005)
         self.stats.neighbour_wait_timeouts += 1
@@ -133,6 +156,7 @@ class AgentNode:
         if self.planner.uses_layers:
             heard = self.table.neighbours(me, scan.position, self.planner.config.sensing_range, scan.tick)
             neighbours = {sender: messages.features for sender, messages in heard.items()}
+        self.stats.neighbours_heard += len(neighbours)
         inference = self.planner.infer(scan, neighbours)
         if inference.outgoing is not None:
             for k, features in enumerate(inference.outgoing, start=1):

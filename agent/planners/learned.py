@@ -29,6 +29,21 @@ class LearnedPlanner:
         if not Path(checkpoint).is_file():
             raise FileNotFoundError(f"checkpoint not found: {checkpoint}")
         self.policy = LearnedPolicy(checkpoint)
+        trained = self.policy.config
+        mismatched = [
+            f"{name}: checkpoint {theirs}, scenario {ours}"
+            for name, theirs, ours in (
+                ("v_max", tuple(trained.v_max), tuple(map(float, config.limits.v_max))),
+                ("a_max", tuple(trained.a_max), tuple(map(float, config.limits.a_max))),
+                ("horizon", trained.horizon, config.horizon),
+                ("sensing range R", trained.R, config.sensing_range),
+            )
+            if not np.allclose(theirs, ours)
+        ]
+        if mismatched:
+            raise ValueError(
+                f"checkpoint {checkpoint} was trained for another drone: " + "; ".join(mismatched)
+            )
         self.config = config
         self.projector = Projector(config.spline, config.limits, warm_start=warm_start)
 

@@ -1,0 +1,110 @@
+"""Every drone runs the learned planner as its own process: the wiring end to end (untrained weights,
+loaded from a checkpoint the test writes; flight quality comes with training)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.launch.test_swarm import ROOT, SWARM, processes_mentioning
+
+GRID = """\
+version: 1
+name: grid-16
+seed: 0
+dynamics: kinematic
+limits: {v_max: [3.5, 3.5, 3.5], a_max: [20.0, 20.0, 9.6], radius: 0.15, horizon: 1.0}
+sensing: {range: 4.0, rate_hz: 15, max_points: 1500}
+timeout_s: 3
+world: {generator: none}
+agents:
+  placement: explicit
+  explicit:
+"""
+
+
+def grid_scenario(path: Path) -> Path:
+    # 16 drones 1.5 m apart in a 4 x 4 grid, flying +x: every drone has neighbours within R = 4 m.
+    rows = [
+        f"    - {{start: [0.0, {y:.1f}, {z:.1f}], goal: [30.0, {y:.1f}, {z:.1f}]}}"
+        for y in (0.0, 1.5, 3.0, 4.5)
+        for z in (2.0, 3.5, 5.0, 6.5)
+    ]
+    path.write_text(GRID + "\n".join(rows) + "\n")
+    return path
+
+
+@pytest.fixture
+def untrained_checkpoint(tmp_path: Path) -> Path:
+    from agent.policy.checkpoint import save_checkpoint
+    from agent.policy.config import default_config
+    from agent.policy.model import PolicyNet
+
+    return save_checkpoint(tmp_path / "untrained.pt", PolicyNet(default_config()), meta={"trained": False})
+
+
+@pytest.mark.slow
+def test_sixteen_learned_agents_exchange_layer_messages(tmp_path, untrained_checkpoint):
+    scenario = grid_scenario(tmp_path / "grid.yaml")
+    out = tmp_path / "runs"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(SWARM),
+            "--out",
+            str(out),
+            "--quiet",
+            "--sim-time",
+            "--planner",
+            "learned",
+            "--checkpoint",
+            str(untrained_checkpoint),
+            "--scenario",
+            str(scenario),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    result = json.loads(next(out.glob("*/result.json")).read_text())
+    assert result["planner"] == "learned" and result["n_agents"] == 16
+    agents = result["measurements"]["agents"]
+    assert len(agents) == 16
+    for stats in agents.values():
+        assert stats["planner"] == "learned" and stats["plans"] > 0
+        assert stats["mean_neighbours"] >= 2, stats  # messages on swarm/<id>/layer<k> were aggregated
+        assert stats["neighbour_wait_timeouts"] == 0, stats
+    assert all(a["answered"] == a["asked"] for a in result["answers"].values())
+    assert not processes_mentioning(str(tmp_path))
+
+
+def test_learned_planner_rejects_a_checkpoint_for_another_drone(tmp_path, untrained_checkpoint):
+    crazyflie = ROOT / "scenarios" / "forest-d10-n8-crazyflie.yaml"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "agent",
+            "--id",
+            "0",
+            "--scenario",
+            str(crazyflie),
+            "--planner",
+            "learned",
+            "--checkpoint",
+            str(untrained_checkpoint),
+            "--connect",
+            "tcp/127.0.0.1:1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 2
+    assert "trained for another drone" in proc.stderr and "v_max" in proc.stderr
