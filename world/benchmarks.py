@@ -65,6 +65,11 @@ def bench_lidar(n_agents: int = 16, rounds: int = 20, loop_rounds: int = 3) -> d
         return out
 
     fast = timed(world.lidar.scan, rounds)
+    threaded = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        world.lidar.scan_many(world.data, bodies, threads=2)
+        threaded.append((time.perf_counter() - t0) * 1e3)
     slow = timed(world.lidar.scan_loop, loop_rounds)
     points = [len(world.lidar.scan(world.data, b)) for b in bodies]
     return {
@@ -72,7 +77,9 @@ def bench_lidar(n_agents: int = 16, rounds: int = 20, loop_rounds: int = 3) -> d
         "rays_per_scan": len(world.lidar.body_directions),
         "mean_points_per_scan": float(np.mean(points)),
         "multiray_ms_per_round_p50": float(np.percentile(fast, 50)),
+        "multiray_2_threads_ms_per_round_p50": float(np.percentile(threaded, 50)),
         "python_loop_ms_per_round_p50": float(np.percentile(slow, 50)),
+        "speedup_2_threads": float(np.percentile(slow, 50) / np.percentile(threaded, 50)),
         "speedup": float(np.percentile(slow, 50) / np.percentile(fast, 50)),
     }
 

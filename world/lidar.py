@@ -13,6 +13,7 @@ visual geoms (group 2) are not.
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 
 import mujoco
 import numpy as np
@@ -108,6 +109,8 @@ class Lidar:
         self.body_directions = fibonacci_directions(n_rays)
         self.max_range = float(max_range)
         self.max_points = int(max_points)
+        self._pool: ThreadPoolExecutor | None = None
+        self._pool_threads = 0
 
     def world_directions(self, data: mujoco.MjData, body_id: int) -> np.ndarray:
         """The pattern rotated by the body's attitude: (n, 3)."""
@@ -125,6 +128,16 @@ class Lidar:
             self.max_range,
             self.max_points,
         )
+
+    def scan_many(self, data: mujoco.MjData, body_ids: list[int], threads: int = 2) -> list[np.ndarray]:
+        """`scan` for several drones, on `threads` threads: mj_multiRay releases the GIL, and the
+        scans only read `data`, so a round of 16 scans spreads over the cores."""
+        if threads <= 1 or len(body_ids) < 2:
+            return [self.scan(data, b) for b in body_ids]
+        if self._pool is None or self._pool_threads != threads:
+            self._pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="lidar")
+            self._pool_threads = threads
+        return list(self._pool.map(lambda b: self.scan(data, b), body_ids))
 
     def scan_loop(self, data: mujoco.MjData, body_id: int) -> np.ndarray:
         """`scan` with the per-ray Python loop (benchmark baseline)."""

@@ -120,7 +120,9 @@ class WorldNode:
 
     def _publish_scans(self) -> None:
         w = self.world
-        for i in w.flying():
+        flying = w.flying()
+        scans = w.scans(flying)
+        for i in flying:
             s = w.state(i)
             self.bus.publish(
                 "scan",
@@ -128,7 +130,7 @@ class WorldNode:
                 {
                     "tick": w.tick,
                     "t": w.t,
-                    "points": w.scan(i),
+                    "points": scans[i],
                     "position": s.position,
                     "velocity": s.velocity,
                     "acceleration": s.acceleration,

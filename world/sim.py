@@ -199,6 +199,14 @@ class World:
             return np.zeros((0, 3), dtype=np.float32)
         return self.lidar.scan(self.data, int(self.index.drone_body[i]))
 
+    def scans(self, agents: list[int], threads: int = 2) -> dict[int, np.ndarray]:
+        """`scan` for several agents at once, spread over `threads` threads."""
+        present = [i for i in agents if self._agents[i].present]
+        bodies = [int(self.index.drone_body[i]) for i in present]
+        out = {i: np.zeros((0, 3), dtype=np.float32) for i in agents}
+        out.update(zip(present, self.lidar.scan_many(self.data, bodies, threads), strict=True))
+        return out
+
     def obstacle_centers(self, t: float | None = None) -> np.ndarray:
         """Every obstacle's centre at time t (default now): (k, 3)."""
         return self._centers_at(np.array([self.t if t is None else t]))[0]
