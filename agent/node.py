@@ -115,14 +115,7 @@ class AgentNode:
             pass  # the world's token, or another non-agent process
 
     def _alive_peers(self) -> set[int]:
-        peers = set()
-        for key in self.bus.alive():
-            try:
-                peers.add(keys.parse_agent_id(key))
-            except ValueError:
-                continue
-        peers.discard(self.config.agent_id)
-        return peers
+        return keys.agent_ids(self.bus.alive()) - {self.config.agent_id}
 
     def _expected_peers(self, tick: int) -> set[int]:
         """Live peers the world asked at `tick` (all live peers if its poses of that tick are missing)."""

@@ -8,6 +8,7 @@ Node adapters build keys only through these functions, and parse incoming keys w
 from __future__ import annotations
 
 import re
+from collections.abc import Iterable
 
 PREFIX = "swarm"
 WORLD = "world"  # the world's chunk: never an agent id
@@ -119,6 +120,11 @@ def parse_layer(key: str) -> tuple[int, int]:
     if k > N_LAYERS:
         raise KeyFormatError(f"{key!r}: layer index {k} is outside 1..{N_LAYERS}")
     return int(m.group(1)), k
+
+
+def agent_ids(keys: Iterable[str]) -> set[int]:
+    """The agent ids among keys (e.g. `Bus.alive()`), skipping the world's and any other non-agent key."""
+    return {int(m.group(1)) for m in map(_AGENT_KEY.match, keys) if m is not None}
 
 
 def is_agent_key(key: str) -> bool:

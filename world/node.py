@@ -77,13 +77,7 @@ class WorldNode:
             self._killed_notices.add(int(msg["agent"]))
 
     def _alive_agents(self) -> set[int]:
-        alive = set()
-        for key in self.bus.alive():
-            try:
-                alive.add(keys.parse_agent_id(key))
-            except ValueError:
-                continue
-        return alive
+        return keys.agent_ids(self.bus.alive())
 
     def wait_for_agents(self) -> set[int]:
         """Block until every agent's presence token is seen (or the startup timeout); returns those seen."""

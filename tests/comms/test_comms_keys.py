@@ -32,8 +32,16 @@ def test_parse() -> None:
     assert keys.parse_agent_id("swarm/12/layer3") == 12
     assert keys.parse_agent_id(keys.presence(0)) == 0
     assert keys.parse_layer("swarm/12/layer3") == (12, 3)
-    for bad in ["swarm/world/clock", "swarm/world/alive", "swarm/007/scan", "swarm/-1/scan", "swarm/3/foo",
-                "other/3/scan", "swarm/3/scan/x", ""]:
+    for bad in [
+        "swarm/world/clock",
+        "swarm/world/alive",
+        "swarm/007/scan",
+        "swarm/-1/scan",
+        "swarm/3/foo",
+        "other/3/scan",
+        "swarm/3/scan/x",
+        "",
+    ]:
         with pytest.raises(keys.KeyFormatError, match="not an agent key"):
             keys.parse_agent_id(bad)
     with pytest.raises(keys.KeyFormatError, match="not a layer key"):
@@ -66,3 +74,15 @@ def test_wildcards_are_valid_zenoh_and_match() -> None:
     assert includes(keys.ALL_TRAJS, keys.traj(9))
     assert includes(keys.ALL_PRESENCE, keys.presence(9))
     assert includes(keys.ALL, keys.WORLD_RESULT) and includes(keys.ALL_WORLD, keys.WORLD_POSES)
+
+
+def test_agent_ids_skips_non_agent_keys():
+    alive = [
+        "swarm/3/alive",
+        "swarm/world/alive",
+        "swarm/12/alive",
+        "swarm/launch/kills",
+        "junk",
+        "swarm/07/alive",
+    ]
+    assert keys.agent_ids(alive) == {3, 12}
