@@ -35,6 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIO = ROOT / "scenarios" / "default.yaml"
 # The default until a trained model ships (issue: training); then it becomes "learned".
 DEFAULT_PLANNER = "direct"
+FORKABLE_PLANNERS = ("direct", "learned")  # launch/zygote.py knows what these import
 
 
 @dataclass(frozen=True)
@@ -85,6 +86,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--grace", type=float, default=3.0, help="seconds between SIGTERM and SIGKILL")
     parser.add_argument("--quiet", action="store_true", help="no live progress line")
+    parser.add_argument(
+        "--no-fork-server",
+        action="store_true",
+        help="start each agent as a fresh interpreter, not forked from launch/zygote.py",
+    )
     return parser.parse_args(argv)
 
 
@@ -185,12 +191,12 @@ def main(argv: list[str] | None = None) -> int:
                 os.environ,
                 PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
             )
+            if use_fork_server(args):
+                # Importing (torch: seconds) overlaps with the world's start-up.
+                group.start_fork_server(planner=args.planner, grace_s=args.grace, env=env)
             world = group.spawn("world", world_argv, env)
             for i in range(n):
                 agent_argv = [
-                    sys.executable,
-                    "-m",
-                    "agent",
                     "--id",
                     str(i),
                     *common,
@@ -203,7 +209,10 @@ def main(argv: list[str] | None = None) -> int:
                     agent_argv += ["--checkpoint", args.checkpoint]
                 if args.sim_time:
                     agent_argv.append("--sim-time")
-                group.spawn(f"agent-{i}", agent_argv, env)
+                if group.fork_server is not None:
+                    group.spawn_forked(f"agent-{i}", agent_argv)
+                else:
+                    group.spawn(f"agent-{i}", [sys.executable, "-m", "agent", *agent_argv], env)
             with Bus(ZenohOptions(connect=[router.endpoint]), name="launcher") as bus:
                 supervise(bus, group, world, args, interrupted)
     finally:
@@ -211,6 +220,13 @@ def main(argv: list[str] | None = None) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return finish(run_dir, group, interrupted.is_set())
+
+
+def use_fork_server(args: argparse.Namespace) -> bool:
+    """Agents fork from launch/zygote.py unless --no-fork-server: they share its imports' pages.
+    Measured, 16 agents in sim time on a 2-core box: learned 192 -> 45 MiB PSS per agent (50 with
+    the zygote's share) and 23 -> 3 s to tick 0; direct 56 -> 20 MiB and 5 -> 1 s."""
+    return not args.no_fork_server and args.planner in FORKABLE_PLANNERS
 
 
 def supervise(
@@ -265,7 +281,7 @@ def finish(run_dir: Path, group: ProcessGroup, interrupted: bool) -> int:
     for path in sorted((run_dir / "agents").glob("*.json")):
         agent_stats[path.stem] = json.loads(path.read_text())
     result["processes"] = {
-        name: {"pid": c.pid, "exit_code": c.popen.returncode, "killed_on_purpose": c.killed_on_purpose}
+        name: {"pid": c.pid, "exit_code": c.exit_code, "killed_on_purpose": c.killed_on_purpose}
         for name, c in group.children.items()
     }
     result["measurements"]["agents"] = agent_stats

@@ -273,12 +273,65 @@ _MEMORY_CHILD = textwrap.dedent(
 )
 
 
+_FORKED_PARENT = textwrap.dedent(
+    """
+    import json, os, sys
+    def pss_kib(pid="self"):
+        for line in open(f"/proc/{pid}/smaps_rollup"):
+            if line.startswith("Pss:"):
+                return int(line.split()[1])
+    from launch.zygote import preload
+    preload("learned")  # what the swarm's fork server imports before it forks agents
+    ckpt, n_plans, n_points, n_children = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+    children = []
+    for k in range(n_children):
+        ready_r, ready_w = os.pipe()
+        go_r, go_w = os.pipe()
+        pid = os.fork()
+        if pid == 0:
+            for fd in [ready_r, go_w] + [f for _, r, w in children for f in (r, w)]:
+                os.close(fd)  # so that only the parent holds each go pipe's write end
+            import gc
+            import numpy as np
+            from agent.policy.runtime import LearnedPolicy
+            gc.enable()
+            policy = LearnedPolicy(ckpt)
+            rng = np.random.default_rng(k)
+            L, G = policy.message_shape
+            msgs = {j: rng.normal(size=(L, G)).astype(np.float32) for j in range(4)}
+            for _ in range(n_plans):
+                scan = rng.uniform(-4, 4, size=(n_points, 3))
+                policy.plan(scan, [1, 0, 0], [0, 0, 1], [1, 0, 0, 0], [9, 0, 0], msgs)
+            os.write(ready_w, b"r")
+            os.read(go_r, 1)  # stay alive (sharing pages) until every sibling has been measured
+            os._exit(0)
+        os.close(ready_w)
+        os.close(go_r)
+        children.append((pid, ready_r, go_w))
+    for _, ready_r, _ in children:
+        assert os.read(ready_r, 1) == b"r"
+    child_kib = [pss_kib(pid) for pid, _, _ in children]
+    parent_kib = pss_kib()
+    for pid, _, go_w in children:
+        os.close(go_w)
+        os.waitpid(pid, 0)
+    print(json.dumps({"children_kib": child_kib, "parent_kib": parent_kib}))
+    """
+)
+
+
 def bench_memory(
-    n_plans: int = 50, n_points: int = 1500, config: PolicyConfig | None = None
+    n_plans: int = 50,
+    n_points: int = 1500,
+    config: PolicyConfig | None = None,
+    forked_counts: tuple[int, ...] = (4, 8),
 ) -> dict[str, Any]:
     """PSS (MiB) of a fresh subprocess that imports the runtime, loads a checkpoint and plans n_plans
-    times, with the PSS after each stage and the largest mappings. Linux only (/proc/<pid>/smaps)."""
+    times, with the PSS after each stage and the largest mappings; and, in the same run, of agents
+    forked (as launch/zygote.py forks them) from a parent that imported the runtime, n at a time for
+    each n in forked_counts, all alive when measured. Linux only (/proc/<pid>/smaps)."""
     cfg = (config or default_config()).replace(n_points=n_points)
+    forked: dict[str, dict[str, Any]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         ckpt = save_checkpoint(Path(tmp) / "policy.pt", PolicyNet(cfg))
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO_ROOT), os.environ.get("PYTHONPATH", "")]))
@@ -290,16 +343,40 @@ def bench_memory(
             env=env,
             cwd=REPO_ROOT,
         )
-    if proc.returncode != 0:
-        raise RuntimeError(f"memory benchmark child failed ({proc.returncode}): {proc.stderr[-2000:]}")
+        if proc.returncode != 0:
+            raise RuntimeError(f"memory benchmark child failed ({proc.returncode}): {proc.stderr[-2000:]}")
+        for n in forked_counts:
+            fproc = subprocess.run(
+                [sys.executable, "-c", _FORKED_PARENT, str(ckpt), str(n_plans), str(n_points), str(n)],
+                capture_output=True,
+                text=True,
+                timeout=300,
+                env=env,
+                cwd=REPO_ROOT,
+            )
+            if fproc.returncode != 0:
+                raise RuntimeError(
+                    f"forked memory benchmark failed ({fproc.returncode}): {fproc.stderr[-2000:]}"
+                )
+            doc = json.loads(fproc.stdout.strip().splitlines()[-1])
+            per_child = sum(doc["children_kib"]) / n / 1024
+            forked[str(n)] = {
+                "pss_mib_per_agent": per_child,
+                "pss_mib_per_agent_with_parent": (sum(doc["children_kib"]) + doc["parent_kib"]) / n / 1024,
+                "parent_pss_mib": doc["parent_kib"] / 1024,
+            }
     child = json.loads(proc.stdout.strip().splitlines()[-1])
     stages = {k: v / 1024 for k, v in child["stages_kib"].items()}
+    worst_forked = max((f["pss_mib_per_agent_with_parent"] for f in forked.values()), default=None)
     return {
         "pss_mib": stages["after plans"],
         "pss_mib_by_stage": stages,
         "top_mappings_mib": {name: kib / 1024 for name, kib in child["top_mappings_kib"]},
         "torch_modules_imported": child["torch_modules_imported"],
         "goal_pss<=100MiB": stages["after plans"] <= 100.0,
+        # Forked agents (launch/zygote.py): the parent's pages are shared by its n children and itself.
+        "forked": forked,
+        "goal_forked_pss<=100MiB": worst_forked is not None and worst_forked <= 100.0,
         "n_plans": n_plans,
     }
 
