@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from agent.planners import PLANNERS
 from comms import keys
 from comms.bus import Bus
 from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions
@@ -146,6 +147,17 @@ def main(argv: list[str] | None = None) -> int:
                 f"swarm: --kill {spec.agent}@{spec.at_s}: there are only agents 0..{n - 1}", file=sys.stderr
             )
             return 2
+    if args.planner not in PLANNERS:
+        print(
+            f"swarm: unknown planner {args.planner!r}; valid planners: {', '.join(sorted(PLANNERS))}",
+            file=sys.stderr,
+        )
+        return 2
+    if args.planner == "learned" and not args.checkpoint:
+        print(
+            "swarm: --planner learned needs --checkpoint PATH (no trained model ships yet)", file=sys.stderr
+        )
+        return 2
     if args.planner == "direct":
         print(
             "swarm: planner 'direct' (runtime test planner: flies straight at the goal, avoids nothing; "
@@ -155,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     run_dir = run_dir_for(args.out, scenario.name)
     group = ProcessGroup(run_dir / "logs")
     interrupted = threading.Event()
+    aborted = False
     previous = {
         sig: signal.signal(sig, lambda *_: interrupted.set()) for sig in (signal.SIGINT, signal.SIGTERM)
     }
@@ -214,12 +227,12 @@ def main(argv: list[str] | None = None) -> int:
                 else:
                     group.spawn(f"agent-{i}", [sys.executable, "-m", "agent", *agent_argv], env)
             with Bus(ZenohOptions(connect=[router.endpoint]), name="launcher") as bus:
-                supervise(bus, group, world, args, interrupted)
+                aborted = supervise(bus, group, world, args, interrupted)
     finally:
         group.stop_all(grace_s=args.grace)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    return finish(run_dir, group, interrupted.is_set())
+    return finish(run_dir, group, interrupted.is_set(), aborted)
 
 
 def use_fork_server(args: argparse.Namespace) -> bool:
@@ -231,12 +244,25 @@ def use_fork_server(args: argparse.Namespace) -> bool:
 
 def supervise(
     bus: Bus, group: ProcessGroup, world, args: argparse.Namespace, interrupted: threading.Event
-) -> None:
+) -> bool:
+    """Follow the run until the world exits or Ctrl-C; True if it was aborted (an agent failed to start)."""
     progress = Progress(bus)
     pending_kills = sorted(args.kill, key=lambda s: s.at_s)
     last_print = 0.0
     while world.alive() and not interrupted.is_set():
         t = progress.sim_time()
+        if t is None:
+            failed = [c for c in group.children.values() if c.name.startswith("agent-") and not c.alive()]
+            if failed:
+                # An agent that dies before the first tick would leave the world waiting for it.
+                log_path = failed[0].log_path
+                tail = log_path.read_text(errors="replace").strip().splitlines()[-5:] if log_path else []
+                print(
+                    f"swarm: {failed[0].name} exited with {failed[0].exit_code} before the run started:",
+                    file=sys.stderr,
+                )
+                print("\n".join("  " + line for line in tail), file=sys.stderr)
+                return True
         while pending_kills and t is not None and t >= pending_kills[0].at_s:
             spec = pending_kills.pop(0)
             name = f"agent-{spec.agent}"
@@ -265,9 +291,13 @@ def supervise(
         time.sleep(0.02)
     if not args.quiet:
         print("\r" + progress.line())
+    return False
 
 
-def finish(run_dir: Path, group: ProcessGroup, interrupted: bool) -> int:
+def finish(run_dir: Path, group: ProcessGroup, interrupted: bool, aborted: bool = False) -> int:
+    """Merge the world's result with the processes and the agents' own stats into result.json.
+    Exit code: 0 for a run that went to its end, 1 if aborted or the world failed, 130 on Ctrl-C
+    (whatever result the world wrote is kept in every case)."""
     world_result = run_dir / "world_result.json"
     if not world_result.exists():
         reason = "interrupted" if interrupted else f"the world exited with {group.exit_codes().get('world')}"
@@ -288,6 +318,12 @@ def finish(run_dir: Path, group: ProcessGroup, interrupted: bool) -> int:
     write_result(run_dir / "result.json", result)
     world_result.unlink()
     print_summary(result, run_dir / "result.json")
+    if aborted or interrupted:
+        print(
+            f"swarm: the run was {'aborted' if aborted else 'interrupted'} before its end; "
+            "partial result kept"
+        )
+        return 1 if aborted else 130
     return 0
 
 

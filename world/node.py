@@ -262,6 +262,7 @@ class WorldNode:
             "planner": self.config.planner,
             "mode": "sim_time" if self.config.sim_time else "real_time",
             "answers": answers,
+            "completed": self.world.done(),  # False when stopped before the mission ended (Ctrl-C)
             "measurements": {
                 "planning_latency_ms": latency,
                 "plan_ms_p50_per_agent": {

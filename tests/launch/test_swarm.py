@@ -264,3 +264,32 @@ def test_monitor_attaches_to_a_running_swarm(tmp_path, crossing):
         swarm.send_signal(signal.SIGINT)
         swarm.wait(timeout=60)
     assert not processes_mentioning(str(out))
+
+
+def test_planner_choices_are_checked_before_any_process_starts(tmp_path, crossing):
+    proc, _ = run_swarm(tmp_path, "--scenario", str(crossing), "--planner", "magic", timeout=60)
+    assert proc.returncode == 2 and "valid planners: direct, expert, learned" in proc.stderr
+    proc, _ = run_swarm(tmp_path, "--scenario", str(crossing), "--planner", "learned", timeout=60)
+    assert proc.returncode == 2 and "needs --checkpoint" in proc.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.slow
+def test_agents_that_cannot_start_end_the_run_with_their_error(tmp_path, crossing):
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(b"not a checkpoint")
+    started = time.monotonic()
+    proc, result = run_swarm(
+        tmp_path,
+        "--scenario",
+        str(crossing),
+        "--planner",
+        "learned",
+        "--checkpoint",
+        str(corrupt),
+        timeout=120,
+    )
+    assert proc.returncode == 1 and result["completed"] is False
+    assert "before the run started" in proc.stderr and "corrupt.pt" in proc.stderr
+    assert time.monotonic() - started < 50, "must not wait for the world's 60 s start-up timeout"
+    assert not processes_mentioning(str(tmp_path))

@@ -1,0 +1,180 @@
+"""`python launch/expert_eval.py --scenario FILE --seeds 0-9 [--n 8] [--budget-s X] [--json]`: fly the
+privileged expert in process (launch/inprocess.py) over seeds and report, per seed, success, collisions,
+travel times and replan latency, then the success rate and the mean travel time of the agents that
+reached their goals. A progress line per seed goes to stderr; `--json` prints one JSON document.
+"""
+
+from __future__ import annotations
+
+if __package__ in (None, ""):  # run as a file: make the project importable without installing it
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agent.expert.config import ExpertConfig
+from agent.planners.base import DroneConfig
+from agent.planners.expert import ExpertPlanner
+from agent.projection import Limits
+from launch.inprocess import run_inprocess
+from world.scenarios import ScenarioError, expand, load_scenario
+from world.sim import write_result
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'0-9', '3', '0,2,5-7' -> the seeds listed."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if "-" in part:
+            lo, hi = part.split("-", 1)
+            seeds.extend(range(int(lo), int(hi) + 1))
+        elif part:
+            seeds.append(int(part))
+    if not seeds:
+        raise ValueError(f"no seeds in {text!r}")
+    return seeds
+
+
+def drone_config(scenario: Any) -> DroneConfig:
+    lim = scenario.limits
+    return DroneConfig(Limits(lim.v_max, lim.a_max), lim.horizon, scenario.sensing.range, lim.radius)
+
+
+def seed_summary(result: dict[str, Any]) -> dict[str, Any]:
+    """The per-seed line of the report, from a World result."""
+    agents = result["agents"]
+    plan = result["measurements"]["plan_ms"]
+    return {
+        "seed": result["seed"],
+        "success": result["success"],
+        "reached": sum(a["reached"] for a in agents),
+        "n_agents": result["n_agents"],
+        "collisions": sum(len(a["collisions"]) for a in agents),
+        "collided_with": [c["with"] for a in agents for c in a["collisions"]],
+        "breaches": sum(a["margin_breaches"] for a in agents),
+        "travel_times_s": [a["travel_time_s"] for a in agents],
+        "mean_travel_time_s": result["mean_travel_time_s"],
+        "min_distance_obstacles_m": min((a["min_distance_obstacles_m"] or np.inf) for a in agents),
+        "min_distance_agents_m": min((a["min_distance_agents_m"] or np.inf) for a in agents),
+        "replan_ms_p50": plan["p50"],
+        "replan_ms_p99": plan["p99"],
+        "plan_statuses": result["measurements"]["plan_statuses"],
+        "t_end": result["t_end"],
+        "wall_s": result["measurements"]["wall_s"],
+    }
+
+
+def evaluate(
+    scenario_path: str,
+    seeds: list[int],
+    n_agents: int | None = None,
+    budget_s: float | None = None,
+    timeout_s: float | None = None,
+    out_dir: Path | None = None,
+    expert_config: ExpertConfig | None = None,
+    quiet: bool = False,
+) -> dict[str, Any]:
+    """Run every seed; returns {'scenario', 'budget_s', 'seeds': [...], 'summary': {...}}."""
+    scenario = load_scenario(scenario_path)
+    if timeout_s is not None:
+        scenario = dataclasses.replace(scenario, timeout_s=float(timeout_s))
+    config = drone_config(scenario)
+    rows = []
+    for seed in seeds:
+        expanded = expand(scenario, n_agents=n_agents, seed=seed)
+        result = run_inprocess(
+            expanded, lambda i: ExpertPlanner(config, i, budget_s=budget_s, expert_config=expert_config)
+        )
+        if out_dir is not None:
+            write_result(out_dir / f"{scenario.name}-seed{seed}.json", result)
+        row = seed_summary(result)
+        rows.append(row)
+        if not quiet:
+            times = [t for t in row["travel_times_s"] if t is not None]
+            print(
+                f"seed {seed}: {'SUCCESS' if row['success'] else 'FAIL'}"
+                f" reached {row['reached']}/{row['n_agents']}"
+                f" collisions {row['collisions']} breaches {row['breaches']}"
+                f" travel {np.mean(times) if times else float('nan'):.2f} s"
+                f" replan p50 {row['replan_ms_p50']:.1f} p99 {row['replan_ms_p99']:.1f} ms"
+                f" statuses {row['plan_statuses']} wall {row['wall_s']:.0f} s",
+                file=sys.stderr,
+                flush=True,
+            )
+    reached_times = [t for r in rows for t in r["travel_times_s"] if t is not None]
+    summary = {
+        "missions": len(rows),
+        "successes": sum(r["success"] for r in rows),
+        "success_rate": sum(r["success"] for r in rows) / len(rows),
+        "collision_missions": sum(r["collisions"] > 0 for r in rows),
+        "mean_travel_time_s": float(np.mean(reached_times)) if reached_times else None,
+        "std_travel_time_s": float(np.std(reached_times)) if reached_times else None,
+        "replan_ms_p50_median": float(np.median([r["replan_ms_p50"] for r in rows])),
+        "replan_ms_p99_max": float(max(r["replan_ms_p99"] for r in rows)),
+    }
+    return {
+        "scenario": scenario.name,
+        "n_agents": n_agents,
+        "budget_s": budget_s,
+        "seeds": rows,
+        "summary": summary,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="launch/expert_eval.py", description=__doc__)
+    parser.add_argument("--scenario", required=True, help="scenario YAML")
+    parser.add_argument("--seeds", default="0-9", help="e.g. 0-9 or 0,3,5-7")
+    parser.add_argument("--n", type=int, default=None, help="number of drones (default: the file's)")
+    parser.add_argument(
+        "--budget-s", type=float, default=None, help="time budget per replan (default unlimited)"
+    )
+    parser.add_argument(
+        "--timeout", type=float, default=None, help="mission timeout, sim s (default: the file's)"
+    )
+    parser.add_argument("--out", default=None, help="write each seed's result JSON into this folder")
+    parser.add_argument("--json", action="store_true", help="print the report as JSON on stdout")
+    args = parser.parse_args(argv)
+    try:
+        seeds = parse_seeds(args.seeds)
+        start = time.perf_counter()
+        report = evaluate(
+            args.scenario,
+            seeds,
+            args.n,
+            args.budget_s,
+            args.timeout,
+            Path(args.out) if args.out else None,
+        )
+    except (ScenarioError, ValueError, FileNotFoundError) as err:
+        print(f"expert_eval: {err}", file=sys.stderr)
+        return 2
+    report["wall_s"] = time.perf_counter() - start
+    s = report["summary"]
+    if args.json:
+        print(json.dumps(report, indent=2, default=float))
+    else:
+        mtt = s["mean_travel_time_s"]
+        print(
+            f"{report['scenario']}: success {s['successes']}/{s['missions']}"
+            f" ({100 * s['success_rate']:.0f}%),"
+            f" missions with collisions {s['collision_missions']},"
+            f" mean travel time {mtt if mtt is None else round(mtt, 2)} s,"
+            f" replan p50 {s['replan_ms_p50_median']:.1f} ms p99 max {s['replan_ms_p99_max']:.1f} ms"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
