@@ -255,6 +255,7 @@ def supervise(
             failed = [c for c in group.children.values() if c.name.startswith("agent-") and not c.alive()]
             if failed:
                 # An agent that dies before the first tick would leave the world waiting for it.
+                failed[0].wait(timeout_s=2.0)  # so that its exit code is known
                 log_path = failed[0].log_path
                 tail = log_path.read_text(errors="replace").strip().splitlines()[-5:] if log_path else []
                 print(
