@@ -81,7 +81,7 @@ def _time_osqp(
         lower[:n_eq], upper[:n_eq] = b, b
         start = time.perf_counter()
         solver.update(q=-q_star, l=lower, u=upper)
-        result = solver.solve()
+        result = solver.solve(raise_error=False)
         times.append(time.perf_counter() - start)
         solved = result.info.status == "solved"
         unsolved += not solved

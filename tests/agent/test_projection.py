@@ -33,7 +33,7 @@ def reference_solution(q_star, v0, a0, g=None):
         polishing=True,
         verbose=False,
     )
-    result = solver.solve()
+    result = solver.solve(raise_error=False)
     return result.x, result.info.status
 
 
