@@ -332,10 +332,10 @@ def print_summary(result: dict, path: Path) -> None:
     agents = result["agents"]
     reached = sum(a["reached"] for a in agents)
     collided = sum(a["collided"] for a in agents)
+    travel = "n/a" if result["mean_travel_time_s"] is None else f"{result['mean_travel_time_s']:.2f}s"
     print(
         f"swarm: {'SUCCESS' if result['success'] else 'FAILURE'}: {reached}/{len(agents)} reached, "
-        f"{collided} collided, t_end {result['t_end']:.2f}s, mean travel time "
-        f"{result['mean_travel_time_s'] or float('nan'):.2f}s"
+        f"{collided} collided, t_end {result['t_end']:.2f}s, mean travel time {travel}"
     )
     answers = result.get("answers", {})
     if answers:
