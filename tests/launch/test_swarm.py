@@ -51,6 +51,17 @@ def run_swarm(
     return proc, (json.loads(results[-1].read_text()) if results else None)
 
 
+def start_swarm(out: Path, *args: str) -> subprocess.Popen:
+    """swarm.py in the background, its own session, output on one text pipe."""
+    return subprocess.Popen(
+        [sys.executable, str(SWARM), "--out", str(out), "--quiet", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+
+
 def processes_mentioning(text: str) -> list[int]:
     """Pids of live processes whose command line contains text (our run folders are unique)."""
     pids = []
@@ -149,25 +160,7 @@ def test_killing_an_agent_mid_run(tmp_path, crossing):
 @pytest.mark.slow
 def test_interrupt_stops_every_child(tmp_path, crossing):
     out = tmp_path / "runs"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            str(SWARM),
-            "--out",
-            str(out),
-            "--quiet",
-            "--n",
-            "4",
-            "--scenario",
-            str(crossing),
-            "--timeout",
-            "60",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-    )
+    proc = start_swarm(out, "--n", "4", "--scenario", str(crossing), "--timeout", "60")
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and len(processes_mentioning(str(out))) < 5:
@@ -223,25 +216,7 @@ def test_swarm_help_lists_the_flags():
 @pytest.mark.slow
 def test_monitor_attaches_to_a_running_swarm(tmp_path, crossing):
     out = tmp_path / "runs"
-    swarm = subprocess.Popen(
-        [
-            sys.executable,
-            str(SWARM),
-            "--out",
-            str(out),
-            "--quiet",
-            "--n",
-            "4",
-            "--scenario",
-            str(crossing),
-            "--timeout",
-            "20",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
+    swarm = start_swarm(out, "--n", "4", "--scenario", str(crossing), "--timeout", "20")
     try:
         endpoint = None
         for line in swarm.stdout:
