@@ -33,6 +33,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--scenario", required=True, help="scenario YAML (for limits and sensing)")
     parser.add_argument("--planner", default="direct", choices=sorted(PLANNERS))
     parser.add_argument("--checkpoint", default=None, help="trained model (learned planner)")
+    parser.add_argument(
+        "--budget-s", type=float, default=None, help="expert: seconds per replan (default unlimited)"
+    )
     parser.add_argument("--sim-time", action="store_true", help="lockstep with the world's ticks")
     parser.add_argument("--stats-out", default=None, help="write this agent's own stats (JSON) at exit")
     parser.add_argument("--log-level", default="WARNING")
@@ -49,7 +52,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = drone_config_from_scenario(args.scenario)
         # Sim time must repeat exactly: cold QP solves (see agent.projection.Projector).
-        planner = make_planner(args.planner, config, checkpoint=args.checkpoint, warm_start=not args.sim_time)
+        planner = make_planner(
+            args.planner,
+            config,
+            checkpoint=args.checkpoint,
+            warm_start=not args.sim_time,
+            agent_id=args.id,
+            budget_s=args.budget_s,
+        )
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"agent {args.id}: {err}", file=sys.stderr)
         return 2

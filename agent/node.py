@@ -14,6 +14,7 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -73,6 +74,66 @@ class NodeConfig:
     stats_path: Path | None = None
 
 
+class PrivilegedFeed:
+    """The expert's privileged inputs: the world's exact obstacles and the other drones' committed
+    trajectories. Only a planner that declares `privileged = True` gets one; the learned planner
+    never subscribes to either key.
+
+    Real time: delivered as they arrive. Sim time, so that a seed gives one result: before `infer`
+    the planner gets this tick's obstacles and every trajectory of earlier ticks; before `project`
+    (MADER's check-recheck) the trajectories of this tick from the lower-id drones, in id order.
+    That is the order launch/inprocess.py uses too."""
+
+    def __init__(self, bus: Bus, planner: Planner, agent_id: int, sim_time: bool, wait_s: float) -> None:
+        self.planner, self.agent_id, self.sim_time, self.wait_s = planner, agent_id, sim_time, wait_s
+        self.timeouts = 0
+        self._delivered: dict[int, int] = {}  # sender -> newest tick delivered
+        if sim_time:
+            self.obstacles = bus.mailbox("obstacles", keys.WORLD_OBSTACLES)
+            self.trajs = bus.mailbox("traj", keys.ALL_TRAJS)
+        else:
+            bus.subscribe("obstacles", keys.WORLD_OBSTACLES, lambda key, msg: planner.observe_obstacles(msg))
+            bus.subscribe("traj", keys.ALL_TRAJS, self._on_traj)
+
+    def _on_traj(self, key: str, msg: dict) -> None:
+        sender = keys.parse_agent_id(key)
+        if sender != self.agent_id:
+            self.planner.observe_trajectory(sender, msg)
+
+    def _deliver(self, tick_ok: Callable[[int, dict], bool]) -> None:
+        for key, msg in sorted(self.trajs.latest().items(), key=lambda kv: keys.parse_agent_id(kv[0])):
+            sender = keys.parse_agent_id(key)
+            if (
+                sender != self.agent_id
+                and tick_ok(sender, msg)
+                and msg["tick"] > self._delivered.get(sender, -1)
+            ):
+                self.planner.observe_trajectory(sender, msg)
+                self._delivered[sender] = msg["tick"]
+
+    def before_infer(self, tick: int) -> None:
+        if not self.sim_time:
+            return
+        key = keys.WORLD_OBSTACLES
+        if not self.obstacles.wait(lambda latest: key in latest and latest[key]["tick"] >= tick, self.wait_s):
+            self.timeouts += 1
+        if (msg := self.obstacles.get(key)) is not None:
+            self.planner.observe_obstacles(msg)
+        self._deliver(lambda sender, msg: msg["tick"] < tick)
+
+    def before_project(self, tick: int, expected: set[int]) -> None:
+        if not self.sim_time:
+            return
+        lower = {j for j in expected if j < self.agent_id}
+
+        def answered(latest: dict) -> bool:
+            return all(keys.traj(j) in latest and latest[keys.traj(j)]["tick"] >= tick for j in lower)
+
+        if not self.trajs.wait(answered, self.wait_s):
+            self.timeouts += 1
+        self._deliver(lambda sender, msg: sender < self.agent_id and msg["tick"] == tick)
+
+
 class AgentNode:
     def __init__(self, config: NodeConfig, planner: Planner, bus: Bus) -> None:
         self.config = config
@@ -92,8 +153,11 @@ class AgentNode:
         if planner.uses_layers:
             bus.subscribe("layer", keys.ALL_LAYERS, self._on_layer)
             bus.watch_presence(keys.ALL_PRESENCE, on_join=lambda key: None, on_leave=self._on_leave)
-            if config.sim_time:
-                bus.subscribe("poses", keys.WORLD_POSES, self._on_poses)
+        self.privileged: PrivilegedFeed | None = None
+        if getattr(planner, "privileged", False):
+            self.privileged = PrivilegedFeed(bus, planner, me, config.sim_time, config.neighbour_wait_s)
+        if config.sim_time and (planner.uses_layers or self.privileged is not None):
+            bus.subscribe("poses", keys.WORLD_POSES, self._on_poses)
 
     # Zenoh callbacks: store only.
     def _on_layer(self, key: str, msg: dict) -> None:
@@ -150,6 +214,8 @@ class AgentNode:
             heard = self.table.neighbours(me, scan.position, self.planner.config.sensing_range, scan.tick)
             neighbours = {sender: messages.features for sender, messages in heard.items()}
         self.stats.neighbours_heard += len(neighbours)
+        if self.privileged is not None:
+            self.privileged.before_infer(scan.tick)
         inference = self.planner.infer(scan, neighbours)
         if inference.outgoing is not None:
             for k, features in enumerate(inference.outgoing, start=1):
@@ -158,17 +224,23 @@ class AgentNode:
                     keys.layer(me, k),
                     {"tick": scan.tick, "position": scan.position, "features": features},
                 )
+        if self.privileged is not None:
+            self.privileged.before_project(scan.tick, self._expected_peers(scan.tick))
         plan = self.planner.project(scan, inference)
         elapsed_ms = (time.perf_counter() - started) * 1e3
-        control_points = control_points_from_q(plan.q) + scan.position[None, :]
-        control_points = np.round(control_points / WIRE_QUANTUM_M) * WIRE_QUANTUM_M
+        if plan.control_points_world is not None:  # e.g. the expert re-publishing its previous plan
+            t0, control_points, duration = plan.t0, plan.control_points_world, plan.duration
+        else:
+            t0, duration = scan.t, self.planner.config.horizon
+            control_points = control_points_from_q(plan.q) + scan.position[None, :]
+        control_points = np.round(np.asarray(control_points) / WIRE_QUANTUM_M) * WIRE_QUANTUM_M
         self.bus.publish(
             "traj",
             keys.traj(me),
             {
                 "tick": scan.tick,
-                "t0": scan.t,
-                "duration": self.planner.config.horizon,
+                "t0": t0,
+                "duration": duration,
                 "control_points": control_points,
                 "status": plan.status.value,
                 "plan_ms": elapsed_ms,

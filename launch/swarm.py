@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIO = ROOT / "scenarios" / "default.yaml"
 # The default until a trained model ships (issue: training); then it becomes "learned".
 DEFAULT_PLANNER = "direct"
-FORKABLE_PLANNERS = ("direct", "learned")  # launch/zygote.py knows what these import
+FORKABLE_PLANNERS = ("direct", "learned", "expert")  # launch/zygote.py knows what these import
 
 
 @dataclass(frozen=True)
@@ -68,6 +68,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--planner", default=DEFAULT_PLANNER, help="direct | learned | expert")
     parser.add_argument("--checkpoint", default=None, help="model for the learned planner")
+    parser.add_argument(
+        "--budget-s",
+        type=float,
+        default=None,
+        help="expert: time budget per replan in seconds (default unlimited; the paper's baseline: 0.35)",
+    )
     parser.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
     parser.add_argument("--sim-time", action="store_true", help="lockstep ticks (deterministic per seed)")
     parser.add_argument("--timeout", type=float, default=None, help="mission timeout in sim seconds")
@@ -220,6 +226,8 @@ def main(argv: list[str] | None = None) -> int:
                 ]
                 if args.checkpoint:
                     agent_argv += ["--checkpoint", args.checkpoint]
+                if args.budget_s is not None:
+                    agent_argv += ["--budget-s", str(args.budget_s)]
                 if args.sim_time:
                     agent_argv.append("--sim-time")
                 if group.fork_server is not None:

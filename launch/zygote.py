@@ -57,6 +57,7 @@ PRELOAD_COMMON = (
 PRELOAD = {
     "direct": PRELOAD_COMMON,
     "learned": (*PRELOAD_COMMON, "agent.planners.learned", "agent.policy.runtime"),
+    "expert": (*PRELOAD_COMMON, "agent.planners.expert"),
 }
 _RESET_SIGNALS = (signal.SIGCHLD, signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGPIPE)
 

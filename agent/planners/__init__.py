@@ -3,7 +3,8 @@
 Every planner turns one scan (the drone's own sensing and state) plus its neighbours' encoded
 messages into an ego-frame trajectory q (30 numbers, docs/INTERFACES.md). `direct` is a runtime
 test planner (it does not avoid obstacles); `learned` is the paper's network; `expert` is the
-privileged MADER-style baseline (not built yet).
+privileged MADER-style baseline (it alone reads the world's exact obstacles and the other drones'
+trajectories: agent/node.py's PrivilegedFeed).
 """
 
 from __future__ import annotations
@@ -35,10 +36,12 @@ def _learned(config: DroneConfig, options: dict[str, Any]) -> Planner:
 
 
 def _expert(config: DroneConfig, options: dict[str, Any]) -> Planner:
-    raise NotImplementedError(
-        "the 'expert' planner (MADER-style privileged baseline) is not built yet; "
-        "use --planner direct or --planner learned"
-    )
+    from agent.planners.expert import ExpertPlanner
+
+    budget = options.get("budget_s")
+    if budget is not None and not budget > 0:
+        raise ValueError(f"the expert's --budget-s must be positive seconds, got {budget}")
+    return ExpertPlanner(config, agent_id=options.get("agent_id", 0), budget_s=budget)
 
 
 PLANNERS: dict[str, Callable[[DroneConfig, dict[str, Any]], Planner]] = {
@@ -50,7 +53,8 @@ PLANNERS: dict[str, Callable[[DroneConfig, dict[str, Any]], Planner]] = {
 
 def make_planner(name: str, config: DroneConfig, **options: Any) -> Planner:
     """Build a planner by name; unknown names raise a ValueError listing the valid ones. Options:
-    `checkpoint` (learned), `warm_start` (False in sim time: see agent.projection.Projector)."""
+    `checkpoint` (learned), `warm_start` (False in sim time: see agent.projection.Projector),
+    `agent_id` and `budget_s` (expert)."""
     try:
         factory = PLANNERS[name]
     except KeyError:

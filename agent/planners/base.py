@@ -66,6 +66,11 @@ class Plan:
     q: np.ndarray  # (30,) axis-major, ego frame
     status: PlanStatus
     timings: dict[str, float] = field(default_factory=dict)  # ms
+    # When set, what to publish instead of (scan time, q + position, horizon): the expert keeping
+    # its previous plan re-publishes it unchanged (PlanStatus.PREVIOUS).
+    t0: float | None = None
+    control_points_world: np.ndarray | None = None  # (10, 3)
+    duration: float | None = None
 
 
 class Planner(Protocol):

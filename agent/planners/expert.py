@@ -19,6 +19,7 @@ import numpy as np
 
 from agent.expert.config import ExpertConfig
 from agent.expert.core import Expert, Replan, Trajectory
+from agent.expert.guidance import Guidance
 from agent.expert.search import pinned_points
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput
 from agent.projection import Projector
@@ -58,12 +59,13 @@ class ExpertPlanner:
         self._lock = threading.Lock()
         self._obstacles: dict | None = None
         self._trajectories: dict[int, Trajectory] = {}
-        self._received: list[tuple[int, int]] = []  # (sequence number, sender), in arrival order
-        self._seq = 0
-        self._infer_seq = 0
+        self._received: set[int] = set()  # senders heard from since the last infer began
         self._pending: tuple[int, Replan] | None = None  # (scan tick, replan) from the last infer
         self.previous: Trajectory | None = None  # the last trajectory this planner committed
         self.last_stats: dict[str, float] = {}
+        self._guidance: Guidance | None = None
+        self._anchor: tuple[float, np.ndarray] | None = None  # (t, position) of the stuck detector
+        self.stuck_events = 0
         self._basis = _basis_matrix(config.spline, np.linspace(0.0, config.horizon, 21))
 
     # --- what the drone receives -------------------------------------------------------------
@@ -83,8 +85,7 @@ class ExpertPlanner:
             if old is not None and traj.t0 < old.t0:
                 return  # an older plan arriving late changes nothing (the world refuses it too)
             self._trajectories[int(sender)] = traj
-            self._seq += 1
-            self._received.append((self._seq, int(sender)))
+            self._received.add(int(sender))
 
     # --- the two stages ----------------------------------------------------------------------
 
@@ -93,14 +94,14 @@ class ExpertPlanner:
         with self._lock:
             obstacles = self._obstacles
             others = dict(self._trajectories)
-            self._infer_seq = self._seq
-            self._received = []
+            self._received = set()
+        target = self._target(scan, obstacles)
         replan = self.expert.plan(
             scan.t,
             scan.position,
             scan.velocity,
             scan.acceleration,
-            scan.goal,
+            target,
             obstacles,
             others,
             self.budget_s,
@@ -123,7 +124,7 @@ class ExpertPlanner:
             # Check, then recheck while trajectories keep arriving during the check.
             while True:
                 with self._lock:
-                    new = {s for _, s in self._received} - checked
+                    new = self._received - checked
                     fresh = {s: self._trajectories[s] for s in new}
                 if not fresh:
                     break
@@ -155,6 +156,36 @@ class ExpertPlanner:
         )
 
     # --- internals -----------------------------------------------------------------------------
+
+    def _target(self, scan: ScanInput, obstacles: dict | None) -> np.ndarray:
+        """Where to head: the guidance's point R ahead on the path around the static obstacles (built
+        once per goal, at the first scan with obstacles known), else the goal itself."""
+        c = self.expert.config
+        if not c.guidance or obstacles is None:
+            return scan.goal
+        goal = np.asarray(scan.goal, float)
+        if self._guidance is None or not np.array_equal(self._guidance.goal, goal):
+            self._guidance = Guidance(
+                obstacles,
+                scan.position,
+                goal,
+                clearance=c.guidance_clearance_d * self.config.radius,
+                resolution=c.guidance_resolution_m,
+            )
+        self._check_stuck(scan)
+        return self._guidance.local_goal(scan.position, self.config.sensing_range)
+
+    def _check_stuck(self, scan: ScanInput) -> None:
+        """Sim time, so runs stay deterministic: block the guide's route when the drone makes no headway."""
+        c = self.expert.config
+        position = np.asarray(scan.position, float)
+        if self._anchor is None or np.linalg.norm(position - self._anchor[1]) > c.stuck_distance_m:
+            self._anchor = (float(scan.t), position.copy())
+            return
+        if scan.t - self._anchor[0] >= c.stuck_window_s and self._guidance is not None:
+            self.stuck_events += 1
+            self._guidance.block_route(position)
+            self._anchor = (float(scan.t), position.copy())
 
     def _commit(self, scan: ScanInput, cp_ego: np.ndarray, status: PlanStatus) -> ExpertPlan:
         cp_world = np.asarray(cp_ego, float) + scan.position[None, :]

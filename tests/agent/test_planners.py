@@ -29,9 +29,12 @@ def test_unknown_planner_lists_the_valid_ones():
         make_planner("magic", CONFIG)
 
 
-def test_expert_says_it_is_not_built_yet():
-    with pytest.raises(NotImplementedError, match="not built yet"):
-        make_planner("expert", CONFIG)
+def test_expert_is_privileged_and_checks_its_budget():
+    expert = make_planner("expert", CONFIG, agent_id=3, budget_s=0.35)
+    assert expert.privileged and not expert.uses_layers
+    assert not getattr(make_planner("direct", CONFIG), "privileged", False)
+    with pytest.raises(ValueError, match="budget-s must be positive"):
+        make_planner("expert", CONFIG, budget_s=0.0)
 
 
 def test_learned_refuses_to_start_without_a_checkpoint(tmp_path):

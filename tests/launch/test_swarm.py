@@ -268,3 +268,15 @@ def test_agents_that_cannot_start_end_the_run_with_their_error(tmp_path, crossin
     assert "before the run started" in proc.stderr and "corrupt.pt" in proc.stderr
     assert time.monotonic() - started < 50, "must not wait for the world's 60 s start-up timeout"
     assert not processes_mentioning(str(tmp_path))
+
+
+@pytest.mark.slow
+def test_expert_avoids_the_head_on_collision_through_the_runtime(tmp_path):
+    # The same scene in which the direct planner collides (test_collision_is_detected_end_to_end).
+    proc, result = run_swarm(
+        tmp_path, "--planner", "expert", "--sim-time", "--scenario", str(ROOT / "scenarios" / "collide.yaml")
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert result["success"], json.dumps(result["agents"], indent=1)
+    assert min(a["min_distance_agents_m"] for a in result["agents"]) > 0.3  # 2d = 0.3 m
+    assert not processes_mentioning(str(tmp_path))
