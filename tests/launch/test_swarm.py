@@ -145,11 +145,11 @@ def test_bad_kill_spec_is_rejected(tmp_path, crossing):
 @pytest.mark.slow
 def test_killing_an_agent_mid_run(tmp_path, crossing):
     proc, result = run_swarm(
-        tmp_path, "--n", "4", "--sim-time", "--scenario", str(crossing), "--kill", "2@1.0"
+        tmp_path, "--n", "4", "--sim-time", "--scenario", str(crossing), "--kill", "2@3.0"
     )
     assert proc.returncode == 0, proc.stderr
     killed = result["agents"][2]
-    assert killed["killed"]["reason"] == "killed" and 1.0 <= killed["killed"]["t"] < 2.5
+    assert killed["killed"]["reason"] == "killed" and 3.0 <= killed["killed"]["t"] < 4.0
     assert killed["status"] == "killed"
     others = [a for a in result["agents"] if a["id"] != 2]
     assert all(a["reached"] for a in others), "the others carry on"
