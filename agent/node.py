@@ -24,16 +24,11 @@ from agent.planners import Plan, Planner, ScanInput
 from agent.trajectory import control_points_from_q
 from comms import keys
 from comms.bus import Bus
+from comms.messages import WIRE_QUANTUM_M
 from comms.neighbours import NeighbourTable
 from comms.session import ZenohOptions
 
 log = logging.getLogger(__name__)
-
-# Trajectories travel with micrometre resolution. ProxQP's solutions vary in their last bits with
-# heap alignment (Eigen's vectorised loops), so unrounded control points would make sim-time runs
-# differ from one process start to the next; a 1e-6 m grid absorbs that (a last-bit difference
-# crosses a grid boundary about once in 1e8 numbers) and is far below any physical scale here.
-WIRE_QUANTUM_M = 1e-6
 
 
 @dataclass
@@ -46,6 +41,7 @@ class AgentStats:
     skipped_scans: int = 0  # scans superseded by a newer one before planning started
     neighbours_heard: int = 0  # sum over plans of the neighbours whose messages were aggregated
     neighbour_wait_timeouts: int = 0
+    privileged_wait_timeouts: int = 0  # expert, sim time: obstacles or lower-id plans not in by the deadline
 
     def record(self, plan: Plan, elapsed_ms: float) -> None:
         self.plans += 1
@@ -61,6 +57,7 @@ class AgentStats:
             "skipped_scans": self.skipped_scans,
             "mean_neighbours": self.neighbours_heard / max(1, self.plans),
             "neighbour_wait_timeouts": self.neighbour_wait_timeouts,
+            "privileged_wait_timeouts": self.privileged_wait_timeouts,
         }
 
 
@@ -90,7 +87,11 @@ class PrivilegedFeed:
         self._delivered: dict[int, int] = {}  # sender -> newest tick delivered
         if sim_time:
             self.obstacles = bus.mailbox("obstacles", keys.WORLD_OBSTACLES)
-            self.trajs = bus.mailbox("traj", keys.ALL_TRAJS)
+            # Every sender's last few trajectories by tick, not only the newest: a fast lower-id drone's
+            # tick-t plan may arrive before this drone's infer(t), which must still see its t-1 plan.
+            self._history: dict[int, dict[int, dict]] = {}
+            self._cond = threading.Condition()
+            bus.subscribe("traj", keys.ALL_TRAJS, self._store_traj)
         else:
             bus.subscribe("obstacles", keys.WORLD_OBSTACLES, lambda key, msg: planner.observe_obstacles(msg))
             bus.subscribe("traj", keys.ALL_TRAJS, self._on_traj)
@@ -100,14 +101,27 @@ class PrivilegedFeed:
         if sender != self.agent_id:
             self.planner.observe_trajectory(sender, msg)
 
-    def _deliver(self, tick_ok: Callable[[int, dict], bool]) -> None:
-        for key, msg in sorted(self.trajs.latest().items(), key=lambda kv: keys.parse_agent_id(kv[0])):
-            sender = keys.parse_agent_id(key)
-            if (
-                sender != self.agent_id
-                and tick_ok(sender, msg)
-                and msg["tick"] > self._delivered.get(sender, -1)
-            ):
+    def _store_traj(self, key: str, msg: dict) -> None:
+        sender = keys.parse_agent_id(key)
+        if sender == self.agent_id:
+            return
+        with self._cond:
+            by_tick = self._history.setdefault(sender, {})
+            by_tick[int(msg["tick"])] = msg
+            for old in [t for t in by_tick if t < msg["tick"] - 4]:
+                del by_tick[old]
+            self._cond.notify_all()
+
+    def _deliver(self, pick: Callable[[int, dict[int, dict]], int | None]) -> None:
+        """For each sender in id order, deliver its message of the tick `pick` chooses, if newer than
+        what the planner already has."""
+        with self._cond:
+            picked = [
+                (sender, by_tick, pick(sender, by_tick)) for sender, by_tick in sorted(self._history.items())
+            ]
+            chosen = [(sender, by_tick[t]) for sender, by_tick, t in picked if t is not None]
+        for sender, msg in chosen:
+            if msg["tick"] > self._delivered.get(sender, -1):
                 self.planner.observe_trajectory(sender, msg)
                 self._delivered[sender] = msg["tick"]
 
@@ -119,19 +133,19 @@ class PrivilegedFeed:
             self.timeouts += 1
         if (msg := self.obstacles.get(key)) is not None:
             self.planner.observe_obstacles(msg)
-        self._deliver(lambda sender, msg: msg["tick"] < tick)
+        self._deliver(lambda sender, by_tick: max((t for t in by_tick if t < tick), default=None))
 
     def before_project(self, tick: int, expected: set[int]) -> None:
         if not self.sim_time:
             return
         lower = {j for j in expected if j < self.agent_id}
-
-        def answered(latest: dict) -> bool:
-            return all(keys.traj(j) in latest and latest[keys.traj(j)]["tick"] >= tick for j in lower)
-
-        if not self.trajs.wait(answered, self.wait_s):
+        with self._cond:
+            answered = self._cond.wait_for(
+                lambda: all(tick in self._history.get(j, {}) for j in lower), timeout=self.wait_s
+            )
+        if not answered:
             self.timeouts += 1
-        self._deliver(lambda sender, msg: sender < self.agent_id and msg["tick"] == tick)
+        self._deliver(lambda sender, by_tick: tick if sender < self.agent_id and tick in by_tick else None)
 
 
 class AgentNode:
@@ -226,6 +240,7 @@ class AgentNode:
                 )
         if self.privileged is not None:
             self.privileged.before_project(scan.tick, self._expected_peers(scan.tick))
+            self.stats.privileged_wait_timeouts = self.privileged.timeouts
         plan = self.planner.project(scan, inference)
         elapsed_ms = (time.perf_counter() - started) * 1e3
         if plan.control_points_world is not None:  # e.g. the expert re-publishing its previous plan

@@ -27,6 +27,11 @@ from dataclasses import dataclass, field
 from enum import Enum, IntEnum, StrEnum
 
 SCHEMA_VERSION = 1  # the "v" field of every message; a decoder rejects newer versions
+# Trajectories travel with micrometre resolution. ProxQP's solutions vary in their last bits with heap
+# alignment (Eigen's vectorised loops), so unrounded control points would make sim-time runs differ
+# from one process start to the next; a 1e-6 m grid absorbs that (a last-bit difference crosses a grid
+# boundary about once in 1e8 numbers) and is far below any physical scale here.
+WIRE_QUANTUM_M = 1e-6
 N_CONTROL_POINTS = 10  # trajectory control points per axis (clamped uniform cubic B-spline)
 MAX_SCAN_POINTS = 1500
 MAX_FEATURES = 64  # G: encoded features per GNN layer (5 in the paper)

@@ -3,8 +3,8 @@
 Sections (select with --only): projection (ProxQP vs OSQP on flight-like QP sequences), codec
 (scan message encode+decode), zenoh (put-to-callback latency between two processes vs a TCP echo),
 lidar (16 drones x 1500 rays, mj_multiRay vs a Python mj_ray loop), world (step rate), policy (one
-learned plan, FLOPs vs sgemm rate, memory). Speed figures are not asserted by tests: run this by
-hand and read the ratios.
+learned plan, FLOPs vs sgemm rate, memory), expert (replan time, 8 drones at 10% density). Speed
+figures are not asserted by tests: run this by hand and read the ratios.
 """
 
 from __future__ import annotations
@@ -56,7 +56,13 @@ def _sections() -> dict[str, Callable[[], dict]]:
 
         return {"plan": bench_policy(), "memory": bench_memory()}
 
+    def expert() -> dict:
+        from agent.expert.benchmarks import bench_expert
+
+        return bench_expert()
+
     return {
+        "expert": expert,
         "projection": projection,
         "codec": codec,
         "zenoh": zenoh,

@@ -18,6 +18,7 @@ import numpy as np
 
 from agent.planners.base import Plan, ScanInput
 from agent.trajectory import control_points_from_q
+from comms.messages import WIRE_QUANTUM_M
 from world.scenarios import ExpandedScenario
 from world.sim import World
 
@@ -117,6 +118,7 @@ def run_inprocess(
             plan_ms.append(infer_ms[i] + (time.perf_counter() - t_project) * 1e3)
             statuses[plan.status.value] = statuses.get(plan.status.value, 0) + 1
             t0, cp, duration = plan_to_commit(plan, scans[i], horizon)
+            cp = np.round(cp / WIRE_QUANTUM_M) * WIRE_QUANTUM_M
             world.commit(i, t0, cp, duration)
             msg = {
                 "tick": world.tick,

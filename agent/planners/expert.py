@@ -29,14 +29,10 @@ from comms.messages import PlanStatus
 
 @dataclass(frozen=True)
 class ExpertPlan(Plan):
-    """A Plan that also says exactly what to publish, world frame: start time `t0`, control points
-    (10, 3) and duration. For OK / BRAKING they equal (scan.t, q + position, horizon); for PREVIOUS they
+    """A Plan whose `t0`, `control_points_world` and `duration` (fields of Plan) are always set: what to
+    publish, world frame. For OK / BRAKING they equal (scan.t, q + position, horizon); for PREVIOUS they
     are the previous commit, unchanged, and `q` is only its remainder re-fitted from the current state
     (an approximation, for consumers that can only take an ego-frame q)."""
-
-    t0: float | None = None
-    control_points_world: np.ndarray | None = None
-    duration: float | None = None
 
 
 class ExpertPlanner:
