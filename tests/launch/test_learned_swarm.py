@@ -3,14 +3,13 @@ loaded from a checkpoint the test writes; flight quality comes with training).""
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from tests.launch.test_swarm import ROOT, SWARM, processes_mentioning
+from tests.launch.test_swarm import ROOT, processes_mentioning, run_swarm
 
 GRID = """\
 version: 1
@@ -50,28 +49,18 @@ def untrained_checkpoint(tmp_path: Path) -> Path:
 @pytest.mark.slow
 def test_sixteen_learned_agents_exchange_layer_messages(tmp_path, untrained_checkpoint):
     scenario = grid_scenario(tmp_path / "grid.yaml")
-    out = tmp_path / "runs"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            str(SWARM),
-            "--out",
-            str(out),
-            "--quiet",
-            "--sim-time",
-            "--planner",
-            "learned",
-            "--checkpoint",
-            str(untrained_checkpoint),
-            "--scenario",
-            str(scenario),
-        ],
-        capture_output=True,
-        text=True,
+    proc, result = run_swarm(
+        tmp_path,
+        "--sim-time",
+        "--planner",
+        "learned",
+        "--checkpoint",
+        str(untrained_checkpoint),
+        "--scenario",
+        str(scenario),
         timeout=600,
     )
     assert proc.returncode == 0, proc.stderr + proc.stdout
-    result = json.loads(next(out.glob("*/result.json")).read_text())
     assert result["planner"] == "learned" and result["n_agents"] == 16
     agents = result["measurements"]["agents"]
     assert len(agents) == 16
