@@ -65,7 +65,7 @@ class EventKind(StrEnum):
     """The "kind" of an event message."""
 
     COLLISION = "collision"
-    BREACH = "breach"  # a limit breached (e.g. velocity/acceleration, or leaving the arena)
+    BREACH = "breach"  # a drone entered the 2d planning margin of an obstacle (no contact)
     REACHED = "reached"
     KILLED = "killed"
     LOST = "lost"
