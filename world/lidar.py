@@ -117,9 +117,8 @@ class Lidar:
         rot = data.xmat[body_id].reshape(3, 3)
         return self.body_directions @ rot.T
 
-    def scan(self, data: mujoco.MjData, body_id: int) -> np.ndarray:
-        """One drone's scan: (m, 3) float32 world-frame offsets from its centre, m <= max_points."""
-        return scan_multiray(
+    def _cast(self, caster, data: mujoco.MjData, body_id: int) -> np.ndarray:
+        return caster(
             self.model,
             data,
             data.xpos[body_id],
@@ -128,6 +127,10 @@ class Lidar:
             self.max_range,
             self.max_points,
         )
+
+    def scan(self, data: mujoco.MjData, body_id: int) -> np.ndarray:
+        """One drone's scan: (m, 3) float32 world-frame offsets from its centre, m <= max_points."""
+        return self._cast(scan_multiray, data, body_id)
 
     def scan_many(self, data: mujoco.MjData, body_ids: list[int], threads: int = 2) -> list[np.ndarray]:
         """`scan` for several drones, on `threads` threads: mj_multiRay releases the GIL, and the
@@ -141,12 +144,4 @@ class Lidar:
 
     def scan_loop(self, data: mujoco.MjData, body_id: int) -> np.ndarray:
         """`scan` with the per-ray Python loop (benchmark baseline)."""
-        return scan_python_loop(
-            self.model,
-            data,
-            data.xpos[body_id],
-            self.world_directions(data, body_id),
-            body_id,
-            self.max_range,
-            self.max_points,
-        )
+        return self._cast(scan_python_loop, data, body_id)

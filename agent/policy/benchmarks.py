@@ -335,37 +335,32 @@ def bench_memory(
     with tempfile.TemporaryDirectory() as tmp:
         ckpt = save_checkpoint(Path(tmp) / "policy.pt", PolicyNet(cfg))
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO_ROOT), os.environ.get("PYTHONPATH", "")]))
-        proc = subprocess.run(
-            [sys.executable, "-c", _MEMORY_CHILD, str(ckpt), str(n_plans), str(n_points)],
-            capture_output=True,
-            text=True,
-            timeout=300,
-            env=env,
-            cwd=REPO_ROOT,
-        )
-        if proc.returncode != 0:
-            raise RuntimeError(f"memory benchmark child failed ({proc.returncode}): {proc.stderr[-2000:]}")
-        for n in forked_counts:
-            fproc = subprocess.run(
-                [sys.executable, "-c", _FORKED_PARENT, str(ckpt), str(n_plans), str(n_points), str(n)],
+
+        def run_child(script: str, *args: object) -> dict:
+            """Run a measuring child to completion; its last stdout line is its JSON report."""
+            proc = subprocess.run(
+                [sys.executable, "-c", script, *map(str, args)],
                 capture_output=True,
                 text=True,
                 timeout=300,
                 env=env,
                 cwd=REPO_ROOT,
             )
-            if fproc.returncode != 0:
+            if proc.returncode != 0:
                 raise RuntimeError(
-                    f"forked memory benchmark failed ({fproc.returncode}): {fproc.stderr[-2000:]}"
+                    f"memory benchmark child failed ({proc.returncode}): {proc.stderr[-2000:]}"
                 )
-            doc = json.loads(fproc.stdout.strip().splitlines()[-1])
+            return json.loads(proc.stdout.strip().splitlines()[-1])
+
+        child = run_child(_MEMORY_CHILD, ckpt, n_plans, n_points)
+        for n in forked_counts:
+            doc = run_child(_FORKED_PARENT, ckpt, n_plans, n_points, n)
             per_child = sum(doc["children_kib"]) / n / 1024
             forked[str(n)] = {
                 "pss_mib_per_agent": per_child,
                 "pss_mib_per_agent_with_parent": (sum(doc["children_kib"]) + doc["parent_kib"]) / n / 1024,
                 "parent_pss_mib": doc["parent_kib"] / 1024,
             }
-    child = json.loads(proc.stdout.strip().splitlines()[-1])
     stages = {k: v / 1024 for k, v in child["stages_kib"].items()}
     worst_forked = max((f["pss_mib_per_agent_with_parent"] for f in forked.values()), default=None)
     return {
