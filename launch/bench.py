@@ -2,7 +2,7 @@
 
 Sections (select with --only): projection (ProxQP vs OSQP on flight-like QP sequences), codec
 (scan message encode+decode), zenoh (put-to-callback latency between two processes vs a TCP echo),
-lidar (16 drones x 1500 rays, mj_multiRay vs a Python mj_ray loop), world (step rate), policy (one
+lidar (16 drones x 1504 rays: the ray scene vs a Python mj_ray loop), world (step rate), policy (one
 learned plan, FLOPs vs sgemm rate, memory), expert (replan time, 8 drones at 10% density). Speed
 figures are not asserted by tests: run this by hand and read the ratios.
 """

@@ -1,11 +1,12 @@
 """Micro-benchmarks of the world core, each returning a JSON-ready dict (the lead's `launch/bench.py`
-collects them): LiDAR rounds (mj_multiRay against the per-ray Python loop, same run, same poses) and
+collects them): LiDAR rounds (the ray scene against the per-ray Python loop, same run, same poses) and
 the world's step rate with 16 kinematic drones flying straight at their goals.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -45,42 +46,50 @@ def commit_straight(world: World, i: int, speed: float, horizon: float) -> None:
     world.commit(i, world.t, cp, horizon)
 
 
-def bench_lidar(n_agents: int = 16, rounds: int = 20, loop_rounds: int = 3) -> dict:
-    """ms per round of scans of all drones, mj_multiRay vs the mj_ray Python loop (p50), in the
-    default scenario with the drones moved 1/3 of the way in (so that they see obstacles)."""
+def bench_lidar(n_agents: int = 16, rounds: int = 40, loop_rounds: int = 4) -> dict:
+    """ms per round of scans of all drones (p50), in the default scenario with the drones flown
+    1 s in (so that they see obstacles and each other): the world's path (the ray scene on 2
+    threads) against the Python loop over mj_ray (the baseline), one mj_multiRay per drone on the
+    world's own model (the path before the ray scene) and the scene on one thread. Each path runs
+    its rounds back to back, as the world does; the blocks go round twice."""
     world = _world(n_agents)
     for i in range(n_agents):  # fly a few ticks in so the scans are not only empty sky at the rim
         commit_straight(world, i, 3.0, world.scenario.limits.horizon)
     for _ in range(15):
         world.advance()
+    lidar, data = world.lidar, world.data
     bodies = [int(b) for b in world.index.drone_body]
+    paths = {
+        "scene_2_threads": lambda: lidar.scan_many(data, bodies, threads=2),
+        "scene_1_thread": lambda: lidar.scan_many(data, bodies, threads=1),
+        "world_model_multiray": lambda: [lidar.scan_world_model(data, b) for b in bodies],
+        "python_loop": lambda: [lidar.scan_loop(data, b) for b in bodies],
+    }
 
-    def timed(scan_fn, n: int) -> list[float]:
-        out = []
-        for _ in range(n):
-            t0 = time.perf_counter()
-            for b in bodies:
-                scan_fn(world.data, b)
-            out.append((time.perf_counter() - t0) * 1e3)
-        return out
-
-    fast = timed(world.lidar.scan, rounds)
-    threaded = []
-    for _ in range(rounds):
+    def timed_ms(fn: Callable[[], object]) -> float:
         t0 = time.perf_counter()
-        world.lidar.scan_many(world.data, bodies, threads=2)
-        threaded.append((time.perf_counter() - t0) * 1e3)
-    slow = timed(world.lidar.scan_loop, loop_rounds)
-    points = [len(world.lidar.scan(world.data, b)) for b in bodies]
+        fn()
+        return (time.perf_counter() - t0) * 1e3
+
+    times: dict[str, list[float]] = {name: [] for name in paths}
+    for _ in range(2):  # two blocks per path, one after the other: drifts in machine load hit all
+        for name, fn in paths.items():
+            fn()  # a warm-up round: the first call after another path's pays for waking the cores
+            block = loop_rounds if name == "python_loop" else rounds
+            times[name] += [timed_ms(fn) for _ in range(max(1, block // 2))]
+    p50 = {name: float(np.percentile(t, 50)) for name, t in times.items()}
+    points = [len(p) for p in lidar.scan_many(data, bodies)]
     return {
         "n_agents": n_agents,
-        "rays_per_scan": len(world.lidar.body_directions),
+        "rays_per_scan": len(lidar.body_directions),
         "mean_points_per_scan": float(np.mean(points)),
-        "multiray_ms_per_round_p50": float(np.percentile(fast, 50)),
-        "multiray_2_threads_ms_per_round_p50": float(np.percentile(threaded, 50)),
-        "python_loop_ms_per_round_p50": float(np.percentile(slow, 50)),
-        "speedup_2_threads": float(np.percentile(slow, 50) / np.percentile(threaded, 50)),
-        "speedup": float(np.percentile(slow, 50) / np.percentile(fast, 50)),
+        "scene_pieces": lidar.scene.n_pieces,
+        **{f"{name}_ms_per_round_p50": v for name, v in p50.items()},
+        "scene_2_threads_ms_per_round_p90": float(np.percentile(times["scene_2_threads"], 90)),
+        "speedup_vs_python_loop": p50["python_loop"] / p50["scene_2_threads"],
+        "speedup_vs_world_model_multiray": p50["world_model_multiray"] / p50["scene_2_threads"],
+        "target_ms": 10.0,
+        "meets_target": p50["scene_2_threads"] <= 10.0,
     }
 
 

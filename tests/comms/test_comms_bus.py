@@ -55,10 +55,19 @@ def test_malformed_messages_are_counted_and_never_raise(make_bus: Any, caplog: A
         msgpack.packb({k: v for k, v in good.items() if k != "position"}),
         msgpack.packb(dict(good, color="red")),
         msgpack.packb(dict(good, features=dict(good["features"], shape=[2, 2]))),
-        codec.encode("scan", {
-            "tick": 1, "t": 0.0, "points": np.zeros((0, 3)), "position": np.zeros(3), "velocity": np.zeros(3),
-            "acceleration": np.zeros(3), "quaternion": np.array([1.0, 0, 0, 0]), "goal": np.zeros(3),
-        }),
+        codec.encode(
+            "scan",
+            {
+                "tick": 1,
+                "t": 0.0,
+                "points": np.zeros((0, 3)),
+                "position": np.zeros(3),
+                "velocity": np.zeros(3),
+                "acceleration": np.zeros(3),
+                "quaternion": np.array([1.0, 0, 0, 0]),
+                "goal": np.zeros(3),
+            },
+        ),
     ]
     nan = msgpack.unpackb(codec.encode("layer", layer_msg(1)))
     nan["features"]["data"] = np.array([np.nan] * 5, np.float32).tobytes()

@@ -21,8 +21,20 @@ def parse(argv: list[str]) -> ZenohOptions:
 def test_flags_defaults_and_round_trip() -> None:
     o = parse([])
     assert o == ZenohOptions() and o.lease_ms == DEFAULT_LEASE_MS and o.listen == ["tcp/127.0.0.1:0"]
-    o = parse(["--connect", "tcp/127.0.0.1:7447", "--connect", "tcp/127.0.0.1:7448", "--lease-ms", "2000",
-               "--listen", "tcp/127.0.0.1:9000", "--zenoh-mode", "client"])
+    o = parse(
+        [
+            "--connect",
+            "tcp/127.0.0.1:7447",
+            "--connect",
+            "tcp/127.0.0.1:7448",
+            "--lease-ms",
+            "2000",
+            "--listen",
+            "tcp/127.0.0.1:9000",
+            "--zenoh-mode",
+            "client",
+        ]
+    )
     assert o.connect == ["tcp/127.0.0.1:7447", "tcp/127.0.0.1:7448"] and o.lease_ms == 2000
     assert o.mode == "client" and o.listen == ["tcp/127.0.0.1:9000"]
     assert parse(o.to_argv()) == o

@@ -5,10 +5,12 @@ from __future__ import annotations
 from world.benchmarks import bench_lidar, bench_world_step
 
 
-def test_bench_lidar_reports_both_paths():
+def test_bench_lidar_reports_every_path():
     r = bench_lidar(n_agents=4, rounds=2, loop_rounds=1)
-    assert r["rays_per_scan"] == 1504
-    assert r["multiray_ms_per_round_p50"] > 0 and r["python_loop_ms_per_round_p50"] > 0
+    assert r["rays_per_scan"] == 1504 and r["scene_pieces"] > 0
+    for path in ("scene_2_threads", "scene_1_thread", "world_model_multiray", "python_loop"):
+        assert r[f"{path}_ms_per_round_p50"] > 0
+    assert r["meets_target"] == (r["scene_2_threads_ms_per_round_p50"] <= r["target_ms"])
 
 
 def test_bench_world_step_reports_real_time_factor():
