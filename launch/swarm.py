@@ -355,6 +355,9 @@ def print_summary(result: dict, path: Path) -> None:
     latency = result["measurements"].get("planning_latency_ms")
     if latency:
         print(f"swarm: planning latency p50 {latency['p50']:.2f} ms, p99 {latency['p99']:.2f} ms")
+    lidar = result["measurements"].get("lidar_round_ms")
+    if lidar:
+        print(f"swarm: world LiDAR round p50 {lidar['p50']:.2f} ms, p99 {lidar['p99']:.2f} ms")
     print(f"swarm: result {path}")
 
 

@@ -54,6 +54,7 @@ class WorldNode:
         self.stop = threading.Event()
         self.links = [AgentLink() for _ in range(world.n_agents)]
         self.scans_published = 0
+        self.scan_round_ms: list[float] = []  # wall ms of each LiDAR round (all flying drones)
         self._left: set[int] = set()  # agents whose presence vanished (set from a Zenoh thread)
         self._killed_notices: set[int] = set()
         self._lock = threading.Lock()
@@ -115,7 +116,9 @@ class WorldNode:
     def _publish_scans(self) -> None:
         w = self.world
         flying = w.flying()
+        start = time.perf_counter()
         scans = w.scans(flying)
+        self.scan_round_ms.append((time.perf_counter() - start) * 1e3)
         for i in flying:
             s = w.state(i)
             self.bus.publish(
@@ -244,11 +247,7 @@ class WorldNode:
         plan_ms = np.concatenate(
             [np.asarray(link.plan_ms, dtype=float) for link in self.links] + [np.zeros(0)]
         )
-        latency = None
-        if plan_ms.size:
-            latency = {f"p{q}": float(np.percentile(plan_ms, q)) for q in (50, 90, 99)} | {
-                "max": float(plan_ms.max())
-            }
+        latency = _percentiles(plan_ms)
         answers = {
             str(i): {
                 "asked": link.asked,
@@ -270,7 +269,16 @@ class WorldNode:
                     for i, link in enumerate(self.links)
                 },
                 "messages": {"world": self.bus.stats.as_dict(), "scans_published": self.scans_published},
+                "lidar_round_ms": _percentiles(self.scan_round_ms),
                 "wall_s": wall_s,
             },
         }
         return self.world.result(extra)
+
+
+def _percentiles(values: list[float] | np.ndarray) -> dict[str, float] | None:
+    """p50 / p90 / p99 / max of wall-clock figures, None when there are none."""
+    values = np.asarray(values, dtype=float)
+    if not values.size:
+        return None
+    return {f"p{q}": float(np.percentile(values, q)) for q in (50, 90, 99)} | {"max": float(values.max())}

@@ -99,6 +99,8 @@ def test_direct_planner_flies_crossing_scene_to_success(tmp_path, crossing):
     assert all(a["reached"] and not a["collided"] for a in result["agents"])
     assert result["planner"] == "direct" and result["mode"] == "sim_time"
     assert "SUCCESS" in proc.stdout and "router at tcp/127.0.0.1:" in proc.stdout
+    lidar = result["measurements"]["lidar_round_ms"]  # the world times each round of scans
+    assert 0 < lidar["p50"] <= lidar["max"] and "world LiDAR round p50" in proc.stdout
     assert not processes_mentioning(str(tmp_path))
 
 
