@@ -37,6 +37,16 @@ DEFAULT_RAYS = 1504
 LIDAR_GEOMGROUP = np.zeros(6, dtype=np.uint8)
 LIDAR_GEOMGROUP[[GROUP_OBSTACLE, GROUP_HULL]] = 1
 
+# A segment's half-length: shorter segments narrow each one's angular window but add geoms that every
+# ray loops over; 3-4 m was fastest on the default forest (the range is 4 m).
+SEGMENT_HALF_LENGTH = 3.0
+# MuJoCo builds a body's bounding-volume hierarchy only from geoms with a contype or conaffinity bit;
+# conaffinity stays 0, so the scene can never make a contact.
+_BVH_CONTYPE = 1
+_BLIND_GROUP = 5  # the bound markers' group: never in a LiDAR geomgroup
+_MARKER_REACH = 1.0e4  # m: the markers' distance from the origin along each axis
+_FAR = 1.0e9  # m: where a scan parks the scanning drone's own geoms (beyond any cutoff)
+
 
 def fibonacci_directions(n: int = DEFAULT_RAYS) -> np.ndarray:
     """n unit vectors on the Fibonacci (golden-angle) spiral, z from +1 to -1: (n, 3) float64."""
@@ -67,7 +77,7 @@ def scan_multiray(
 ) -> np.ndarray:
     """Hits of world-frame unit `directions` (n, 3) from `origin`, excluding body `body_exclude`: one
     mj_multiRay call. Needs mj_kinematics to have run on `data`. Returns (m, 3) float32 offsets."""
-    dist = _multiray(model, data, origin, directions, body_exclude, max_range, geomgroup)[1]
+    dist = _multiray(model, data, origin, directions, body_exclude, max_range, geomgroup)
     return _select(directions, dist, max_range, max_points)
 
 
@@ -89,17 +99,6 @@ def scan_python_loop(
     for k, v in enumerate(directions):
         dist[k] = mujoco.mj_ray(model, data, origin, v, geomgroup, 1, int(body_exclude), geomid)
     return _select(directions, dist, max_range, max_points)
-
-
-# A segment's half-length: shorter segments narrow each one's angular window but add geoms that every
-# ray loops over; 3-4 m was fastest on the default forest (the range is 4 m).
-SEGMENT_HALF_LENGTH = 3.0
-# MuJoCo builds a body's bounding-volume hierarchy only from geoms with a contype or conaffinity bit;
-# conaffinity stays 0, so the scene can never make a contact.
-_BVH_CONTYPE = 1
-_BLIND_GROUP = 5  # the bound markers' group: never in a LiDAR geomgroup
-_MARKER_REACH = 1.0e4  # m: the markers' distance from the origin along each axis
-_FAR = 1.0e9  # m: where a scan parks the scanning drone's own geoms (beyond any cutoff)
 
 
 def geom_pieces(geom_type: int, size: np.ndarray, max_half: float) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -208,7 +207,7 @@ class RayScene:
         parked = scratch.geom_xpos[own].copy()
         scratch.geom_xpos[own] = _FAR  # out of range, so the prepare step drops them
         try:
-            return _multiray(self.model, scratch, origin, directions, -1, max_range, geomgroup)[1]
+            return _multiray(self.model, scratch, origin, directions, -1, max_range, geomgroup)
         finally:
             scratch.geom_xpos[own] = parked
 
@@ -221,8 +220,8 @@ def _multiray(
     body_exclude: int,
     max_range: float,
     geomgroup: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(geom ids, distances) of one mj_multiRay call."""
+) -> np.ndarray:
+    """Distances (n,) of one mj_multiRay call, -1 where a ray hits nothing."""
     n = len(directions)
     geomid = np.empty(n, dtype=np.int32)
     dist = np.empty(n, dtype=np.float64)
@@ -240,7 +239,7 @@ def _multiray(
         n,
         float(max_range),
     )  # normal=None must be passed explicitly in MuJoCo 4.0
-    return geomid, dist
+    return dist
 
 
 class Lidar:
