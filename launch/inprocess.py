@@ -23,6 +23,9 @@ from world.scenarios import ExpandedScenario
 from world.sim import World
 
 Progress = Callable[[World], None]
+# Called once a tick, after every commit and before the world advances: (world, the tick's scans,
+# the tick's plans), both keyed by agent id (flying agents only).
+TickObserver = Callable[[World, dict[int, ScanInput], dict[int, Plan]], None]
 
 
 def plan_to_commit(plan: Plan, scan: ScanInput, horizon: float) -> tuple[float, np.ndarray, float]:
@@ -54,11 +57,13 @@ def run_inprocess(
     max_ticks: int | None = None,
     lidar: bool | None = None,
     progress: Progress | None = None,
+    on_tick: TickObserver | None = None,
 ) -> dict[str, Any]:
     """Fly `expanded` to the end (or `max_ticks`) with `make_planner(agent_id)` per drone; returns the
     World's result dict, with `planner`, `measurements` (replan latency percentiles in ms, per-status
     counts, wall time) merged in. `lidar`: scan the LiDAR for the planners (default: unless every
-    planner is privileged, i.e. reads no points; a privileged planner gets an empty point set)."""
+    planner is privileged, i.e. reads no points; a privileged planner gets an empty point set).
+    `on_tick` sees each tick's scans and plans (the data set recorder)."""
     wall_start = time.perf_counter()
     world = World(expanded)
     horizon = expanded.scenario.limits.horizon
@@ -112,9 +117,10 @@ def run_inprocess(
         layer_msgs.update(new_layers)
 
         # (3) check-recheck and commit, in id order; each commit reaches every other planner at once.
+        plans: dict[int, Plan] = {}
         for i in flying:
             t_project = time.perf_counter()
-            plan = planners[i].project(scans[i], inferences[i])
+            plan = plans[i] = planners[i].project(scans[i], inferences[i])
             plan_ms.append(infer_ms[i] + (time.perf_counter() - t_project) * 1e3)
             statuses[plan.status.value] = statuses.get(plan.status.value, 0) + 1
             t0, cp, duration = plan_to_commit(plan, scans[i], horizon)
@@ -131,6 +137,8 @@ def run_inprocess(
                 if j != i and hasattr(other, "observe_trajectory"):
                     other.observe_trajectory(i, msg)
 
+        if on_tick is not None:
+            on_tick(world, scans, plans)
         world.advance()
         if progress is not None:
             progress(world)

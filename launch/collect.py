@@ -1,0 +1,249 @@
+"""`python launch/collect.py --seeds 0-19 --out data/forest-d10-n8`: the imitation data set.
+
+Flies the privileged expert (MADER-style, unlimited budget, as the paper's data source) in process
+(launch/inprocess.py: the runtime's sim-time semantics, no Zenoh) over the given seeds of a scenario
+(default: the paper's training setting, scenarios/forest-d10-n8.yaml), with the LiDAR on, and
+records at every tick, for every flying drone, its scan, state, goal and the expert's trajectory
+from that instant, plus `--random` random feasible trajectories from its state labelled by
+Definition 1 against the tick's joint point cloud (agent/policy/safe_set.py). One file per mission
+(`mission-<seed>.npz`, format in agent/policy/dataset.py), and `manifest.json` listing them.
+
+Resumable: a seed whose file exists is skipped (`--force` redoes it). Deterministic per seed.
+Progress goes to stderr; each finished mission prints a line.
+"""
+
+from __future__ import annotations
+
+if __package__ in (None, ""):  # run as a file: make the project importable without installing it
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import argparse
+import json
+import multiprocessing
+import os
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agent.planners.base import Plan, ScanInput
+from agent.planners.expert import ExpertPlanner
+from agent.policy.dataset import MissionRecorder, load_mission, save_mission
+from agent.policy.safe_set import SafeSetLabeller, cloud_without_self, joint_cloud, sample_trajectories
+from agent.projection import Projector
+from launch.expert_eval import drone_config, parse_seeds
+from launch.inprocess import run_inprocess
+from world.scenarios import ScenarioError, expand, load_scenario
+from world.sim import World
+
+DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "forest-d10-n8.yaml"
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    scenario: Path
+    out: Path
+    random_per_sample: int = 35  # the paper: 560k random trajectories for ~16k samples
+    n_agents: int | None = None
+    max_ticks: int | None = None
+    force: bool = False
+
+
+def mission_path(out: Path, seed: int) -> Path:
+    return out / f"mission-{seed}.npz"
+
+
+class _TickRecorder:
+    """The `on_tick` observer: turns each tick's scans and plans into samples."""
+
+    def __init__(
+        self, world_meta: dict[str, Any], config: CollectConfig, seed: int, projector: Projector
+    ) -> None:
+        self.recorder = MissionRecorder(world_meta)
+        self.config = config
+        self.seed = seed
+        self.projector = projector
+        self.labeller = SafeSetLabeller(projector.spline, margin_start=2.0 * world_meta["radius"])
+        self.radius = world_meta["radius"]
+
+    def __call__(self, world: World, scans: dict[int, ScanInput], plans: dict[int, Plan]) -> None:
+        ids = sorted(scans)
+        cloud = joint_cloud([scans[i].position for i in ids], [scans[i].points for i in ids])
+        for i in ids:
+            scan, plan = scans[i], plans[i]
+            rng = np.random.default_rng([self.seed, scan.tick, i])
+            random_cp = sample_trajectories(
+                self.projector, scan.velocity, scan.acceleration, self.config.random_per_sample, rng
+            )
+            own_cloud = cloud_without_self(cloud, scan.position, self.radius)
+            safe = self.labeller.is_safe(scan.position[None, None, :] + random_cp, own_cloud)
+            self.recorder.add(
+                tick=scan.tick,
+                agent=i,
+                t=scan.t,
+                state={
+                    "position": scan.position,
+                    "velocity": scan.velocity,
+                    "acceleration": scan.acceleration,
+                    "quaternion": scan.quaternion,
+                    "goal": scan.goal,
+                },
+                points=scan.points,
+                q=plan.q,
+                status=plan.status.value,
+                random_q=random_cp.transpose(0, 2, 1).reshape(len(random_cp), -1),  # axis-major q
+                random_safe=safe,
+            )
+        if world.tick % 15 == 0:
+            print(
+                f"collect: seed {self.seed} t={world.t:5.1f}s flying {len(ids)} samples {len(self.recorder)}",
+                file=sys.stderr,
+                flush=True,
+            )
+
+
+def collect_mission(config: CollectConfig, seed: int) -> dict[str, Any]:
+    """Fly one seed and write its file; returns its manifest row."""
+    path = mission_path(config.out, seed)
+    if path.exists() and not config.force:
+        data = load_mission(path)
+        return {
+            **data.meta["outcome"],
+            "seed": seed,
+            "file": path.name,
+            "samples": len(data),
+            "skipped": True,
+        }
+    start = time.perf_counter()
+    scenario = load_scenario(config.scenario)
+    expanded = expand(scenario, n_agents=config.n_agents, seed=seed)
+    drone = drone_config(scenario)
+    lim = scenario.limits
+    meta = {
+        "scenario": scenario.name,
+        "seed": seed,
+        "n_agents": expanded.n_agents,
+        "v_max": list(map(float, lim.v_max)),
+        "a_max": list(map(float, lim.a_max)),
+        "horizon": lim.horizon,
+        "radius": lim.radius,
+        "sensing_range": scenario.sensing.range,
+        "rate_hz": scenario.sensing.rate_hz,
+        "random_per_sample": config.random_per_sample,
+        "margin_start": 2.0 * lim.radius,
+        "margin_end": 0.0,
+        "expert_budget_s": None,
+    }
+    # Cold QP solves: the random trajectories must be the same run after run.
+    recorder = _TickRecorder(meta, config, seed, Projector(drone.spline, drone.limits, warm_start=False))
+    result = run_inprocess(
+        expanded,
+        lambda i: ExpertPlanner(drone, i),
+        max_ticks=config.max_ticks,
+        lidar=True,
+        on_tick=recorder,
+    )
+    samples = recorder.recorder
+    outcome = {
+        "completed": result["status_counts"].get("flying", 0) == 0,  # False when --max-ticks cut it
+        "success": bool(result["success"]),
+        "reached": sum(a["reached"] for a in result["agents"]),
+        "collisions": sum(len(a["collisions"]) for a in result["agents"]),
+        "t_end": result["t_end"],
+    }
+    data = samples.finish(outcome=outcome)
+    save_mission(path, data)
+    return {
+        **outcome,
+        "seed": seed,
+        "file": path.name,
+        "samples": len(data),
+        "safe_fraction": float(data.random_safe.mean()) if data.random_safe.size else None,
+        "wall_s": time.perf_counter() - start,
+        "skipped": False,
+    }
+
+
+def write_manifest(out: Path, config: CollectConfig, rows: list[dict[str, Any]]) -> Path:
+    """manifest.json, atomically: the missions, their outcomes and the totals."""
+    manifest = {
+        "scenario": config.scenario.stem,
+        "random_per_sample": config.random_per_sample,
+        "missions": sorted(rows, key=lambda r: r["seed"]),
+        "samples": sum(r["samples"] for r in rows),
+        "successful_missions": sum(r["success"] for r in rows),
+    }
+    path = out / "manifest.json"
+    fd, tmp = tempfile.mkstemp(dir=out, prefix=".manifest.", suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(manifest, f, indent=1, sort_keys=True)
+    os.replace(tmp, path)
+    return path
+
+
+def _collect_one(args: tuple[CollectConfig, int]) -> dict[str, Any]:
+    return collect_mission(*args)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="launch/collect.py", description=__doc__)
+    parser.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO)
+    parser.add_argument("--seeds", default="0-19", help="e.g. 0-19 or 0,3,5-7")
+    parser.add_argument("--out", type=Path, required=True, help="folder for the mission files")
+    parser.add_argument("--random", type=int, default=35, help="random labelled trajectories per sample")
+    parser.add_argument("--n", type=int, default=None, help="number of drones (default: the scenario's)")
+    parser.add_argument("--max-ticks", type=int, default=None, help="cut each mission short (tests)")
+    parser.add_argument("--workers", type=int, default=1, help="missions flown in parallel processes")
+    parser.add_argument("--force", action="store_true", help="redo seeds whose file exists")
+    args = parser.parse_args(argv)
+    try:
+        seeds = parse_seeds(args.seeds)
+        load_scenario(args.scenario)
+    except (ScenarioError, ValueError) as err:
+        print(f"collect: {err}", file=sys.stderr)
+        return 2
+    if args.random < 1 or args.workers < 1:
+        print("collect: --random and --workers must be >= 1", file=sys.stderr)
+        return 2
+    config = CollectConfig(args.scenario, args.out, args.random, args.n, args.max_ticks, args.force)
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows: list[dict[str, Any]] = []
+    jobs = [(config, seed) for seed in seeds]
+    with multiprocessing.get_context("fork").Pool(args.workers) if args.workers > 1 else _Serial() as pool:
+        for row in pool.imap_unordered(_collect_one, jobs):
+            rows.append(row)
+            write_manifest(args.out, config, rows)  # after every mission: nothing lost on a stop
+            state = "kept" if row["skipped"] else f"{row['wall_s']:.0f} s"
+            verdict = "SUCCESS" if row["success"] else ("FAIL" if row["completed"] else "CUT SHORT")
+            print(
+                f"collect: seed {row['seed']}: {verdict} reached {row['reached']}"
+                f" collisions {row['collisions']} samples {row['samples']} ({state})",
+                flush=True,
+            )
+    total = sum(r["samples"] for r in rows)
+    print(f"collect: {len(rows)} missions, {total} samples in {args.out}", flush=True)
+    return 0
+
+
+class _Serial:
+    """The Pool interface, in this process (one worker)."""
+
+    def __enter__(self) -> _Serial:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def imap_unordered(self, fn, jobs):
+        return map(fn, jobs)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
