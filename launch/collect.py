@@ -184,6 +184,7 @@ def write_manifest(out: Path, config: CollectConfig, rows: list[dict[str, Any]])
     fd, tmp = tempfile.mkstemp(dir=out, prefix=".manifest.", suffix=".tmp")
     with os.fdopen(fd, "w") as f:
         json.dump(manifest, f, indent=1, sort_keys=True)
+    os.chmod(tmp, 0o644)
     os.replace(tmp, path)
     return path
 

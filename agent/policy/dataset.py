@@ -203,6 +203,7 @@ def save_mission(path: str | Path, data: MissionData) -> Path:
     os.close(fd)
     try:
         np.savez(tmp, **arrays)
+        os.chmod(tmp, 0o644)  # mkstemp makes it 0600; a data set is meant to be shared
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
