@@ -1,0 +1,90 @@
+"""Training on a tiny collected data set: graphs built from missions, the split, a loss that falls
+when a batch is fitted, and launch/train.py writing a checkpoint the learned planner accepts."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from agent.planners import make_planner
+from agent.policy.checkpoint import load_policy
+from agent.policy.config import default_config
+from agent.policy.dataset import load_mission
+from agent.policy.model import PolicyNet
+from agent.policy.training import TrainConfig, Trainer, graphs_from_missions, split_indices
+from launch.collect import DEFAULT_SCENARIO
+from launch.collect import main as collect_main
+from launch.expert_eval import drone_config
+from launch.train import main as train_main
+from world.scenarios import load_scenario
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("data")
+    for seed in ("1", "2"):
+        assert collect_main(["--seeds", seed, "--max-ticks", "3", "--random", "5", "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def small_config():
+    # A narrower network keeps the test fast; the data path is the same.
+    return default_config().replace(n_points=256, pointnet_widths=(16, 32, 64), tnet_widths=(16, 32))
+
+
+def test_graphs_group_a_tick_and_pad(data_dir, small_config):
+    missions = [load_mission(p) for p in sorted(data_dir.glob("mission-*.npz"))]
+    graphs = graphs_from_missions(missions, small_config)
+    assert len(graphs) == 6  # 2 missions x 3 ticks
+    assert graphs.points.shape == (6, 8, 256, 3) and graphs.random_q.shape == (6, 8, 5, 30)
+    assert bool(graphs.agent_mask.all())  # nobody arrived in 3 ticks: no padding here
+    first = missions[0]
+    rows = np.flatnonzero(first.tick == first.tick.min())
+    np.testing.assert_allclose(graphs.q_expert[0].numpy(), first.q[rows], atol=1e-6)
+    train, val, test = split_indices(10, (0.6, 0.3, 0.1), seed=0)
+    assert (len(train), len(val), len(test)) == (6, 3, 1)
+    assert sorted(torch.cat([train, val, test]).tolist()) == list(range(10))
+    assert [len(part) for part in split_indices(6, (0.6, 0.3, 0.1), seed=0)] == [4, 1, 1]
+    assert [len(part) for part in split_indices(2, (0.6, 0.3, 0.1), seed=0)] == [2, 0, 0]
+
+
+def test_fitting_one_batch_lowers_every_loss(data_dir, small_config):
+    missions = [load_mission(p) for p in sorted(data_dir.glob("mission-*.npz"))]
+    graphs = graphs_from_missions(missions, small_config)
+    torch.manual_seed(0)
+    trainer = Trainer(PolicyNet(small_config), TrainConfig(epochs=1, batch_graphs=2))
+    batch = graphs.take(torch.arange(2))
+    with torch.no_grad():
+        before = {k: float(v) for k, v in trainer.losses(batch, use_qp=False).items()}
+    for _ in range(40):
+        terms = trainer.losses(batch, use_qp=False)
+        trainer.optimiser.zero_grad()
+        terms["total"].backward()
+        trainer.optimiser.step()
+    with torch.no_grad():
+        after = trainer.losses(batch, use_qp=True)  # the QP layer's output is at least as good as q*
+    assert float(after["trajectory"]) < 0.5 * before["trajectory"]
+    assert float(after["collision"]) < before["collision"]
+    assert np.isfinite(float(after["dmon"]))
+
+
+def test_train_script_writes_a_checkpoint_the_planner_accepts(data_dir, tmp_path, capsys):
+    out = tmp_path / "model.pt"
+    assert train_main(["--data", str(data_dir), "--out", str(out), "--epochs", "2", "--qp-after", "1"]) == 0
+    history = json.loads(out.with_suffix(".history.json").read_text())
+    assert [row["epoch"] for row in history] == [0, 1] and history[1]["qp"] and "test" in history[-1]
+    assert out.with_suffix(".losses.png").stat().st_size > 0
+    assert "epoch 2/2 (QP)" in capsys.readouterr().out
+    model = load_policy(out)
+    assert model.config.R == 4.0 and model.config.v_max == (3.5, 3.5, 3.5)
+    planner = make_planner("learned", drone_config(load_scenario(DEFAULT_SCENARIO)), checkpoint=str(out))
+    assert planner.name == "learned"
+
+
+def test_train_script_refuses_an_empty_folder(tmp_path, capsys):
+    assert train_main(["--data", str(tmp_path), "--out", str(tmp_path / "m.pt")]) == 2
+    assert "no mission-*.npz" in capsys.readouterr().err
