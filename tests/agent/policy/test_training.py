@@ -66,7 +66,7 @@ def test_fitting_one_batch_lowers_every_loss(data_dir, small_config):
         terms["total"].backward()
         trainer.optimiser.step()
     with torch.no_grad():
-        after = trainer.losses(batch, use_qp=True)  # the QP layer's output is at least as good as q*
+        after = trainer.losses(batch, use_qp=True)  # scored through the QP layer this time
     assert float(after["trajectory"]) < 0.5 * before["trajectory"]
     assert float(after["collision"]) < before["collision"]
     assert np.isfinite(float(after["dmon"]))
