@@ -56,7 +56,7 @@ def _write_json(path: Path, value: Any) -> None:
 
 
 def plot_history(history: list[dict[str, Any]], path: Path) -> None:
-    """Train and validation loss terms per epoch, one panel per term (log scale)."""
+    """Train and validation loss terms per epoch, one panel per term (log scale where positive)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -66,15 +66,19 @@ def plot_history(history: list[dict[str, Any]], path: Path) -> None:
     fig, axes = plt.subplots(1, len(terms), figsize=(4 * len(terms), 3.2), squeeze=False)
     epochs = [row["epoch"] for row in history]
     for ax, term in zip(axes[0], terms, strict=True):
-        ax.plot(epochs, [row["train"][term] for row in history], label="train")
+        values = [row["train"][term] for row in history]
+        ax.plot(epochs, values, label="train")
         if "validation" in history[0]:
+            values += [row["validation"][term] for row in history]
             ax.plot(epochs, [row["validation"][term] for row in history], label="validation")
         qp_from = next((row["epoch"] for row in history if row["qp"]), None)
         if qp_from is not None:
             ax.axvline(qp_from, color="grey", linestyle=":", label="QP layer on")
         ax.set_title(term)
         ax.set_xlabel("epoch")
-        ax.set_yscale("symlog", linthresh=1e-3)
+        if min(values) > 0:  # DMoN's spectral term is negative
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
