@@ -21,11 +21,8 @@ if __package__ in (None, ""):  # run as a file: make the project importable with
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import argparse
-import json
 import multiprocessing
-import os
 import sys
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +33,7 @@ import numpy as np
 from agent.planners.base import Plan, ScanInput
 from agent.planners.expert import ExpertPlanner
 from agent.policy.dataset import MissionRecorder, load_mission, save_mission
+from agent.policy.files import write_json_atomically
 from agent.policy.safe_set import SafeSetLabeller, cloud_without_self, joint_cloud, sample_trajectories
 from agent.projection import Projector
 from launch.expert_eval import drone_config, parse_seeds
@@ -181,11 +179,7 @@ def write_manifest(out: Path, config: CollectConfig, rows: list[dict[str, Any]])
         "successful_missions": sum(r["success"] for r in rows),
     }
     path = out / "manifest.json"
-    fd, tmp = tempfile.mkstemp(dir=out, prefix=".manifest.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(manifest, f, indent=1, sort_keys=True)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
+    write_json_atomically(path, manifest, indent=1, sort_keys=True)
     return path
 
 

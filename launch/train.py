@@ -17,10 +17,7 @@ if __package__ in (None, ""):  # run as a file: make the project importable with
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import argparse
-import json
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -30,6 +27,7 @@ import torch
 from agent.policy.checkpoint import save_checkpoint
 from agent.policy.config import default_config
 from agent.policy.dataset import DatasetError, MissionData, load_mission
+from agent.policy.files import write_json_atomically
 from agent.policy.model import PolicyNet
 from agent.policy.training import TrainConfig, graphs_from_missions, train
 
@@ -45,14 +43,6 @@ def load_missions(folder: Path, limit: int | None = None) -> list[MissionData]:
         if {k: m.meta[k] for k in keys} != first:
             raise DatasetError(f"{f}: limits differ from {files[0].name}'s: {first}")
     return missions
-
-
-def _write_json(path: Path, value: Any) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(value, f, indent=1)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
 
 
 def plot_history(history: list[dict[str, Any]], path: Path) -> None:
@@ -143,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def progress(epoch: int, row: dict[str, Any]) -> None:
         history.append(row)
-        _write_json(history_path, history)
+        write_json_atomically(history_path, history, indent=1)
         val = row.get("validation", {})
         print(
             f"train: epoch {epoch + 1}/{config.epochs}{' (QP)' if row['qp'] else ''}"
@@ -154,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         )
 
     final = train(model, graphs, config, progress=progress, on_best=on_best)
-    _write_json(history_path, final)
+    write_json_atomically(history_path, final, indent=1)
     plot_history(final, args.out.with_suffix(".losses.png"))
     test = final[-1].get("test")
     if test:

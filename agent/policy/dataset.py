@@ -29,14 +29,13 @@ samples, M points in all:
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from agent.policy.files import write_atomically
 from agent.trajectory import Q_SIZE
 
 FORMAT_VERSION = 1
@@ -196,18 +195,9 @@ def save_mission(path: str | Path, data: MissionData) -> Path:
     """Write `data` to `path` (.npz) atomically: a reader never sees half a file."""
     path = Path(path)
     data.validate(str(path))
-    path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {name: getattr(data, name) for name in (*_FIELDS, "point_offsets")}
     arrays["meta"] = np.array(json.dumps(data.meta, sort_keys=True))
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp.npz")
-    os.close(fd)
-    try:
-        np.savez(tmp, **arrays)
-        os.chmod(tmp, 0o644)  # mkstemp makes it 0600; a data set is meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomically(path, lambda f: np.savez(f, **arrays))
     return path
 
 
