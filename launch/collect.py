@@ -8,7 +8,8 @@ from that instant, plus `--random` random feasible trajectories from its state l
 Definition 1 against the tick's joint point cloud (agent/policy/safe_set.py). One file per mission
 (`mission-<seed>.npz`, format in agent/policy/dataset.py), and `manifest.json` listing them.
 
-Resumable: a seed whose file exists is skipped (`--force` redoes it). Deterministic per seed.
+Resumable: a seed whose file exists is skipped (`--force` redoes it). Repeatable per seed up to
+ProxQP's last bits (its results vary with heap alignment in the 1e-15 range).
 Progress goes to stderr; each finished mission prints a line.
 """
 

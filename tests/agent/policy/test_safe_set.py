@@ -142,5 +142,6 @@ def test_random_trajectories_start_at_the_state_and_keep_the_limits():
     lengths = np.linalg.norm(ends, axis=1)
     assert lengths.min() < 1.0 and lengths.max() > 2.5  # short and long ones
     assert np.linalg.norm((ends / lengths[:, None]).mean(axis=0)) < 0.5  # every direction
+    # Repeatable per seed up to ProxQP's last bits (its results vary with heap alignment).
     again = sample_trajectories(projector, v0, a0, 60, np.random.default_rng(0))
-    np.testing.assert_array_equal(cps, again)
+    np.testing.assert_allclose(cps, again, rtol=0, atol=1e-12)
