@@ -84,14 +84,15 @@ def proximity_graph(points: torch.Tensor, mask: torch.Tensor, radius: float) -> 
         )
     b, m, _ = points.shape
     edges = []
-    eye = torch.eye(m, dtype=torch.bool, device=points.device)
     with torch.no_grad():
         for g in range(b):
-            close = torch.cdist(points[g], points[g]) <= radius
-            close &= mask[g].unsqueeze(0) & mask[g].unsqueeze(1)
-            close &= ~eye
-            src, dst = close.nonzero(as_tuple=True)
-            edges.append(torch.stack([src + g * m, dst + g * m]))
+            # Only the present points: a scan fills a third of its 1500 slots, so this is ~10x less work.
+            present = mask[g].nonzero(as_tuple=True)[0]
+            pts = points[g, present]
+            close = torch.cdist(pts, pts) <= radius
+            close.fill_diagonal_(False)
+            src, dst = close.nonzero(as_tuple=True)  # row-major, and `present` is increasing
+            edges.append(torch.stack([present[src] + g * m, present[dst] + g * m]))
     return torch.cat(edges, dim=1) if edges else torch.zeros(2, 0, dtype=torch.long)
 
 
