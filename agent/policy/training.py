@@ -72,7 +72,13 @@ class Graphs:
         return self.points.shape[0]
 
     def take(self, index: torch.Tensor) -> Graphs:
-        return Graphs(**{name: getattr(self, name)[index] for name in self.__dataclass_fields__})
+        """The graphs at `index`, their point slots cut to the most any of their drones fills: real
+        points come first and padding adds nothing to any output, so this changes no number but
+        spares the network most of 1500 slots (a scan here holds ~410 points, a batch's fullest ~820)."""
+        picked = {name: getattr(self, name)[index] for name in self.__dataclass_fields__}
+        used = max(1, int(picked["mask"].sum(-1).max())) if picked["mask"].numel() else 1
+        picked["points"], picked["mask"] = picked["points"][..., :used, :], picked["mask"][..., :used]
+        return Graphs(**picked)
 
 
 def graphs_from_missions(missions: Sequence[MissionData], config: PolicyConfig) -> Graphs:

@@ -14,7 +14,7 @@ from agent.policy.checkpoint import load_policy
 from agent.policy.config import default_config
 from agent.policy.dataset import load_mission
 from agent.policy.model import PolicyNet
-from agent.policy.training import TrainConfig, Trainer, graphs_from_missions, split_indices
+from agent.policy.training import Graphs, TrainConfig, Trainer, graphs_from_missions, split_indices
 from launch.collect import DEFAULT_SCENARIO
 from launch.collect import main as collect_main
 from launch.expert_eval import drone_config
@@ -88,3 +88,17 @@ def test_train_script_writes_a_checkpoint_the_planner_accepts(data_dir, tmp_path
 def test_train_script_refuses_an_empty_folder(tmp_path, capsys):
     assert train_main(["--data", str(tmp_path), "--out", str(tmp_path / "m.pt")]) == 2
     assert "no mission-*.npz" in capsys.readouterr().err
+
+
+def test_cutting_the_padding_changes_no_loss(data_dir):
+    missions = [load_mission(p) for p in sorted(data_dir.glob("mission-*.npz"))]
+    graphs = graphs_from_missions(missions, default_config())  # 1500 slots, scans of a few hundred
+    torch.manual_seed(0)
+    trainer = Trainer(PolicyNet(default_config()), TrainConfig(epochs=1))
+    batch = graphs.take(torch.arange(3))
+    assert batch.points.shape[2] < graphs.points.shape[2]  # the slots were cut
+    full = Graphs(**{name: getattr(graphs, name)[:3] for name in graphs.__dataclass_fields__})
+    with torch.no_grad():
+        cut, whole = trainer.losses(batch, use_qp=False), trainer.losses(full, use_qp=False)
+    for name in ("trajectory", "collision", "dmon"):
+        torch.testing.assert_close(cut[name], whole[name], rtol=1e-5, atol=1e-6)
