@@ -217,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(row)
             write_manifest(args.out, config, rows)  # after every mission: nothing lost on a stop
             state = "kept" if row["skipped"] else f"{row['wall_s']:.0f} s"
-            verdict = "SUCCESS" if row["success"] else ("FAIL" if row["completed"] else "CUT SHORT")
+            verdict = "SUCCESS" if row["success"] else ("FAIL" if row.get("completed", True) else "CUT SHORT")
             print(
                 f"collect: seed {row['seed']}: {verdict} reached {row['reached']}"
                 f" collisions {row['collisions']} samples {row['samples']} ({state})",
