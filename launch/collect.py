@@ -37,7 +37,7 @@ from agent.policy.dataset import MissionRecorder, load_mission, save_mission
 from agent.policy.files import write_json_atomically
 from agent.policy.safe_set import SafeSetLabeller, cloud_without_self, joint_cloud, sample_trajectories
 from agent.projection import Projector
-from launch.expert_eval import drone_config, parse_seeds
+from launch.evaluate import drone_config, parse_seeds
 from launch.inprocess import run_inprocess
 from world.scenarios import ScenarioError, expand, load_scenario
 from world.sim import World

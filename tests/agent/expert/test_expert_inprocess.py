@@ -9,7 +9,7 @@ from agent.planners.base import Inference, Plan
 from agent.planners.direct import DirectPlanner
 from agent.planners.expert import ExpertPlanner
 from comms.messages import PlanStatus
-from launch.expert_eval import parse_seeds
+from launch.evaluate import parse_seeds
 from launch.inprocess import run_inprocess
 from world.scenarios import expand, parse_scenario
 

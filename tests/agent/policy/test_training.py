@@ -17,7 +17,7 @@ from agent.policy.model import PolicyNet
 from agent.policy.training import Graphs, TrainConfig, Trainer, graphs_from_missions, split_indices
 from launch.collect import DEFAULT_SCENARIO
 from launch.collect import main as collect_main
-from launch.expert_eval import drone_config
+from launch.evaluate import drone_config, evaluate
 from launch.train import main as train_main
 from world.scenarios import load_scenario
 
@@ -83,6 +83,13 @@ def test_train_script_writes_a_checkpoint_the_planner_accepts(data_dir, tmp_path
     assert model.config.R == 4.0 and model.config.v_max == (3.5, 3.5, 3.5)
     planner = make_planner("learned", drone_config(load_scenario(DEFAULT_SCENARIO)), checkpoint=str(out))
     assert planner.name == "learned"
+    # ... and the in-process sweep flies it (one short mission).
+    report = evaluate(
+        str(DEFAULT_SCENARIO), [1], timeout_s=0.5, planner="learned", checkpoint=str(out), quiet=True
+    )
+    assert report["planner"] == "learned" and report["seeds"][0]["plan_statuses"]
+    with pytest.raises(FileNotFoundError):
+        evaluate(str(DEFAULT_SCENARIO), [1], planner="learned", checkpoint=str(tmp_path / "absent.pt"))
 
 
 def test_train_script_refuses_an_empty_folder(tmp_path, capsys):

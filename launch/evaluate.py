@@ -1,7 +1,9 @@
-"""`python launch/expert_eval.py --scenario FILE --seeds 0-9 [--n 8] [--budget-s X] [--json]`: fly the
-privileged expert in process (launch/inprocess.py) over seeds and report, per seed, success, collisions,
-travel times and replan latency, then the success rate and the mean travel time of the agents that
-reached their goals. A progress line per seed goes to stderr; `--json` prints one JSON document.
+"""`python launch/evaluate.py --scenario FILE --seeds 0-9 [--planner expert|learned|direct]
+[--checkpoint PT] [--n 8] [--budget-s X] [--json]`: fly a planner (default the privileged expert) in
+process (launch/inprocess.py: the sim-time runtime's tick order, no Zenoh, fast) over seeds and
+report, per seed, success, collisions, travel times and replan latency, then the success rate and the
+mean travel time of the agents that reached their goals. A progress line per seed goes to stderr;
+`--json` prints one JSON document.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from agent.expert.config import ExpertConfig
+from agent.planners import PLANNERS, make_planner
 from agent.planners.base import DroneConfig
 from agent.planners.expert import ExpertPlanner
 from agent.projection import Limits
@@ -84,18 +87,28 @@ def evaluate(
     out_dir: Path | None = None,
     expert_config: ExpertConfig | None = None,
     quiet: bool = False,
+    planner: str = "expert",
+    checkpoint: str | None = None,
 ) -> dict[str, Any]:
-    """Run every seed; returns {'scenario', 'budget_s', 'seeds': [...], 'summary': {...}}."""
+    """Run every seed; returns {'scenario', 'planner', 'budget_s', 'seeds': [...], 'summary': {...}}.
+    Raises ValueError / FileNotFoundError before any flight for an unknown planner or a missing or
+    mismatched checkpoint."""
     scenario = load_scenario(scenario_path)
     if timeout_s is not None:
         scenario = dataclasses.replace(scenario, timeout_s=float(timeout_s))
     config = drone_config(scenario)
+
+    def make(i: int) -> Any:
+        if planner == "expert":
+            return ExpertPlanner(config, i, budget_s=budget_s, expert_config=expert_config)
+        # Cold QP solves, as the sim-time runtime: runs repeat per seed.
+        return make_planner(planner, config, checkpoint=checkpoint, warm_start=False, agent_id=i)
+
+    make(0)  # fail here, not mid-sweep
     rows = []
     for seed in seeds:
         expanded = expand(scenario, n_agents=n_agents, seed=seed)
-        result = run_inprocess(
-            expanded, lambda i: ExpertPlanner(config, i, budget_s=budget_s, expert_config=expert_config)
-        )
+        result = run_inprocess(expanded, make)
         if out_dir is not None:
             write_result(out_dir / f"{scenario.name}-seed{seed}.json", result)
         row = seed_summary(result)
@@ -125,6 +138,7 @@ def evaluate(
     }
     return {
         "scenario": scenario.name,
+        "planner": planner,
         "n_agents": n_agents,
         "budget_s": budget_s,
         "seeds": rows,
@@ -133,8 +147,10 @@ def evaluate(
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="launch/expert_eval.py", description=__doc__)
+    parser = argparse.ArgumentParser(prog="launch/evaluate.py", description=__doc__)
     parser.add_argument("--scenario", required=True, help="scenario YAML")
+    parser.add_argument("--planner", default="expert", choices=sorted(PLANNERS))
+    parser.add_argument("--checkpoint", default=None, help="trained policy (learned planner)")
     parser.add_argument("--seeds", default="0-9", help="e.g. 0-9 or 0,3,5-7")
     parser.add_argument("--n", type=int, default=None, help="number of drones (default: the file's)")
     parser.add_argument(
@@ -156,9 +172,11 @@ def main(argv: list[str] | None = None) -> int:
             args.budget_s,
             args.timeout,
             Path(args.out) if args.out else None,
+            planner=args.planner,
+            checkpoint=args.checkpoint,
         )
-    except (ScenarioError, ValueError, FileNotFoundError) as err:
-        print(f"expert_eval: {err}", file=sys.stderr)
+    except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
+        print(f"evaluate: {err}", file=sys.stderr)
         return 2
     report["wall_s"] = time.perf_counter() - start
     s = report["summary"]
@@ -167,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         mtt = s["mean_travel_time_s"]
         print(
-            f"{report['scenario']}: success {s['successes']}/{s['missions']}"
+            f"{report['scenario']} ({report['planner']}): success {s['successes']}/{s['missions']}"
             f" ({100 * s['success_rate']:.0f}%),"
             f" missions with collisions {s['collision_missions']},"
             f" mean travel time {mtt if mtt is None else round(mtt, 2)} s,"
