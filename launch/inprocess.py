@@ -79,12 +79,14 @@ def run_inprocess(
         flying = world.flying()
         snapshot = world.obstacle_snapshot()
         scans: dict[int, ScanInput] = {}
+        # One LiDAR round for everyone, as the world process does (one scene sync, both cores).
+        points = world.scans(flying) if lidar else dict.fromkeys(flying, no_points)
         for i in flying:
             s = world.state(i)
             scans[i] = ScanInput(
                 tick=world.tick,
                 t=world.t,
-                points=world.scan(i) if lidar else no_points,
+                points=points[i],
                 position=s.position,
                 velocity=s.velocity,
                 acceleration=s.acceleration,
