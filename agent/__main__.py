@@ -9,22 +9,8 @@ from pathlib import Path
 
 from agent.node import NodeConfig, run_agent
 from agent.planners import PLANNERS, DroneConfig, make_planner
-from agent.projection import Limits
 from comms.session import ZenohOptions, add_zenoh_args
 from world.scenarios import ScenarioError, load_scenario
-
-
-def drone_config_from_scenario(path: str | Path) -> DroneConfig:
-    """The drone's own parameters from a scenario file: limits and sensing only (the obstacles in the
-    file are the world's business)."""
-    scenario = load_scenario(path)
-    lim = scenario.limits
-    return DroneConfig(
-        limits=Limits(v_max=lim.v_max, a_max=lim.a_max),
-        horizon=lim.horizon,
-        sensing_range=scenario.sensing.range,
-        radius=lim.radius,
-    )
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -50,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"agent: --id must be >= 0, got {args.id}", file=sys.stderr)
         return 2
     try:
-        config = drone_config_from_scenario(args.scenario)
+        config = DroneConfig.from_scenario(load_scenario(args.scenario))
         # Sim time must repeat exactly: cold QP solves (see agent.projection.Projector).
         planner = make_planner(
             args.planner,

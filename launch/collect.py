@@ -31,13 +31,13 @@ from typing import Any
 
 import numpy as np
 
-from agent.planners.base import Plan, ScanInput
+from agent.planners.base import DroneConfig, Plan, ScanInput
 from agent.planners.expert import ExpertPlanner
 from agent.policy.dataset import MissionRecorder, load_mission, save_mission
 from agent.policy.files import write_json_atomically
 from agent.policy.safe_set import SafeSetLabeller, cloud_without_self, joint_cloud, sample_trajectories
 from agent.projection import Projector
-from launch.evaluate import drone_config, parse_seeds
+from launch.evaluate import parse_seeds
 from launch.inprocess import run_inprocess
 from world.scenarios import ScenarioError, expand, load_scenario
 from world.sim import World
@@ -123,7 +123,7 @@ def collect_mission(config: CollectConfig, seed: int) -> dict[str, Any]:
     start = time.perf_counter()
     scenario = load_scenario(config.scenario)
     expanded = expand(scenario, n_agents=config.n_agents, seed=seed)
-    drone = drone_config(scenario)
+    drone = DroneConfig.from_scenario(scenario)
     lim = scenario.limits
     meta = {
         "scenario": scenario.name,

@@ -28,7 +28,6 @@ from agent.expert.config import ExpertConfig
 from agent.planners import PLANNERS, make_planner
 from agent.planners.base import DroneConfig
 from agent.planners.expert import ExpertPlanner
-from agent.projection import Limits
 from launch.inprocess import run_inprocess
 from world.scenarios import ScenarioError, expand, load_scenario
 from world.sim import write_result
@@ -47,11 +46,6 @@ def parse_seeds(text: str) -> list[int]:
     if not seeds:
         raise ValueError(f"no seeds in {text!r}")
     return seeds
-
-
-def drone_config(scenario: Any) -> DroneConfig:
-    lim = scenario.limits
-    return DroneConfig(Limits(lim.v_max, lim.a_max), lim.horizon, scenario.sensing.range, lim.radius)
 
 
 def seed_summary(result: dict[str, Any]) -> dict[str, Any]:
@@ -96,7 +90,7 @@ def evaluate(
     scenario = load_scenario(scenario_path)
     if timeout_s is not None:
         scenario = dataclasses.replace(scenario, timeout_s=float(timeout_s))
-    config = drone_config(scenario)
+    config = DroneConfig.from_scenario(scenario)
 
     def make(i: int) -> Any:
         if planner == "expert":

@@ -13,7 +13,6 @@ import numpy as np
 
 from agent.planners.base import DroneConfig
 from agent.planners.expert import ExpertPlanner
-from agent.projection import Limits
 from launch.inprocess import run_inprocess
 from world.scenarios import expand, load_scenario
 
@@ -25,8 +24,7 @@ def bench_expert(ticks: int = 45, seed: int = 0, budget_s: float | None = None) 
     forest-d10-n8 mission `seed`: p50 / p90 / p99 / max of whole replans, the search's and the
     check's share, and the plan statuses."""
     scenario = load_scenario(FOREST)
-    lim = scenario.limits
-    drone = DroneConfig(Limits(lim.v_max, lim.a_max), lim.horizon, scenario.sensing.range, lim.radius)
+    drone = DroneConfig.from_scenario(scenario)
     planners: list[ExpertPlanner] = []
     search_ms: list[float] = []
 

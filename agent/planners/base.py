@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -30,6 +30,13 @@ class DroneConfig:
     @property
     def spline(self) -> BSpline:
         return BSpline(self.horizon)
+
+    @classmethod
+    def from_scenario(cls, scenario: Any) -> DroneConfig:
+        """The drone's own parameters from a loaded scenario (world.scenarios.Scenario): its limits and
+        sensing range only (the obstacles are the world's business)."""
+        lim = scenario.limits
+        return cls(Limits(lim.v_max, lim.a_max), lim.horizon, scenario.sensing.range, lim.radius)
 
 
 @dataclass(frozen=True)

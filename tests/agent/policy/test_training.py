@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from agent.planners import make_planner
+from agent.planners.base import DroneConfig
 from agent.policy.checkpoint import load_policy
 from agent.policy.config import default_config
 from agent.policy.dataset import load_mission
@@ -17,7 +18,7 @@ from agent.policy.model import PolicyNet
 from agent.policy.training import Graphs, TrainConfig, Trainer, graphs_from_missions, split_indices
 from launch.collect import DEFAULT_SCENARIO
 from launch.collect import main as collect_main
-from launch.evaluate import drone_config, evaluate
+from launch.evaluate import evaluate
 from launch.train import main as train_main
 from world.scenarios import load_scenario
 
@@ -81,7 +82,9 @@ def test_train_script_writes_a_checkpoint_the_planner_accepts(data_dir, tmp_path
     assert "epoch 2/2 (QP)" in capsys.readouterr().out
     model = load_policy(out)
     assert model.config.R == 4.0 and model.config.v_max == (3.5, 3.5, 3.5)
-    planner = make_planner("learned", drone_config(load_scenario(DEFAULT_SCENARIO)), checkpoint=str(out))
+    planner = make_planner(
+        "learned", DroneConfig.from_scenario(load_scenario(DEFAULT_SCENARIO)), checkpoint=str(out)
+    )
     assert planner.name == "learned"
     # ... and the in-process sweep flies it (one short mission).
     report = evaluate(
