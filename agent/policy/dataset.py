@@ -41,6 +41,22 @@ from agent.trajectory import Q_SIZE
 FORMAT_VERSION = 1
 
 _VECTORS = {"position": 3, "velocity": 3, "acceleration": 3, "goal": 3, "quaternion": 4, "q": Q_SIZE}
+# Every per-sample array in a file, beside `point_offsets` (derived from the points) and `meta`.
+_FIELDS = (
+    "tick",
+    "agent",
+    "t",
+    "position",
+    "velocity",
+    "acceleration",
+    "quaternion",
+    "goal",
+    "q",
+    "status",
+    "points",
+    "random_q",
+    "random_safe",
+)
 
 
 class DatasetError(ValueError):
@@ -172,23 +188,6 @@ class MissionRecorder:
         )
         data.validate()
         return data
-
-
-_FIELDS = (
-    "tick",
-    "agent",
-    "t",
-    "position",
-    "velocity",
-    "acceleration",
-    "quaternion",
-    "goal",
-    "q",
-    "status",
-    "points",
-    "random_q",
-    "random_safe",
-)
 
 
 def save_mission(path: str | Path, data: MissionData) -> Path:
