@@ -31,8 +31,11 @@ from typing import Any
 
 import numpy as np
 
+from agent.expert.config import GUIDANCE_SCOPES, ExpertConfig
 from agent.planners.base import DroneConfig, Plan, ScanInput
+from agent.planners.dagger import DaggerPlanner
 from agent.planners.expert import ExpertPlanner
+from agent.planners.learned import LearnedPlanner
 from agent.policy.dataset import MissionRecorder, load_mission, save_mission
 from agent.policy.files import write_json_atomically
 from agent.policy.safe_set import SafeSetLabeller, cloud_without_self, joint_cloud, sample_trajectories
@@ -53,6 +56,14 @@ class CollectConfig:
     n_agents: int | None = None
     max_ticks: int | None = None
     force: bool = False
+    # The expert's guide: "sensed" (only obstacles within R, so labels depend on what the learner
+    # can sense; issue 9) or "global" (every static obstacle; labels the learner cannot explain).
+    guidance: str = "sensed"
+    # DAgger: the learner at this checkpoint flies, the expert labels and takes over when the
+    # learner's plan comes within takeover_margin_m of an obstacle (agent/planners/dagger.py).
+    dagger: Path | None = None
+    round: int = 0
+    takeover_margin_m: float = 0.3
 
 
 def mission_path(out: Path, seed: int) -> Path:
@@ -83,6 +94,7 @@ class _TickRecorder:
             )
             own_cloud = cloud_without_self(cloud, scan.position, self.radius)
             safe = self.labeller.is_safe(scan.position[None, None, :] + random_cp, own_cloud)
+            label_q = getattr(plan, "label_q", None)  # DAgger: the expert's plan, not the flown one
             self.recorder.add(
                 tick=scan.tick,
                 agent=i,
@@ -95,8 +107,8 @@ class _TickRecorder:
                     "goal": scan.goal,
                 },
                 points=scan.points,
-                q=plan.q,
-                status=plan.status.value,
+                q=plan.q if label_q is None else label_q,
+                status=plan.status.value if label_q is None else plan.label_status,
                 random_q=random_cp.transpose(0, 2, 1).reshape(len(random_cp), -1),  # axis-major q
                 random_safe=safe,
             )
@@ -139,16 +151,24 @@ def collect_mission(config: CollectConfig, seed: int) -> dict[str, Any]:
         "margin_start": 2.0 * lim.radius,
         "margin_end": 0.0,
         "expert_budget_s": None,
+        "expert_guidance": config.guidance,
+        "round": config.round,
+        "learner": None if config.dagger is None else config.dagger.name,
+        "takeover_margin_m": None if config.dagger is None else config.takeover_margin_m,
     }
     # Cold QP solves: the random trajectories must be the same run after run.
     recorder = _TickRecorder(meta, config, seed, Projector(drone.spline, drone.limits, warm_start=False))
-    result = run_inprocess(
-        expanded,
-        lambda i: ExpertPlanner(drone, i),
-        max_ticks=config.max_ticks,
-        lidar=True,
-        on_tick=recorder,
-    )
+    planners: list[Any] = []
+
+    def make(i: int) -> Any:
+        expert = ExpertPlanner(drone, i, expert_config=ExpertConfig(guidance_scope=config.guidance))
+        if config.dagger is None:
+            return expert
+        learner = LearnedPlanner(drone, config.dagger, warm_start=False)
+        planners.append(DaggerPlanner(learner, expert, config.takeover_margin_m))
+        return planners[-1]
+
+    result = run_inprocess(expanded, make, max_ticks=config.max_ticks, lidar=True, on_tick=recorder)
     samples = recorder.recorder
     outcome = {
         "completed": result["status_counts"].get("flying", 0) == 0,  # False when --max-ticks cut it
@@ -157,6 +177,9 @@ def collect_mission(config: CollectConfig, seed: int) -> dict[str, Any]:
         "collisions": sum(len(a["collisions"]) for a in result["agents"]),
         "t_end": result["t_end"],
     }
+    if planners:
+        outcome["learner_ticks"] = sum(p.ticks for p in planners)
+        outcome["takeovers"] = sum(p.takeovers for p in planners)
     data = samples.finish(outcome=outcome)
     save_mission(path, data)
     return {
@@ -165,8 +188,27 @@ def collect_mission(config: CollectConfig, seed: int) -> dict[str, Any]:
         "file": path.name,
         "samples": len(data),
         "safe_fraction": float(data.random_safe.mean()) if data.random_safe.size else None,
+        "label_goal_angle_deg": label_goal_angles(data),
         "wall_s": time.perf_counter() - start,
         "skipped": False,
+    }
+
+
+def label_goal_angles(data: Any) -> dict[str, float] | None:
+    """How far the labels turn from the goal the network is shown: the angle between the expert's end
+    control point (ego frame) and the goal offset, per sample; median, 90th percentile, share > 20 deg."""
+    if not len(data):
+        return None
+    end = data.q.reshape(-1, 3, data.q.shape[1] // 3)[:, :, -1]  # axis-major q: last point per axis
+    goal = data.goal - data.position
+    cos = np.einsum("ij,ij->i", end, goal) / np.maximum(
+        np.linalg.norm(end, axis=1) * np.linalg.norm(goal, axis=1), 1e-12
+    )
+    angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return {
+        "median": float(np.median(angle)),
+        "p90": float(np.percentile(angle, 90)),
+        "over_20": float(np.mean(angle > 20.0)),
     }
 
 
@@ -198,6 +240,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-ticks", type=int, default=None, help="cut each mission short (tests)")
     parser.add_argument("--workers", type=int, default=1, help="missions flown in parallel processes")
     parser.add_argument("--force", action="store_true", help="redo seeds whose file exists")
+    parser.add_argument(
+        "--dagger", type=Path, default=None, help="DAgger: this checkpoint flies, the expert labels"
+    )
+    parser.add_argument(
+        "--round", type=int, default=None, help="DAgger round recorded with the data (default 1)"
+    )
+    parser.add_argument(
+        "--takeover-margin", type=float, default=0.3, help="DAgger: the expert takes over within this (m)"
+    )
+    parser.add_argument(
+        "--guidance", choices=GUIDANCE_SCOPES, default="sensed", help="the expert's guide (see CollectConfig)"
+    )
     args = parser.parse_args(argv)
     try:
         seeds = parse_seeds(args.seeds)
@@ -208,7 +262,22 @@ def main(argv: list[str] | None = None) -> int:
     if args.random < 1 or args.workers < 1:
         print("collect: --random and --workers must be >= 1", file=sys.stderr)
         return 2
-    config = CollectConfig(args.scenario, args.out, args.random, args.n, args.max_ticks, args.force)
+    if args.dagger is not None and not args.dagger.is_file():
+        print(f"collect: --dagger checkpoint not found: {args.dagger}", file=sys.stderr)
+        return 2
+    round_ = args.round if args.round is not None else (0 if args.dagger is None else 1)
+    config = CollectConfig(
+        args.scenario,
+        args.out,
+        args.random,
+        args.n,
+        args.max_ticks,
+        args.force,
+        args.guidance,
+        args.dagger,
+        round_,
+        args.takeover_margin,
+    )
     args.out.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []
     jobs = [(config, seed) for seed in seeds]
@@ -217,10 +286,14 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(row)
             write_manifest(args.out, config, rows)  # after every mission: nothing lost on a stop
             state = "kept" if row["skipped"] else f"{row['wall_s']:.0f} s"
+            angle = row.get("label_goal_angle_deg")
+            turn = f" label-goal angle median {angle['median']:.1f} deg" if angle else ""
+            if "takeovers" in row:
+                turn += f" take-overs {row['takeovers']}/{row['learner_ticks']}"
             verdict = "SUCCESS" if row["success"] else ("FAIL" if row.get("completed", True) else "CUT SHORT")
             print(
                 f"collect: seed {row['seed']}: {verdict} reached {row['reached']}"
-                f" collisions {row['collisions']} samples {row['samples']} ({state})",
+                f" collisions {row['collisions']} samples {row['samples']}{turn} ({state})",
                 flush=True,
             )
     total = sum(r["samples"] for r in rows)

@@ -16,7 +16,9 @@ if __package__ in (None, ""):  # run as a file: make the project importable with
 
 import argparse
 import dataclasses
+import functools
 import json
+import multiprocessing
 import sys
 import time
 from pathlib import Path
@@ -24,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from agent.expert.config import ExpertConfig
+from agent.expert.config import GUIDANCE_SCOPES, ExpertConfig
 from agent.planners import PLANNERS, make_planner
 from agent.planners.base import DroneConfig
 from agent.planners.expert import ExpertPlanner
@@ -72,6 +74,42 @@ def seed_summary(result: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def _planner_for(
+    planner: str,
+    config: DroneConfig,
+    budget_s: float | None,
+    expert_config: ExpertConfig | None,
+    checkpoint: str | None,
+    agent_id: int,
+) -> Any:
+    if planner == "expert":
+        return ExpertPlanner(config, agent_id, budget_s=budget_s, expert_config=expert_config)
+    # Cold QP solves, as the sim-time runtime: runs repeat per seed.
+    return make_planner(planner, config, checkpoint=checkpoint, warm_start=False, agent_id=agent_id)
+
+
+def _fly_seed(job: tuple) -> dict[str, Any]:
+    scenario, n_agents, seed, make, out_dir = job
+    result = run_inprocess(expand(scenario, n_agents=n_agents, seed=seed), make)
+    if out_dir is not None:
+        write_result(out_dir / f"{scenario.name}-seed{seed}.json", result)
+    return seed_summary(result)
+
+
+def _print_seed(row: dict[str, Any]) -> None:
+    times = [t for t in row["travel_times_s"] if t is not None]
+    print(
+        f"seed {row['seed']}: {'SUCCESS' if row['success'] else 'FAIL'}"
+        f" reached {row['reached']}/{row['n_agents']}"
+        f" collisions {row['collisions']} breaches {row['breaches']}"
+        f" travel {np.mean(times) if times else float('nan'):.2f} s"
+        f" replan p50 {row['replan_ms_p50']:.1f} p99 {row['replan_ms_p99']:.1f} ms"
+        f" statuses {row['plan_statuses']} wall {row['wall_s']:.0f} s",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
 def evaluate(
     scenario_path: str,
     seeds: list[int],
@@ -83,6 +121,7 @@ def evaluate(
     quiet: bool = False,
     planner: str = "expert",
     checkpoint: str | None = None,
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Run every seed; returns {'scenario', 'planner', 'budget_s', 'seeds': [...], 'summary': {...}}.
     Raises ValueError / FileNotFoundError before any flight for an unknown planner or a missing or
@@ -91,39 +130,30 @@ def evaluate(
     if timeout_s is not None:
         scenario = dataclasses.replace(scenario, timeout_s=float(timeout_s))
     config = DroneConfig.from_scenario(scenario)
-
-    def make(i: int) -> Any:
-        if planner == "expert":
-            return ExpertPlanner(config, i, budget_s=budget_s, expert_config=expert_config)
-        # Cold QP solves, as the sim-time runtime: runs repeat per seed.
-        return make_planner(planner, config, checkpoint=checkpoint, warm_start=False, agent_id=i)
-
+    make = functools.partial(_planner_for, planner, config, budget_s, expert_config, checkpoint)
     make(0)  # fail here, not mid-sweep
+    jobs = [(scenario, n_agents, seed, make, out_dir) for seed in seeds]
     rows = []
-    for seed in seeds:
-        expanded = expand(scenario, n_agents=n_agents, seed=seed)
-        result = run_inprocess(expanded, make)
-        if out_dir is not None:
-            write_result(out_dir / f"{scenario.name}-seed{seed}.json", result)
-        row = seed_summary(result)
-        rows.append(row)
-        if not quiet:
-            times = [t for t in row["travel_times_s"] if t is not None]
-            print(
-                f"seed {seed}: {'SUCCESS' if row['success'] else 'FAIL'}"
-                f" reached {row['reached']}/{row['n_agents']}"
-                f" collisions {row['collisions']} breaches {row['breaches']}"
-                f" travel {np.mean(times) if times else float('nan'):.2f} s"
-                f" replan p50 {row['replan_ms_p50']:.1f} p99 {row['replan_ms_p99']:.1f} ms"
-                f" statuses {row['plan_statuses']} wall {row['wall_s']:.0f} s",
-                file=sys.stderr,
-                flush=True,
-            )
+    if workers > 1 and len(seeds) > 1:
+        # Spawned, not forked: a fork of a process whose torch has started its thread pools can hang.
+        with multiprocessing.get_context("spawn").Pool(min(workers, len(seeds))) as pool:
+            for row in pool.imap(_fly_seed, jobs):
+                rows.append(row)
+                if not quiet:
+                    _print_seed(row)
+    else:
+        for job in jobs:
+            rows.append(_fly_seed(job))
+            if not quiet:
+                _print_seed(rows[-1])
     reached_times = [t for r in rows for t in r["travel_times_s"] if t is not None]
     summary = {
         "missions": len(rows),
         "successes": sum(r["success"] for r in rows),
         "success_rate": sum(r["success"] for r in rows) / len(rows),
+        "reached": sum(r["reached"] for r in rows),
+        "drones": sum(r["n_agents"] for r in rows),
+        "collisions": sum(r["collisions"] for r in rows),
         "collision_missions": sum(r["collisions"] > 0 for r in rows),
         "mean_travel_time_s": float(np.mean(reached_times)) if reached_times else None,
         "std_travel_time_s": float(np.std(reached_times)) if reached_times else None,
@@ -153,8 +183,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--timeout", type=float, default=None, help="mission timeout, sim s (default: the file's)"
     )
+    parser.add_argument(
+        "--guidance",
+        choices=GUIDANCE_SCOPES,
+        default="global",
+        help="expert: guide around every static obstacle (global) or only those within R (sensed)",
+    )
     parser.add_argument("--out", default=None, help="write each seed's result JSON into this folder")
     parser.add_argument("--json", action="store_true", help="print the report as JSON on stdout")
+    parser.add_argument("--workers", type=int, default=1, help="seeds flown in parallel processes")
     args = parser.parse_args(argv)
     try:
         seeds = parse_seeds(args.seeds)
@@ -166,8 +203,10 @@ def main(argv: list[str] | None = None) -> int:
             args.budget_s,
             args.timeout,
             Path(args.out) if args.out else None,
+            expert_config=ExpertConfig(guidance_scope=args.guidance),
             planner=args.planner,
             checkpoint=args.checkpoint,
+            workers=args.workers,
         )
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"evaluate: {err}", file=sys.stderr)
@@ -180,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         mtt = s["mean_travel_time_s"]
         print(
             f"{report['scenario']} ({report['planner']}): success {s['successes']}/{s['missions']}"
-            f" ({100 * s['success_rate']:.0f}%),"
+            f" ({100 * s['success_rate']:.0f}%), drones reached {s['reached']}/{s['drones']},"
             f" missions with collisions {s['collision_missions']},"
             f" mean travel time {mtt if mtt is None else round(mtt, 2)} s,"
             f" replan p50 {s['replan_ms_p50_median']:.1f} ms p99 max {s['replan_ms_p99_max']:.1f} ms"

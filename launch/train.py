@@ -17,19 +17,23 @@ if __package__ in (None, ""):  # run as a file: make the project importable with
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
-from agent.policy.checkpoint import save_checkpoint
+from agent.policy.checkpoint import load_checkpoint, save_checkpoint
 from agent.policy.config import default_config
 from agent.policy.dataset import DatasetError, MissionData, load_mission
-from agent.policy.files import write_json_atomically
+from agent.policy.files import write_atomically, write_json_atomically
 from agent.policy.model import PolicyNet
-from agent.policy.training import TrainConfig, graphs_from_missions, train
+from agent.policy.training import PAPER_POINT_WEIGHTS, TrainConfig, graphs_from_missions, train
+from launch.evaluate import evaluate, parse_seeds
+from world.sim import attitude_from_acceleration
 
 
 def load_missions(folder: Path, limit: int | None = None) -> list[MissionData]:
@@ -37,31 +41,49 @@ def load_missions(folder: Path, limit: int | None = None) -> list[MissionData]:
     if not files:
         raise DatasetError(f"{folder}: no mission-*.npz files (run launch/collect.py first)")
     missions = [load_mission(f) for f in files]
-    keys = ("v_max", "a_max", "horizon", "sensing_range", "radius")
-    first = {k: missions[0].meta[k] for k in keys}
     for f, m in zip(files, missions, strict=True):
-        if {k: m.meta[k] for k in keys} != first:
-            raise DatasetError(f"{f}: limits differ from {files[0].name}'s: {first}")
+        m.meta.setdefault("file", str(f))
     return missions
 
 
+def _usable(mission: MissionData) -> bool:
+    """DAgger rounds always; expert missions unless they ran to the end and failed (cut short is fine)."""
+    outcome = mission.meta.get("outcome", {})
+    failed = outcome.get("completed", True) and not outcome.get("success", True)
+    return int(mission.meta.get("round", 0)) > 0 or not failed
+
+
+_LIMIT_KEYS = ("v_max", "a_max", "horizon", "sensing_range", "radius")
+
+
+def check_limits(missions: list[MissionData]) -> None:
+    """Every mission must share the drone's limits: the network is built for one set."""
+    first = {k: missions[0].meta[k] for k in _LIMIT_KEYS}
+    for m in missions:
+        if {k: m.meta[k] for k in _LIMIT_KEYS} != first:
+            raise DatasetError(f"{m.meta['file']}: limits differ from {missions[0].meta['file']}'s: {first}")
+
+
 def plot_history(history: list[dict[str, Any]], path: Path) -> None:
-    """Train and validation loss terms per epoch, one panel per term (log scale where positive)."""
+    """Train and validation loss terms per epoch, one panel per term (log scale where positive), and
+    the closed-loop checks (share of missions and of drones that succeeded) where there were any."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     terms = [t for t in ("total", "trajectory", "collision", "dmon") if t in history[0]["train"]]
-    fig, axes = plt.subplots(1, len(terms), figsize=(4 * len(terms), 3.2), squeeze=False)
+    flown = [row for row in history if row.get("closed_loop")]
+    panels = len(terms) + (1 if flown else 0)
+    fig, axes = plt.subplots(1, panels, figsize=(4 * panels, 3.2), squeeze=False)
     epochs = [row["epoch"] for row in history]
-    for ax, term in zip(axes[0], terms, strict=True):
+    qp_from = next((row["epoch"] for row in history if row["qp"]), None)
+    for ax, term in zip(axes[0], terms, strict=False):
         values = [row["train"][term] for row in history]
         ax.plot(epochs, values, label="train")
         if "validation" in history[0]:
             values += [row["validation"][term] for row in history]
             ax.plot(epochs, [row["validation"][term] for row in history], label="validation")
-        qp_from = next((row["epoch"] for row in history if row["qp"]), None)
         if qp_from is not None:
             ax.axvline(qp_from, color="grey", linestyle=":", label="QP layer on")
         ax.set_title(term)
@@ -70,29 +92,136 @@ def plot_history(history: list[dict[str, Any]], path: Path) -> None:
             ax.set_yscale("log")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
+    if flown:
+        ax = axes[0][-1]
+        x = [row["epoch"] for row in flown]
+        ax.plot(
+            x,
+            [r["closed_loop"]["successes"] / r["closed_loop"]["missions"] for r in flown],
+            "o-",
+            label="missions succeeded",
+        )
+        ax.plot(
+            x,
+            [r["closed_loop"]["reached"] / r["closed_loop"]["drones"] for r in flown],
+            "s--",
+            label="drones reached",
+        )
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_title(f"closed loop, seeds {flown[0]['closed_loop']['seeds']}")
+        ax.set_xlabel("epoch")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
+def scenario_for(data_meta: dict[str, Any]) -> Path:
+    """The shipped scenario file the data set was collected on (for the closed-loop check)."""
+    return Path(__file__).resolve().parents[1] / "scenarios" / f"{data_meta['scenario']}.yaml"
+
+
+def closed_loop_check(
+    model: PolicyNet, scenario: Path, seeds: list[int], workers: int, path: Path
+) -> dict[str, Any]:
+    """Fly the model as it is now on `seeds` in process (launch/evaluate.py) and summarise."""
+    threads = torch.get_num_threads()  # the learned planner pins torch to one thread
+    save_checkpoint(path, model, meta={"purpose": "closed-loop check during training"})
+    try:
+        report = evaluate(
+            str(scenario), seeds, planner="learned", checkpoint=str(path), workers=workers, quiet=True
+        )
+    finally:
+        torch.set_num_threads(threads)
+    s = report["summary"]
+    return {
+        "scenario": report["scenario"],
+        "seeds": seeds,
+        "missions": s["missions"],
+        "successes": s["successes"],
+        "drones": s["drones"],
+        "reached": s["reached"],
+        "collisions": s["collisions"],
+        "per_seed": [
+            {k: r[k] for k in ("seed", "success", "reached", "collisions")} for r in report["seeds"]
+        ],
+    }
+
+
+def attitude_of(accelerations: np.ndarray) -> np.ndarray:
+    """The world's kinematic attitude rule over many accelerations (n, 3) -> quaternions (n, 4)."""
+    return np.array([attitude_from_acceleration(a) for a in accelerations])
+
+
 def main(argv: list[str] | None = None) -> int:
     defaults = TrainConfig()
     parser = argparse.ArgumentParser(prog="launch/train.py", description=__doc__)
-    parser.add_argument("--data", type=Path, required=True, help="folder of mission-*.npz files")
+    parser.add_argument(
+        "--data", type=Path, nargs="+", required=True, help="folder(s) of mission-*.npz files"
+    )
     parser.add_argument("--out", type=Path, required=True, help="checkpoint path (.pt)")
     parser.add_argument("--epochs", type=int, default=defaults.epochs)
     parser.add_argument("--qp-after", type=int, default=defaults.qp_after, help="epochs before the QP layer")
     parser.add_argument("--batch", type=int, default=defaults.batch_graphs, help="graphs (ticks) per batch")
     parser.add_argument("--lr", type=float, default=defaults.lr)
     parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--collision-weight", type=float, default=defaults.collision_weight)
+    parser.add_argument("--dmon-weight", type=float, default=defaults.dmon_weight)
+    parser.add_argument(
+        "--paper-losses",
+        action="store_true",
+        help="the paper's literal recipe: L_g summed, L_q on all 30 numbers, split by tick, no turns",
+    )
     parser.add_argument("--missions", type=int, default=None, help="use only the first N mission files")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    parser.add_argument("--init", type=Path, default=None, help="start from this checkpoint's weights")
+    parser.add_argument(
+        "--eval-seeds", default="200-203", help="held-back seeds flown for model selection ('' = none)"
+    )
+    parser.add_argument("--eval-every", type=int, default=5, help="epochs between closed-loop checks")
+    parser.add_argument("--eval-workers", type=int, default=2, help="processes for the closed-loop check")
+    parser.add_argument("--fresh", action="store_true", help="ignore <out>.resume.pt and start over")
+    parser.add_argument(
+        "--include-failed",
+        action="store_true",
+        help="also train on expert missions that failed (a drone stuck until the timeout)",
+    )
     args = parser.parse_args(argv)
     try:
+        paper = {}
+        if args.paper_losses:
+            paper = dict(
+                collision_per_sample=False,
+                point_weights=PAPER_POINT_WEIGHTS,
+                split_by="tick",
+                split=(0.6, 0.3, 0.1),
+                augment_yaw=False,
+            )
         config = TrainConfig(
-            epochs=args.epochs, qp_after=args.qp_after, lr=args.lr, batch_graphs=args.batch, seed=args.seed
+            epochs=args.epochs,
+            qp_after=args.qp_after,
+            lr=args.lr,
+            batch_graphs=args.batch,
+            seed=args.seed,
+            collision_weight=args.collision_weight,
+            dmon_weight=args.dmon_weight,
+            **paper,
         )
-        missions = load_missions(args.data, args.missions)
+        missions = [m for folder in args.data for m in load_missions(folder, args.missions)]
+        check_limits(missions)
+        if not args.include_failed:
+            # An expert mission that failed holds a drone dithering until the timeout; DAgger
+            # missions (round > 0) are kept whatever the learner did.
+            failed = [m for m in missions if not _usable(m)]
+            missions = [m for m in missions if _usable(m)]
+            for m in failed:
+                print(f"train: leaving out {m.meta['file']} (the expert failed there)", flush=True)
+            if not missions:
+                raise DatasetError("every expert mission failed: nothing to learn from (--include-failed)")
+        eval_seeds = parse_seeds(args.eval_seeds) if args.eval_seeds.strip() else []
+        if args.eval_every < 1:
+            raise ValueError("--eval-every must be >= 1")
     except (DatasetError, ValueError) as err:
         print(f"train: {err}", file=sys.stderr)
         return 2
@@ -107,49 +236,95 @@ def main(argv: list[str] | None = None) -> int:
     )
     start = time.perf_counter()
     graphs = graphs_from_missions(missions, policy_config)
+    rounds = sorted({int(m.meta.get("round", 0)) for m in missions})
     print(
-        f"train: {len(missions)} missions, {int(graphs.agent_mask.sum())} samples in {len(graphs)} graphs"
-        f" (loaded in {time.perf_counter() - start:.0f} s)",
+        f"train: {len(missions)} missions (rounds {rounds}), {int(graphs.agent_mask.sum())} samples in"
+        f" {len(graphs)} graphs (loaded in {time.perf_counter() - start:.0f} s)",
         flush=True,
     )
     torch.manual_seed(config.seed)
     model = PolicyNet(policy_config)
+    if args.init is not None:
+        model.load_state_dict(load_checkpoint(args.init).model.state_dict())
+        print(f"train: starting from {args.init}", flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     history_path = args.out.with_suffix(".history.json")
-    history: list[dict[str, Any]] = []
+    resume_path = args.out.with_suffix(".resume.pt")
+    resume = None
+    if resume_path.exists() and not args.fresh:
+        resume = torch.load(resume_path, map_location="cpu", weights_only=True)
+        model.load_state_dict(resume["model"])
+        print(f"train: resuming {resume_path} after epoch {resume['epoch'] + 1}", flush=True)
+    sources = {
+        "data": [str(folder) for folder in args.data],
+        "missions": [[m.meta["seed"], int(m.meta.get("round", 0))] for m in missions],
+        "scenario": meta["scenario"],
+        "samples": int(graphs.agent_mask.sum()),
+        "train_config": dataclasses.asdict(config),
+    }
 
     def on_best(epoch: int, row: dict[str, Any]) -> None:
-        save_checkpoint(
-            args.out,
-            model,
-            meta={
-                "epoch": epoch,
-                "data": args.data.name,
-                "missions": [m.meta["seed"] for m in missions],
-                "scenario": meta["scenario"],
-                "losses": row,
-            },
-        )
+        save_checkpoint(args.out, model, meta={**sources, "epoch": epoch, "selected_on": row})
 
     def progress(epoch: int, row: dict[str, Any]) -> None:
-        history.append(row)
-        write_json_atomically(history_path, history, indent=1)
-        val = row.get("validation", {})
-        print(
+        write_json_atomically(history_path, history_so_far + [row], indent=1)
+        history_so_far.append(row)
+        val, tr = row.get("validation", {}), row["train"]
+        line = (
             f"train: epoch {epoch + 1}/{config.epochs}{' (QP)' if row['qp'] else ''}"
-            f" train {row['train']['total']:.4f} (q {row['train']['trajectory']:.4f})"
-            f" validation {val.get('total', float('nan')):.4f} (q {val.get('trajectory', float('nan')):.4f})"
-            f" {row['wall_s']:.1f} s",
-            flush=True,
+            f" train q {tr['trajectory']:.4f} g {tr.get('collision', float('nan')):.3f}"
+            f" | validation q {val.get('trajectory', float('nan')):.4f}"
+            f" g {val.get('collision', float('nan')):.3f}"
+            f" sign acc {val.get('g_sign_accuracy', float('nan')):.3f}"
+            f" (base {val.get('g_base_rate', float('nan')):.3f})"
+            f" rejects expert {val.get('g_rejects_expert', float('nan')):.3f}"
+            f" entropy {val.get('assignment_entropy', float('nan')):.3f} | {row['wall_s']:.0f} s"
         )
+        closed = row.get("closed_loop")
+        if closed:
+            line += (
+                f" | flown: {closed['successes']}/{closed['missions']} missions,"
+                f" {closed['reached']}/{closed['drones']} drones, {closed['collisions']} collisions"
+                f" ({closed['wall_s']:.0f} s)"
+            )
+        print(line, flush=True)
 
-    final = train(model, graphs, config, progress=progress, on_best=on_best)
+    def snapshot(state: dict[str, Any]) -> None:
+        write_atomically(resume_path, lambda f: torch.save(state, f))
+
+    closed_loop = None
+    if eval_seeds:
+        scenario = scenario_for(meta)
+        eval_path = args.out.with_suffix(".eval.pt")
+
+        def closed_loop(epoch: int) -> dict[str, Any]:
+            return closed_loop_check(model, scenario, eval_seeds, args.eval_workers, eval_path)
+
+    history_so_far: list[dict[str, Any]] = list(resume["history"]) if resume else []
+    final = train(
+        model,
+        graphs,
+        config,
+        progress=progress,
+        on_best=on_best,
+        closed_loop=closed_loop,
+        eval_every=args.eval_every,
+        attitude=attitude_of if config.augment_yaw else None,
+        resume=resume,
+        snapshot=snapshot,
+    )
     write_json_atomically(history_path, final, indent=1)
     plot_history(final, args.out.with_suffix(".losses.png"))
     test = final[-1].get("test")
     if test:
-        print(f"train: test (last epoch's model) total {test['total']:.4f}, q {test['trajectory']:.4f}")
-    print(f"train: checkpoint {args.out} (best validation), history {history_path}", flush=True)
+        print(
+            f"train: test split (last epoch's model) q {test['trajectory']:.4f},"
+            f" g sign accuracy {test.get('g_sign_accuracy', float('nan')):.3f}"
+            f" (base rate {test.get('g_base_rate', float('nan')):.3f}),"
+            f" g rejects the expert's plan {test.get('g_rejects_expert', float('nan')):.3f}",
+            flush=True,
+        )
+    print(f"train: checkpoint {args.out} (selected), history {history_path}", flush=True)
     return 0
 
 

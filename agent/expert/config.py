@@ -42,6 +42,13 @@ class ExpertConfig:
     # of path along a shortest path around the static obstacles, instead of the straight-line point
     # (which parks drones in pockets of trunks).
     guidance: bool = True
+    # "global": the grid holds every static obstacle (the baseline). "sensed": only the static
+    # obstacles whose surface lies within R + `sensed_extra_m` of the drone, rebuilt whenever that set
+    # changes: the guide then knows no more than the LiDAR could show, so the data set's labels are a
+    # function of what the learner senses (issue 9; it kept the expert at 10/10 on forest-d10-n8).
+    guidance_scope: str = "global"
+    sensed_extra_m: float = 0.5
+    sensed_padding_m: float = 2.0
     guidance_resolution_m: float = 0.5
     guidance_clearance_d: float = 2.0
     # A drone that has moved less than `stuck_distance_m` in `stuck_window_s` of sim time (and is not
@@ -63,6 +70,20 @@ class ExpertConfig:
     plane_range_m: float = 1.5  # pairs closer than this (gap along the plane) get planes in the QP
     limit_slack: float = 1e-3  # m/s, m/s^2: accepted excess over v_max / a_max (solver tolerance)
 
+    def __post_init__(self) -> None:
+        if self.guidance_scope not in GUIDANCE_SCOPES:
+            raise ValueError(
+                f"ExpertConfig.guidance_scope must be one of {GUIDANCE_SCOPES}, got {self.guidance_scope!r}"
+            )
+
+
+GUIDANCE_SCOPES = ("global", "sensed")
+
 
 def default_config() -> ExpertConfig:
     return ExpertConfig()
+
+
+def data_config() -> ExpertConfig:
+    """The data-collection expert: guidance from what the drone could sense (see guidance_scope)."""
+    return ExpertConfig(guidance_scope="sensed")

@@ -86,6 +86,32 @@ class _StaticObstacles:
         return out
 
 
+def static_within(msg: dict, position: np.ndarray, distance: float) -> np.ndarray:
+    """Indices of the static obstacles whose surface is within `distance` m of `position` (sorted)."""
+    shapes = np.asarray(msg["shapes"], dtype=np.int64)
+    centers, sizes, axes = (np.asarray(msg[k], float) for k in ("centers", "sizes", "axes"))
+    static = np.asarray(msg["motion"], float)[:, MotionColumn.CODE] == int(MotionKind.STATIC)
+    point = np.asarray(position, float)[None]
+    near = []
+    for j in np.flatnonzero(static):
+        if shapes[j] == int(ObstacleShape.SPHERE):
+            d = sphere_sdf(point, centers[j], sizes[j, 0])
+        elif shapes[j] == int(ObstacleShape.CYLINDER):
+            axis = axes[j] / max(float(np.linalg.norm(axes[j])), 1e-12)
+            d = cylinder_sdf(point, centers[j], axis, sizes[j, 0], sizes[j, 1])
+        else:
+            d = box_sdf(point, centers[j], sizes[j])
+        if d[0] <= distance:
+            near.append(j)
+    return np.asarray(near, dtype=np.int64)
+
+
+def select_obstacles(msg: dict, index: np.ndarray) -> dict:
+    """The obstacles message restricted to the rows `index` (other fields unchanged)."""
+    rows = ("shapes", "centers", "sizes", "axes", "motion")
+    return {k: (np.asarray(v)[index] if k in rows else v) for k, v in msg.items()}
+
+
 _NEIGHBOURHOODS = [np.array(list(itertools.product(range(-r, r + 1), repeat=3))) for r in (2, 4)]
 
 

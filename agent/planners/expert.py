@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.expert.config import ExpertConfig
-from agent.expert.core import Expert, Replan, Trajectory
-from agent.expert.guidance import Guidance
+from agent.expert.core import SEPARATION_TOL, Expert, Replan, Trajectory
+from agent.expert.guidance import Guidance, select_obstacles, static_within
 from agent.expert.search import pinned_points
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput
 from agent.projection import Projector
@@ -60,6 +60,8 @@ class ExpertPlanner:
         self.previous: Trajectory | None = None  # the last trajectory this planner committed
         self.last_stats: dict[str, float] = {}
         self._guidance: Guidance | None = None
+        self._guided_by: tuple[int, ...] | None = None  # "sensed" scope: the obstacles the guide holds
+        self.guidance_builds = 0
         self._anchor: tuple[float, np.ndarray] | None = None  # (t, position) of the stuck detector
         self.stuck_events = 0
         self._basis = _basis_matrix(config.spline, np.linspace(0.0, config.horizon, 21))
@@ -151,23 +153,55 @@ class ExpertPlanner:
             plan.duration,
         )
 
+    def clear_of(
+        self, scan: ScanInput, cp_ego: np.ndarray, obstacle_margin_m: float, segments: int | None = None
+    ) -> bool:
+        """Is the trajectory cp_ego (10, 3) from `scan`'s state provably at least `obstacle_margin_m`
+        from every obstacle and 2d from every other drone's committed trajectory, over its first
+        `segments` segments (all when None)? The expert's own hull test (DAgger's take-over check)."""
+        with self._lock:
+            obstacles, others = self._obstacles, dict(self._trajectories)
+        ex = self.expert
+        hulls = ex.hulls(scan.t, obstacles, others, ex.agent_margin, obstacle_margin_m)
+        near = hulls.within(scan.position, ex.reach)
+        if near.size == 0:
+            return True
+        _, gap = ex.separated(np.asarray(cp_ego, float), scan.position, near)
+        return bool((gap[:, :segments] >= -SEPARATION_TOL).all())
+
+    def adopt(self, scan: ScanInput, cp_world: np.ndarray) -> None:
+        """Record that the drone committed cp_world (10, 3) from now instead of this planner's plan (the
+        learner flew, in DAgger): a later PREVIOUS must keep what was really committed."""
+        self.previous = Trajectory(float(scan.t), np.asarray(cp_world, float).copy(), self.config.horizon)
+
     # --- internals -----------------------------------------------------------------------------
 
     def _target(self, scan: ScanInput, obstacles: dict | None) -> np.ndarray:
-        """Where to head: the guidance's point R ahead on the path around the static obstacles (built
-        once per goal, at the first scan with obstacles known), else the goal itself."""
+        """Where to head: the guidance's point R ahead on the path around the static obstacles, else
+        the goal itself. Scope "global": one grid of every static obstacle per goal. Scope "sensed":
+        a grid of the static obstacles within R (+ a little) of the drone, rebuilt when that set
+        changes (so it forgets routes it blocked: nearly memoryless, like the learner)."""
         c = self.expert.config
         if not c.guidance or obstacles is None:
             return scan.goal
         goal = np.asarray(scan.goal, float)
-        if self._guidance is None or not np.array_equal(self._guidance.goal, goal):
+        padding, subset = 6.0, None
+        if c.guidance_scope == "sensed":
+            near = static_within(obstacles, scan.position, self.config.sensing_range + c.sensed_extra_m)
+            subset, padding = tuple(int(j) for j in near), c.sensed_padding_m
+        stale = self._guidance is None or not np.array_equal(self._guidance.goal, goal)
+        if stale or subset != self._guided_by:
+            source = obstacles if subset is None else select_obstacles(obstacles, np.asarray(subset, int))
             self._guidance = Guidance(
-                obstacles,
+                source,
                 scan.position,
                 goal,
                 clearance=c.guidance_clearance_d * self.config.radius,
                 resolution=c.guidance_resolution_m,
+                padding=padding,
             )
+            self._guided_by = subset
+            self.guidance_builds += 1
         self._check_stuck(scan)
         return self._guidance.local_goal(scan.position, self.config.sensing_range)
 

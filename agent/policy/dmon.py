@@ -64,6 +64,22 @@ class DMoNPooling(nn.Module):
         values = F.selu(pooled / sizes + self.readout.bias)
         return DMoNOutput(values, assignments)
 
+    def forward_packed(
+        self, features: torch.Tensor, cloud: torch.Tensor, n_clouds: int
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """forward over clouds packed point by point: features (P, F), cloud id (P,) -> values
+        (n_clouds, k) and per-point assignments (P, k)."""
+        weight = torch.cat([self.assign.weight, self.readout.weight], dim=0)
+        bias = torch.cat([self.assign.bias, self.readout.bias.new_zeros(1)])
+        out = F.linear(features, weight, bias)
+        logits, scalar = out[:, : self.n_clusters], out[:, self.n_clusters]
+        assignments = torch.softmax(logits, dim=-1)
+        k = self.n_clusters
+        sizes = assignments.new_zeros(n_clouds, k).index_add(0, cloud, assignments)
+        pooled = assignments.new_zeros(n_clouds, k).index_add(0, cloud, scalar.unsqueeze(-1) * assignments)
+        values = F.selu(pooled / sizes.clamp_min(_MIN_CLUSTER_SIZE) + self.readout.bias)
+        return values, assignments
+
     def pooled_features(self, features: torch.Tensor, assignments: torch.Tensor) -> torch.Tensor:
         """The per-cluster mean features X' (..., k, F), for analysis (the network never needs them)."""
         sizes = assignments.sum(dim=-2).clamp_min(_MIN_CLUSTER_SIZE)

@@ -18,7 +18,7 @@ from agent.policy.config import Q_SIZE, STATE_SIZE, PolicyConfig
 from agent.policy.dmon import DMoNPooling
 from agent.policy.features import Observation
 from agent.policy.magat import MAGATLayer, MLPLayer
-from agent.policy.pointnet import PointNet, masked_max
+from agent.policy.pointnet import PointNet, masked_max, segment_max
 from agent.policy.pointnet2 import PointNet2
 
 
@@ -103,7 +103,10 @@ class PolicyNet(nn.Module):
     # ------------------------------------------------------------------ shared pieces
 
     def summarise_points(self, points: torch.Tensor, mask: torch.Tensor | None) -> PointSummary:
-        """Point encoder + pooling: points (..., m, 3), mask (..., m) or None (all present)."""
+        """Point encoder + pooling: points (..., m, 3), mask (..., m) or None (all present). With a
+        mask, PointNet runs on the present points only (packed; the same numbers as the padded form)."""
+        if mask is not None and isinstance(self.point_encoder, PointNet):
+            return self._summarise_packed(points, mask)
         if isinstance(self.point_encoder, PointNet2):
             features, cmask = self.point_encoder(points, mask)
             pooled = masked_max(features, cmask)
@@ -114,6 +117,20 @@ class PolicyNet(nn.Module):
             return PointSummary(pooled, pooled, None)
         values, assignments = self.dmon(features, mask)
         return PointSummary(values, pooled, assignments)
+
+    def _summarise_packed(self, points: torch.Tensor, mask: torch.Tensor) -> PointSummary:
+        lead, m = mask.shape[:-1], mask.shape[-1]
+        flat_mask = mask.reshape(-1, m)
+        n_clouds = flat_mask.shape[0]
+        cloud, slot = flat_mask.nonzero(as_tuple=True)
+        packed = points.reshape(n_clouds, m, 3)[cloud, slot]
+        features = self.point_encoder.forward_packed(packed, cloud, n_clouds).features
+        pooled = segment_max(features, cloud, n_clouds).reshape(*lead, -1)
+        if self.dmon is None:
+            return PointSummary(pooled, pooled, None)
+        values, assigned = self.dmon.forward_packed(features, cloud, n_clouds)
+        assignments = assigned.new_zeros(n_clouds, m, assigned.shape[-1]).index_put((cloud, slot), assigned)
+        return PointSummary(values.reshape(*lead, -1), pooled, assignments.reshape(*lead, m, -1))
 
     def _branch_inputs(
         self, summary: PointSummary, state: torch.Tensor

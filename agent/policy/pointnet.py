@@ -29,6 +29,14 @@ def masked_max(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
     return x.amax(dim=-2)
 
 
+def segment_max(x: torch.Tensor, segment: torch.Tensor, n_segments: int) -> torch.Tensor:
+    """Max of post-ReLU rows x (P, C) per segment id (P,) -> (n_segments, C); an empty segment is 0
+    (as masked_max pools an empty cloud)."""
+    out = x.new_zeros(n_segments, x.shape[-1])
+    index = segment.unsqueeze(-1).expand_as(x)
+    return out.scatter_reduce(0, index, x, reduce="amax", include_self=True)
+
+
 def _linear(layer: nn.Linear, x: torch.Tensor) -> torch.Tensor:
     # Bypasses nn.Module.__call__, whose bookkeeping is a visible share of a 1500-point plan.
     return F.linear(x, layer.weight, layer.bias)
@@ -65,6 +73,16 @@ class TNet(nn.Module):
         for fc in self.fcs:
             x = torch.relu(_linear(fc, x))
         return (_linear(self.out, x) + self.identity).reshape(*x.shape[:-1], 3, 3)
+
+    def forward_packed(self, points: torch.Tensor, cloud: torch.Tensor, n_clouds: int) -> torch.Tensor:
+        """The same for clouds packed point by point: points (P, 3), cloud id (P,) -> (n_clouds, 3, 3)."""
+        x = points
+        for conv in self.convs:
+            x = torch.relu_(_linear(conv, x))
+        x = segment_max(x, cloud, n_clouds)
+        for fc in self.fcs:
+            x = torch.relu(_linear(fc, x))
+        return (_linear(self.out, x) + self.identity).reshape(n_clouds, 3, 3)
 
 
 class PointNetOutput(NamedTuple):
@@ -104,6 +122,21 @@ class PointNet(nn.Module):
         for conv in self.convs[1:]:
             # In place on the fresh GEMM output: saves one (m, C) allocation per block, and autograd
             # allows it (a linear map's backward does not need its output).
+            x = torch.relu_(_linear(conv, x))
+            intermediates.append(x)
+        return PointNetOutput(x, tuple(intermediates), transform)
+
+    def forward_packed(self, points: torch.Tensor, cloud: torch.Tensor, n_clouds: int) -> PointNetOutput:
+        """The same network over clouds packed point by point, with no padding: points (P, 3) of
+        n_clouds clouds, cloud (P,) the cloud id of each point. Returns per-point features (P, 256),
+        per-point intermediates and the (n_clouds, 3, 3) transforms. Training uses it: a batch's
+        scans fill about half of the slots its fullest one needs."""
+        transform = self.tnet.forward_packed(points, cloud, n_clouds)
+        first = self.convs[0]
+        weight = (transform @ first.weight.t())[cloud]  # (P, 3, 64): each point's cloud's first layer
+        x = torch.relu_(torch.bmm(points.unsqueeze(1), weight).squeeze(1).add_(first.bias))
+        intermediates = [x]
+        for conv in self.convs[1:]:
             x = torch.relu_(_linear(conv, x))
             intermediates.append(x)
         return PointNetOutput(x, tuple(intermediates), transform)

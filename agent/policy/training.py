@@ -6,10 +6,16 @@ batch of graphs: L_q + w_g L_g + w_dmon (spectral + 0.1 collapse). For the first
 L_q is taken on the network's guess q*; afterwards on the QP layer's output (qp_layer.py: eq. (1)
 with the learned row, q* where infeasible, the paper's rule). Adam, lr 1e-3, betas (0.9, 0.999).
 
-Readings: the paper splits "the dataset" 0.6 / 0.3 / 0.1 without saying by what; here by graph (a
-tick of a mission), seeded, so that a tick's drones stay together for the GNN. Graphs have N =
-the largest team size; smaller ticks (drones that arrived) are padded with absent drones (agent
-mask False, no edges, no loss).
+Readings: the paper splits "the dataset" 0.6 / 0.3 / 0.1 without saying by what; here by mission
+(default), seeded, so that neighbouring ticks of one flight never sit on both sides (split by tick,
+validation L_q said little about new missions). Graphs have N = the largest team size; smaller ticks
+(drones that arrived) are padded with absent drones (agent mask False, no edges, no loss).
+
+Beyond the paper (each switchable in TrainConfig, reasons in docs/NOTES.md): L_g is a mean per
+labelled sample, not a sum; L_q weighs control points (the three pinned ones are exact after the
+projection, so they weigh 0 by default); and each training batch is turned by a random multiple of
+90 degrees about the vertical, an exact symmetry of the kinematic setting (equal x and y limits,
+vertical gravity), which quadruples the data the network sees.
 """
 
 from __future__ import annotations
@@ -33,6 +39,11 @@ from agent.policy.qp_layer import QPLayer
 from agent.projection import Limits
 from agent.trajectory import Q_SIZE, BSpline
 
+# L_q's weight per control point: 0 for the three pinned by the initial state (the projection sets
+# them exactly), then the near-term ones more (the first free point shapes the next 67 ms of flight).
+DEFAULT_POINT_WEIGHTS = (0.0, 0.0, 0.0, 4.0, 2.0, 1.5, 1.0, 1.0, 1.0, 1.0)
+PAPER_POINT_WEIGHTS = (1.0,) * 10
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -41,9 +52,17 @@ class TrainConfig:
     lr: float = 1e-3
     betas: tuple[float, float] = (0.9, 0.999)
     batch_graphs: int = 8
-    split: tuple[float, float, float] = (0.6, 0.3, 0.1)  # train, validation, test
+    split: tuple[float, float, float] = (0.8, 0.1, 0.1)  # train, validation, test
+    split_by: str = "mission"  # "mission" or "tick" (the first sessions' reading)
     collision_weight: float = 1.0
+    collision_per_sample: bool = True  # L_g as a mean per labelled sample (False: the paper's sum)
     dmon_weight: float = 1.0
+    # DMoN's losses on this many of a batch's clouds (evenly spaced among the real ones; batches are
+    # shuffled, so an unbiased estimate): its radius graph over a trunk's dense returns has ~100 edges
+    # per point, and over all 64 clouds the spectral term was most of a training step's time.
+    dmon_clouds: int = 8
+    point_weights: tuple[float, ...] = DEFAULT_POINT_WEIGHTS
+    augment_yaw: bool = True  # random quarter turns about z per training batch
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -51,6 +70,14 @@ class TrainConfig:
             raise ValueError(f"need epochs >= 1, batch_graphs >= 1, qp_after >= 0: {self}")
         if len(self.split) != 3 or min(self.split) < 0 or not math.isclose(sum(self.split), 1.0):
             raise ValueError(f"split must be three fractions summing to 1, got {self.split}")
+        if self.split_by not in ("mission", "tick"):
+            raise ValueError(f"split_by must be 'mission' or 'tick', got {self.split_by!r}")
+        if self.dmon_clouds < 1:
+            raise ValueError(f"dmon_clouds must be >= 1, got {self.dmon_clouds}")
+        if len(self.point_weights) != 10 or min(self.point_weights) < 0 or sum(self.point_weights) <= 0:
+            raise ValueError(
+                f"point_weights must be 10 non-negative numbers, not all 0: {self.point_weights}"
+            )
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,6 +94,10 @@ class Graphs:
     acceleration: torch.Tensor  # (G, N, 3) m/s^2, the QP's a0
     random_q: torch.Tensor  # (G, N, K, 30)
     random_safe: torch.Tensor  # (G, N, K) bool
+    mission: torch.Tensor  # (G,) long: index of the graph's mission in the list it was built from
+    # (G, N) bool: the drone's label enters L_q. False for padding, and in DAgger rounds for labels
+    # that are no fresh expert plan (a refit of what was committed: the learner's own trajectory).
+    label_mask: torch.Tensor
 
     def __len__(self) -> int:
         return self.points.shape[0]
@@ -103,8 +134,12 @@ def graphs_from_missions(missions: Sequence[MissionData], config: PolicyConfig) 
         "acceleration": torch.zeros(g, n, 3),
         "random_q": torch.zeros(g, n, k, Q_SIZE),
         "random_safe": torch.zeros(g, n, k, dtype=torch.bool),
+        "mission": torch.zeros(g, dtype=torch.long),
+        "label_mask": torch.zeros(g, n, dtype=torch.bool),
     }
+    index_of = {id(m): i for i, m in enumerate(missions)}
     for gi, (mission, rows) in enumerate(groups):
+        out["mission"][gi] = index_of[id(mission)]
         for slot, r in enumerate(rows[np.argsort(mission.agent[rows])]):
             obs = build_observation(
                 mission.scan(r),
@@ -121,6 +156,7 @@ def graphs_from_missions(missions: Sequence[MissionData], config: PolicyConfig) 
             )
             out["positions"][gi, slot] = torch.from_numpy(mission.position[r])
             out["agent_mask"][gi, slot] = True
+            out["label_mask"][gi, slot] = int(mission.meta.get("round", 0)) == 0 or mission.status[r] == "ok"
             out["q_expert"][gi, slot] = torch.from_numpy(mission.q[r])
             out["velocity"][gi, slot] = torch.from_numpy(mission.velocity[r])
             out["acceleration"][gi, slot] = torch.from_numpy(mission.acceleration[r])
@@ -140,12 +176,76 @@ def split_indices(n: int, fractions: tuple[float, float, float], seed: int) -> t
     return order[:first], order[first:second], order[second:]
 
 
+def split_graphs(graphs: Graphs, config: TrainConfig) -> tuple[torch.Tensor, ...]:
+    """Train / validation / test graph indices: whole missions to each part (split_by "mission",
+    split_indices over the missions) or single ticks ("tick")."""
+    if config.split_by == "tick":
+        return split_indices(len(graphs), config.split, config.seed)
+    missions = torch.unique(graphs.mission)
+    parts = split_indices(len(missions), config.split, config.seed)
+    return tuple(
+        torch.nonzero(torch.isin(graphs.mission, missions[part]), as_tuple=True)[0] for part in parts
+    )
+
+
+_QUARTER_TURNS = [
+    torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
+    torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),
+    torch.tensor([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]),
+    torch.tensor([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),
+]
+
+# Attitude of a drone from its (world-frame) acceleration, quaternions (n, 3) -> (n, 4): the world's
+# rule in the kinematic setting (world.sim.attitude_from_acceleration). Used to give a turned sample the
+# attitude the world would have reported for it.
+AttitudeFn = Callable[[np.ndarray], np.ndarray]
+
+
+def turn_graphs(
+    batch: Graphs, turns: torch.Tensor, limits: tuple[np.ndarray, np.ndarray], attitude: AttitudeFn
+) -> Graphs:
+    """Each graph b of `batch` turned by turns[b] quarter turns about +z: points, goals, velocities,
+    accelerations and every trajectory rotate; labels (distances) do not change; the quaternion is
+    recomputed from the turned acceleration. `limits` = (v_max, a_max) of the features' scaling."""
+    rot = torch.stack([_QUARTER_TURNS[int(k) % 4] for k in turns])  # (B, 3, 3)
+
+    def vec(x: torch.Tensor) -> torch.Tensor:  # (B, ..., 3) world vectors
+        shape = x.shape
+        return (x.reshape(shape[0], -1, 3) @ rot.transpose(1, 2)).reshape(shape)
+
+    def traj(q: torch.Tensor) -> torch.Tensor:  # (B, ..., 30) axis-major
+        shape = q.shape
+        cp = q.reshape(shape[0], -1, 3, shape[-1] // 3)
+        return torch.einsum("bij,bnjk->bnik", rot, cp).reshape(shape)
+
+    v_max, a_max = (torch.as_tensor(x, dtype=torch.float32) for x in limits)
+    state = batch.state.clone()
+    state[..., 0:3] = vec(batch.state[..., 0:3])
+    state[..., 3:6] = vec(batch.state[..., 3:6] * v_max) / v_max
+    acc = vec(batch.state[..., 6:9] * a_max)
+    state[..., 6:9] = acc / a_max
+    quats = attitude(acc.reshape(-1, 3).double().numpy())
+    state[..., 9:13] = torch.from_numpy(np.asarray(quats, np.float32)).reshape(state[..., 9:13].shape)
+    fields = {name: getattr(batch, name) for name in batch.__dataclass_fields__}
+    fields.update(
+        points=vec(batch.points),
+        state=state,
+        positions=vec(batch.positions),
+        q_expert=traj(batch.q_expert),
+        velocity=vec(batch.velocity),
+        acceleration=vec(batch.acceleration),
+        random_q=traj(batch.random_q),
+    )
+    return Graphs(**fields)
+
+
 @dataclass
 class Trainer:
     """Holds the model, its QP layer and the optimiser; `epoch` runs one pass."""
 
     model: PolicyNet
     config: TrainConfig
+    attitude: AttitudeFn | None = None  # needed when config.augment_yaw
     qp: QPLayer = field(init=False)
     optimiser: torch.optim.Optimizer = field(init=False)
 
@@ -154,6 +254,15 @@ class Trainer:
         limits = Limits(np.asarray(c.v_max), np.asarray(c.a_max))
         self.qp = QPLayer(BSpline(c.horizon), limits, use_constraint=c.use_constraint)
         self.optimiser = torch.optim.Adam(self.model.parameters(), lr=self.config.lr, betas=self.config.betas)
+        self.point_weights = torch.tensor(self.config.point_weights, dtype=torch.float32)
+        if self.config.augment_yaw:
+            if self.attitude is None:
+                raise ValueError("augment_yaw needs the world's attitude rule (Trainer(attitude=...))")
+            if c.v_max[0] != c.v_max[1] or c.a_max[0] != c.a_max[1]:
+                raise ValueError(
+                    f"augment_yaw needs equal x and y limits (a quarter turn swaps them): "
+                    f"v_max {c.v_max}, a_max {c.a_max}"
+                )
 
     def losses(self, batch: Graphs, use_qp: bool) -> dict[str, torch.Tensor]:
         """The loss terms of one batch of graphs."""
@@ -174,17 +283,27 @@ class Trainer:
             q = out.q_star.clone()
             q[real] = projected.q.to(q.dtype)
             infeasible = (~projected.feasible).sum()
-        terms = {"trajectory": trajectory_loss(q, batch.q_expert, batch.agent_mask)}
+        terms = {"trajectory": trajectory_loss(q, batch.q_expert, batch.label_mask, self.point_weights)}
         if out.g is not None:
             terms["collision"] = collision_loss(
-                out.g, batch.random_q, batch.random_safe, agent_mask=batch.agent_mask
+                out.g,
+                batch.random_q,
+                batch.random_safe,
+                agent_mask=batch.agent_mask,
+                per_sample=self.config.collision_per_sample,
             )
+            terms.update(constraint_scores(out.g.detach(), batch))
         if out.assignments is not None:
             real = batch.agent_mask
+            clouds = _evenly_spaced(int(real.sum()), self.config.dmon_clouds)
             dmon = dmon_losses(
-                out.assignments[real], batch.points[real], batch.mask[real], c.dmon_graph_radius
+                out.assignments[real][clouds],
+                batch.points[real][clouds],
+                batch.mask[real][clouds],
+                c.dmon_graph_radius,
             )
             terms["dmon"] = dmon.total()
+            terms["assignment_entropy"] = assignment_entropy(out.assignments.detach()[real], batch.mask[real])
         terms["total"] = (
             terms["trajectory"]
             + self.config.collision_weight * terms.get("collision", torch.zeros(()))
@@ -205,8 +324,16 @@ class Trainer:
         self.model.train(train)
         sums: dict[str, float] = {}
         batches = 0
+        c = self.model.config
+        limits = (np.asarray(c.v_max), np.asarray(c.a_max))
+        turns = torch.Generator().manual_seed(self.config.seed * 7919 + epoch)
         for start in range(0, len(order), self.config.batch_graphs):
             batch = graphs.take(order[start : start + self.config.batch_graphs])
+            if train and self.config.augment_yaw:
+                assert self.attitude is not None
+                batch = turn_graphs(
+                    batch, torch.randint(0, 4, (len(batch),), generator=turns), limits, self.attitude
+                )
             with torch.set_grad_enabled(train):
                 terms = self.losses(batch, use_qp)
             if train:
@@ -219,7 +346,54 @@ class Trainer:
         return {name: value / max(batches, 1) for name, value in sums.items()}
 
 
+def _evenly_spaced(n: int, k: int) -> torch.Tensor:
+    """k indices spread evenly over range(n) (all of them when k >= n)."""
+    if k >= n:
+        return torch.arange(n)
+    return torch.linspace(0, n - 1, k).round().long()
+
+
+def constraint_scores(g: torch.Tensor, batch: Graphs) -> dict[str, torch.Tensor]:
+    """How the learned row g^T q <= 0 sorts the labelled random trajectories (sign accuracy, and the
+    base rate: the share of safe ones, what "always safe" would score) and how often it rejects the
+    expert's own plan (g^T q_expert > 0)."""
+    real = batch.agent_mask
+    score = (g.unsqueeze(-2) * batch.random_q).sum(-1)[real]  # (drones, K)
+    safe = batch.random_safe[real]
+    expert = (g * batch.q_expert).sum(-1)[batch.label_mask]
+    return {
+        "g_sign_accuracy": ((score <= 0) == safe).float().mean(),
+        "g_base_rate": safe.float().mean(),
+        "g_rejects_expert": (expert > 0).float().mean(),
+    }
+
+
+def assignment_entropy(assignments: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean entropy (nats) of the DMoN assignment rows of present points; log(51) = 3.93 is uniform."""
+    rows = assignments[mask]
+    return -(rows * rows.clamp_min(1e-12).log()).sum(-1).mean() if len(rows) else rows.new_zeros(())
+
+
 Progress = Callable[[int, dict[str, Any]], None]
+
+
+# Closed-loop check of the model as it is now: flies held-back missions and returns at least
+# {"successes": missions succeeded, "reached": drones that reached their goal} (launch/train.py runs
+# launch/evaluate.py's in-process sweep).
+ClosedLoop = Callable[[int], dict[str, Any]]
+# Called after every epoch with everything a resumed run needs (model and optimiser state, epoch,
+# history, best score so far); the caller writes it to disk.
+Snapshot = Callable[[dict[str, Any]], None]
+
+
+def selection_key(row: dict[str, Any]) -> tuple[float, ...]:
+    """What model selection maximises: closed-loop missions succeeded, then drones that reached their
+    goal, then minus the validation L_q (the validation total when there is no closed loop)."""
+    split = row.get("validation", row["train"])
+    closed = row.get("closed_loop")
+    if closed is None:
+        return (-split["trajectory"],)
+    return (float(closed["successes"]), float(closed["reached"]), -split["trajectory"])
 
 
 def train(
@@ -228,30 +402,60 @@ def train(
     config: TrainConfig,
     progress: Progress | None = None,
     on_best: Callable[[int, dict[str, Any]], None] | None = None,
+    closed_loop: ClosedLoop | None = None,
+    eval_every: int = 5,
+    attitude: AttitudeFn | None = None,
+    resume: dict[str, Any] | None = None,
+    snapshot: Snapshot | None = None,
 ) -> list[dict[str, Any]]:
     """Train for `config.epochs` on the training split; returns one row per epoch (train and
-    validation terms, wall time). `on_best` is called whenever the validation total improves (the
-    caller saves the checkpoint); the test split is scored once at the end with the model as it is."""
+    validation terms, closed-loop figures on evaluation epochs, wall time). Model selection: with
+    `closed_loop`, every `eval_every` epochs (and at the last) the model flies and `on_best` is called
+    when `selection_key` improves; without, on every epoch's validation L_q. The test split is scored
+    once at the end with the model as it is. `resume` (a `snapshot` payload) continues a run."""
     torch.manual_seed(config.seed)
-    train_idx, val_idx, test_idx = split_indices(len(graphs), config.split, config.seed)
-    trainer = Trainer(model, config)
+    train_idx, val_idx, test_idx = split_graphs(graphs, config)
+    trainer = Trainer(model, config, attitude=attitude)
     history: list[dict[str, Any]] = []
-    best = math.inf
-    for epoch in range(config.epochs):
+    best: tuple[float, ...] | None = None
+    first = 0
+    if resume is not None:
+        trainer.optimiser.load_state_dict(resume["optimiser"])
+        history = list(resume["history"])
+        best = tuple(resume["best"]) if resume["best"] is not None else None
+        first = int(resume["epoch"]) + 1
+    for epoch in range(first, config.epochs):
         start = time.perf_counter()
         row: dict[str, Any] = {"epoch": epoch, "qp": epoch >= config.qp_after}
         row["train"] = trainer.epoch(graphs, train_idx, epoch, train=True)
         if len(val_idx):
             row["validation"] = trainer.epoch(graphs, val_idx, epoch, train=False)
         row["wall_s"] = time.perf_counter() - start
+        evaluating = closed_loop is not None and ((epoch + 1) % eval_every == 0 or epoch == config.epochs - 1)
+        if evaluating:
+            assert closed_loop is not None
+            t_eval = time.perf_counter()
+            row["closed_loop"] = closed_loop(epoch)
+            row["closed_loop"]["wall_s"] = time.perf_counter() - t_eval
         history.append(row)
-        score = row.get("validation", row["train"])["total"]
-        if score < best:
-            best = score
-            if on_best is not None:
-                on_best(epoch, row)
+        if closed_loop is None or evaluating:
+            key = selection_key(row)
+            if best is None or key > best:
+                best = key
+                if on_best is not None:
+                    on_best(epoch, row)
         if progress is not None:
             progress(epoch, row)
-    if len(test_idx):
+        if snapshot is not None:
+            snapshot(
+                {
+                    "epoch": epoch,
+                    "history": history,
+                    "best": None if best is None else list(best),
+                    "model": {k: v.detach().clone() for k, v in model.state_dict().items()},
+                    "optimiser": trainer.optimiser.state_dict(),
+                }
+            )
+    if len(test_idx) and history:
         history[-1]["test"] = trainer.epoch(graphs, test_idx, config.epochs - 1, train=False)
     return history
