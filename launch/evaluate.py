@@ -28,8 +28,10 @@ import numpy as np
 
 from agent.expert.config import GUIDANCE_SCOPES, ExpertConfig
 from agent.planners import PLANNERS, make_planner
-from agent.planners.base import DroneConfig
+from agent.planners.base import DroneConfig, Inference, Plan, ScanInput
 from agent.planners.expert import ExpertPlanner
+from agent.projection import Projector
+from agent.trajectory import control_points_from_q
 from launch.inprocess import run_inprocess
 from world.scenarios import ScenarioError, expand, load_scenario
 from world.sim import write_result
@@ -74,6 +76,36 @@ def seed_summary(result: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+class ExpertThroughProjection:
+    """The ladder's first rung: the expert's label (its q from the current state, what the network
+    is trained to output) sent down the learned planner's output path, the eq. (1) projection with
+    the limits only. If this does not fly, no imitation of the labels can."""
+
+    name = "expert-projected"
+    uses_layers = False
+    privileged = True
+
+    def __init__(self, expert: ExpertPlanner) -> None:
+        self.expert = expert
+        self.config = expert.config
+        self.projector = Projector(expert.config.spline, expert.config.limits, warm_start=False)
+
+    def observe_obstacles(self, msg: Any) -> None:
+        self.expert.observe_obstacles(msg)
+
+    def observe_trajectory(self, sender: int, msg: Any) -> None:
+        self.expert.observe_trajectory(sender, msg)
+
+    def infer(self, scan: ScanInput, neighbours: Any) -> Inference:
+        return self.expert.infer(scan, neighbours)
+
+    def project(self, scan: ScanInput, inference: Inference) -> Plan:
+        label = self.expert.project(scan, inference)
+        projection = self.projector.project(label.q, scan.velocity, scan.acceleration)
+        self.expert.adopt(scan, control_points_from_q(projection.q) + scan.position[None, :])
+        return Plan(projection.q, projection.status, label.timings)
+
+
 def _planner_for(
     planner: str,
     config: DroneConfig,
@@ -84,6 +116,8 @@ def _planner_for(
 ) -> Any:
     if planner == "expert":
         return ExpertPlanner(config, agent_id, budget_s=budget_s, expert_config=expert_config)
+    if planner == ExpertThroughProjection.name:
+        return ExpertThroughProjection(ExpertPlanner(config, agent_id, expert_config=expert_config))
     # Cold QP solves, as the sim-time runtime: runs repeat per seed.
     return make_planner(planner, config, checkpoint=checkpoint, warm_start=False, agent_id=agent_id)
 
@@ -173,7 +207,9 @@ def evaluate(
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="launch/evaluate.py", description=__doc__)
     parser.add_argument("--scenario", required=True, help="scenario YAML")
-    parser.add_argument("--planner", default="expert", choices=sorted(PLANNERS))
+    parser.add_argument(
+        "--planner", default="expert", choices=sorted([*PLANNERS, ExpertThroughProjection.name])
+    )
     parser.add_argument("--checkpoint", default=None, help="trained policy (learned planner)")
     parser.add_argument("--seeds", default="0-9", help="e.g. 0-9 or 0,3,5-7")
     parser.add_argument("--n", type=int, default=None, help="number of drones (default: the file's)")

@@ -34,8 +34,9 @@ from world.sim import write_result
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIO = ROOT / "scenarios" / "default.yaml"
-# The default until a trained model ships (issue: training); then it becomes "learned".
-DEFAULT_PLANNER = "direct"
+# The shipped model (models/README.md): the learned planner flies it by default wherever the scenario's
+# limits are the ones it was trained for; elsewhere the default is the `direct` test planner.
+SHIPPED_MODEL = ROOT / "models" / "forest-d10-n8.pt"
 FORKABLE_PLANNERS = ("direct", "learned", "expert")  # launch/zygote.py knows what these import
 
 
@@ -66,8 +67,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--scenario", default=str(DEFAULT_SCENARIO), help="scenario YAML (default: %(default)s)"
     )
-    parser.add_argument("--planner", default=DEFAULT_PLANNER, help="direct | learned | expert")
-    parser.add_argument("--checkpoint", default=None, help="model for the learned planner")
+    parser.add_argument(
+        "--planner",
+        default=None,
+        help="direct | learned | expert (default: learned with the shipped model where it fits the scenario)",
+    )
+    parser.add_argument(
+        "--checkpoint", default=None, help="model for the learned planner (default: the shipped one)"
+    )
     parser.add_argument(
         "--budget-s",
         type=float,
@@ -127,6 +134,25 @@ class Progress:
         )
 
 
+def shipped_model_mismatch(scenario: object) -> str | None:
+    """None when the shipped model exists and was trained for the scenario's drone (limits, horizon,
+    range); else why not, in words."""
+    if not SHIPPED_MODEL.is_file():
+        return f"no shipped model at {SHIPPED_MODEL.relative_to(ROOT)}"
+    from agent.policy.checkpoint import load_checkpoint  # torch, only when a model is there
+
+    trained = load_checkpoint(SHIPPED_MODEL).config
+    lim, sensing = scenario.limits, scenario.sensing  # type: ignore[attr-defined]
+    pairs = {
+        "v_max": (trained.v_max, tuple(map(float, lim.v_max))),
+        "a_max": (trained.a_max, tuple(map(float, lim.a_max))),
+        "horizon": (trained.horizon, float(lim.horizon)),
+        "range": (trained.R, float(sensing.range)),
+    }
+    off = [f"{k} {theirs} vs {ours}" for k, (theirs, ours) in pairs.items() if theirs != ours]
+    return f"it was trained for other limits: {', '.join(off)}" if off else None
+
+
 def run_dir_for(out: str, scenario_name: str) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     base = Path(out) / f"{stamp}-{scenario_name}"
@@ -153,22 +179,26 @@ def main(argv: list[str] | None = None) -> int:
                 f"swarm: --kill {spec.agent}@{spec.at_s}: there are only agents 0..{n - 1}", file=sys.stderr
             )
             return 2
-    if args.planner not in PLANNERS:
+    if args.planner is not None and args.planner not in PLANNERS:
         print(
             f"swarm: unknown planner {args.planner!r}; valid planners: {', '.join(sorted(PLANNERS))}",
             file=sys.stderr,
         )
         return 2
+    shipped_fits = shipped_model_mismatch(scenario)
+    if args.planner is None:
+        args.planner = "learned" if shipped_fits is None else "direct"
+        if args.planner == "direct":
+            print(f"swarm: the shipped model does not fit this scenario ({shipped_fits})")
     if args.planner == "learned" and not args.checkpoint:
-        print(
-            "swarm: --planner learned needs --checkpoint PATH (no trained model ships yet)", file=sys.stderr
-        )
-        return 2
+        if shipped_fits is not None:
+            print(f"swarm: --planner learned needs --checkpoint PATH: {shipped_fits}", file=sys.stderr)
+            return 2
+        args.checkpoint = str(SHIPPED_MODEL)
+    if args.planner == "learned":
+        print(f"swarm: planner 'learned', model {args.checkpoint}")
     if args.planner == "direct":
-        print(
-            "swarm: planner 'direct' (runtime test planner: flies straight at the goal, avoids nothing; "
-            "no trained model ships yet)"
-        )
+        print("swarm: planner 'direct' (runtime test planner: flies straight at the goal, avoids nothing)")
 
     run_dir = run_dir_for(args.out, scenario.name)
     group = ProcessGroup(run_dir / "logs")

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from agent.policy.checkpoint import load_checkpoint, save_checkpoint
-from agent.policy.config import default_config
+from agent.policy.config import POINT_ENCODERS, default_config
 from agent.policy.dataset import DatasetError, MissionData, load_mission
 from agent.policy.files import write_atomically, write_json_atomically
 from agent.policy.model import PolicyNet
@@ -177,6 +177,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     parser.add_argument("--init", type=Path, default=None, help="start from this checkpoint's weights")
     parser.add_argument(
+        "--point-encoder",
+        default="pointnet_dmon",
+        choices=POINT_ENCODERS,
+        help="the paper's DMoN, or an ablation (max-pool; PointNet++)",
+    )
+    parser.add_argument(
+        "--dmon-init-scale",
+        type=float,
+        default=1.0,
+        help="multiply DMoN's initial assignment weights (breaks the uniform-assignment saddle, where "
+        "the 51 cluster values are all alike and DMoN's losses have zero gradient)",
+    )
+    parser.add_argument(
         "--eval-seeds", default="200-203", help="held-back seeds flown for model selection ('' = none)"
     )
     parser.add_argument("--eval-every", type=int, default=5, help="epochs between closed-loop checks")
@@ -233,6 +246,7 @@ def main(argv: list[str] | None = None) -> int:
         a_max=tuple(meta["a_max"]),
         horizon=meta["horizon"],
         R=meta["sensing_range"],
+        point_encoder=args.point_encoder,
     )
     start = time.perf_counter()
     graphs = graphs_from_missions(missions, policy_config)
@@ -247,6 +261,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.init is not None:
         model.load_state_dict(load_checkpoint(args.init).model.state_dict())
         print(f"train: starting from {args.init}", flush=True)
+    elif model.dmon is not None and args.dmon_init_scale != 1.0:
+        with torch.no_grad():
+            model.dmon.assign.weight.mul_(args.dmon_init_scale)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     history_path = args.out.with_suffix(".history.json")
     resume_path = args.out.with_suffix(".resume.pt")
@@ -261,6 +278,9 @@ def main(argv: list[str] | None = None) -> int:
         "scenario": meta["scenario"],
         "samples": int(graphs.agent_mask.sum()),
         "train_config": dataclasses.asdict(config),
+        "init": str(args.init) if args.init else None,
+        "dmon_init_scale": args.dmon_init_scale,
+        "command": ["launch/train.py", *(argv if argv is not None else sys.argv[1:])],
     }
 
     def on_best(epoch: int, row: dict[str, Any]) -> None:

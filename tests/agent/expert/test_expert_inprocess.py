@@ -167,3 +167,42 @@ def test_harness_flies_a_non_privileged_planner_with_lidar():
     expanded = scenario([([-5.0, -3.0, 2.0], [5.0, -3.0, 2.0]), ([5.0, 3.0, 2.0], [-5.0, 3.0, 2.0])], [])
     result = run_inprocess(expanded, lambda i: DirectPlanner(DRONE))
     assert result["success"] and result["planner"] == "direct"
+
+
+def test_sensed_guidance_holds_only_the_obstacles_within_range():
+    from agent.expert.guidance import select_obstacles, static_within
+
+    msg = obstacles_msg(
+        [
+            {"shape": "cylinder", "center": [2, 0, 0], "radius": 0.3, "half_length": 3.0},  # 1.7 m away
+            {"shape": "sphere", "center": [0, 9, 0], "radius": 0.5},  # 8.5 m away
+            {"shape": "box", "center": [0, 0, -4.4], "half_size": [1, 1, 0.1]},  # 4.3 m away
+            {"shape": "sphere", "center": [0, 1, 0], "radius": 0.2, "motion": {"width": 1.0, "speed": 1.0}},
+        ]
+    )
+    near = static_within(msg, np.zeros(3), 4.5)
+    assert near.tolist() == [0, 2]  # the moving sphere is never part of the static guide
+    subset = select_obstacles(msg, near)
+    assert subset["shapes"].tolist() == [msg["shapes"][0], msg["shapes"][2]]
+    assert subset["centers"].shape == (2, 3) and subset["t"] == msg["t"]
+
+
+def test_sensed_guidance_flies_round_a_wall_and_rebuilds_as_it_sees_more():
+    from agent.expert.config import ExpertConfig
+
+    # The sensed guide's grid reaches sensed_padding_m (2 m) beyond the box of drone and goal: a wall
+    # wider than that would leave it no way round (a known limit, docs/NOTES.md).
+    wall = {"shape": "box", "center": [0, 0, 1], "half_size": [0.2, 1.2, 1.2]}
+    expanded = scenario([([-6.0, 0.0, 1.0], [6.0, 0.0, 1.0])], [wall])
+    made = []
+
+    def make(i):
+        made.append(ExpertPlanner(DRONE, i, expert_config=ExpertConfig(guidance_scope="sensed")))
+        return made[-1]
+
+    result = run_inprocess(expanded, make)
+    assert result["success"], result["agents"]
+    # Built once with nothing in range (the wall is 5.8 m away), again once it came within R + 0.5.
+    assert made[0].guidance_builds >= 2
+    with pytest.raises(ValueError, match="guidance_scope"):
+        ExpertConfig(guidance_scope="everything")
