@@ -197,6 +197,13 @@ class BSpline:
         inner = np.linspace(0.0, self.horizon, self.n_segments + 1)
         return np.concatenate([np.zeros(DEGREE), inner, np.full(DEGREE, self.horizon)])
 
+    @property
+    def greville(self) -> np.ndarray:
+        """Greville abscissae (n_control,) s: a B-spline reproduces a linear function f(t) exactly when
+        its control points are f at these times (so v * greville is flight at constant velocity v)."""
+        k = self.knots
+        return np.array([k[i + 1 : i + DEGREE + 1].mean() for i in range(self.n_control)])
+
     def segment_power_maps(self, derivative: int = 0) -> np.ndarray:
         """(n_seg, degree+1-derivative, n_control): control points -> coefficients (descending powers
         of u in [0, 1]) of the `derivative`-th time derivative of each segment."""

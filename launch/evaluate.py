@@ -112,6 +112,7 @@ def _planner_for(
     budget_s: float | None,
     expert_config: ExpertConfig | None,
     checkpoint: str | None,
+    constraint_row: bool,
     agent_id: int,
 ) -> Any:
     if planner == "expert":
@@ -119,7 +120,14 @@ def _planner_for(
     if planner == ExpertThroughProjection.name:
         return ExpertThroughProjection(ExpertPlanner(config, agent_id, expert_config=expert_config))
     # Cold QP solves, as the sim-time runtime: runs repeat per seed.
-    return make_planner(planner, config, checkpoint=checkpoint, warm_start=False, agent_id=agent_id)
+    return make_planner(
+        planner,
+        config,
+        checkpoint=checkpoint,
+        warm_start=False,
+        agent_id=agent_id,
+        constraint_row=constraint_row,
+    )
 
 
 def _fly_seed(job: tuple) -> dict[str, Any]:
@@ -156,6 +164,7 @@ def evaluate(
     planner: str = "expert",
     checkpoint: str | None = None,
     workers: int = 1,
+    constraint_row: bool = True,
 ) -> dict[str, Any]:
     """Run every seed; returns {'scenario', 'planner', 'budget_s', 'seeds': [...], 'summary': {...}}.
     Raises ValueError / FileNotFoundError before any flight for an unknown planner or a missing or
@@ -164,7 +173,9 @@ def evaluate(
     if timeout_s is not None:
         scenario = dataclasses.replace(scenario, timeout_s=float(timeout_s))
     config = DroneConfig.from_scenario(scenario)
-    make = functools.partial(_planner_for, planner, config, budget_s, expert_config, checkpoint)
+    make = functools.partial(
+        _planner_for, planner, config, budget_s, expert_config, checkpoint, constraint_row
+    )
     make(0)  # fail here, not mid-sweep
     jobs = [(scenario, n_agents, seed, make, out_dir) for seed in seeds]
     rows = []
@@ -228,6 +239,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=None, help="write each seed's result JSON into this folder")
     parser.add_argument("--json", action="store_true", help="print the report as JSON on stdout")
     parser.add_argument("--workers", type=int, default=1, help="seeds flown in parallel processes")
+    parser.add_argument(
+        "--no-constraint-row",
+        action="store_true",
+        help="learned: project onto the limits only, without the learned row (diagnostic)",
+    )
     args = parser.parse_args(argv)
     try:
         seeds = parse_seeds(args.seeds)
@@ -243,6 +259,7 @@ def main(argv: list[str] | None = None) -> int:
             planner=args.planner,
             checkpoint=args.checkpoint,
             workers=args.workers,
+            constraint_row=not args.no_constraint_row,
         )
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"evaluate: {err}", file=sys.stderr)

@@ -30,7 +30,7 @@ from agent.policy.checkpoint import load_checkpoint, save_checkpoint
 from agent.policy.config import POINT_ENCODERS, default_config
 from agent.policy.dataset import DatasetError, MissionData, load_mission
 from agent.policy.files import write_atomically, write_json_atomically
-from agent.policy.model import PolicyNet
+from agent.policy.model import PolicyNet, kaiming_init_
 from agent.policy.training import PAPER_POINT_WEIGHTS, TrainConfig, graphs_from_missions, train
 from launch.evaluate import evaluate, parse_seeds
 from world.sim import attitude_from_acceleration
@@ -165,6 +165,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--qp-after", type=int, default=defaults.qp_after, help="epochs before the QP layer")
     parser.add_argument("--batch", type=int, default=defaults.batch_graphs, help="graphs (ticks) per batch")
     parser.add_argument("--lr", type=float, default=defaults.lr)
+    parser.add_argument("--lr-schedule", choices=("constant", "cosine"), default=defaults.lr_schedule)
+    parser.add_argument(
+        "--q-residual",
+        action="store_true",
+        help="the trajectory branch learns the deviation from flying on at the current velocity",
+    )
+    parser.add_argument("--q-scale", type=float, default=1.0, help="metres per unit of the branch's output")
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument("--collision-weight", type=float, default=defaults.collision_weight)
     parser.add_argument("--dmon-weight", type=float, default=defaults.dmon_weight)
@@ -181,6 +188,9 @@ def main(argv: list[str] | None = None) -> int:
         default="pointnet_dmon",
         choices=POINT_ENCODERS,
         help="the paper's DMoN, or an ablation (max-pool; PointNet++)",
+    )
+    parser.add_argument(
+        "--kaiming", action="store_true", help="He initialisation of the ReLU layers (model.kaiming_init_)"
     )
     parser.add_argument(
         "--dmon-init-scale",
@@ -215,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
             epochs=args.epochs,
             qp_after=args.qp_after,
             lr=args.lr,
+            lr_schedule=args.lr_schedule,
             batch_graphs=args.batch,
             seed=args.seed,
             collision_weight=args.collision_weight,
@@ -247,6 +258,8 @@ def main(argv: list[str] | None = None) -> int:
         horizon=meta["horizon"],
         R=meta["sensing_range"],
         point_encoder=args.point_encoder,
+        q_residual=args.q_residual,
+        q_scale=args.q_scale,
     )
     start = time.perf_counter()
     graphs = graphs_from_missions(missions, policy_config)
@@ -261,9 +274,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.init is not None:
         model.load_state_dict(load_checkpoint(args.init).model.state_dict())
         print(f"train: starting from {args.init}", flush=True)
-    elif model.dmon is not None and args.dmon_init_scale != 1.0:
-        with torch.no_grad():
-            model.dmon.assign.weight.mul_(args.dmon_init_scale)
+    else:
+        if args.kaiming:
+            kaiming_init_(model)
+        if model.dmon is not None and args.dmon_init_scale != 1.0:
+            with torch.no_grad():
+                model.dmon.assign.weight.mul_(args.dmon_init_scale)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     history_path = args.out.with_suffix(".history.json")
     resume_path = args.out.with_suffix(".resume.pt")
@@ -280,6 +296,7 @@ def main(argv: list[str] | None = None) -> int:
         "train_config": dataclasses.asdict(config),
         "init": str(args.init) if args.init else None,
         "dmon_init_scale": args.dmon_init_scale,
+        "kaiming_init": args.kaiming,
         "command": ["launch/train.py", *(argv if argv is not None else sys.argv[1:])],
     }
 

@@ -31,7 +31,10 @@ def _learned(config: DroneConfig, options: dict[str, Any]) -> Planner:
     from agent.planners.learned import LearnedPlanner  # torch is imported only by learned agents
 
     return LearnedPlanner(
-        config, checkpoint=options.get("checkpoint"), warm_start=options.get("warm_start", True)
+        config,
+        checkpoint=options.get("checkpoint"),
+        warm_start=options.get("warm_start", True),
+        constraint_row=options.get("constraint_row", True),
     )
 
 

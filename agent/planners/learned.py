@@ -20,7 +20,13 @@ class LearnedPlanner:
     name = "learned"
     uses_layers = True
 
-    def __init__(self, config: DroneConfig, checkpoint: str | Path | None, warm_start: bool = True) -> None:
+    def __init__(
+        self,
+        config: DroneConfig,
+        checkpoint: str | Path | None,
+        warm_start: bool = True,
+        constraint_row: bool = True,
+    ) -> None:
         if checkpoint is None:
             raise ValueError(
                 "the learned planner needs a trained checkpoint (--checkpoint PATH); "
@@ -45,6 +51,9 @@ class LearnedPlanner:
                 f"checkpoint {checkpoint} was trained for another drone: " + "; ".join(mismatched)
             )
         self.config = config
+        # False: project onto the limits only, ignoring the learned row g^T q <= 0 (a diagnostic: does
+        # the row help or hurt this checkpoint?). The network still computes g.
+        self.constraint_row = constraint_row
         self.projector = Projector(config.spline, config.limits, warm_start=warm_start)
 
     @property
@@ -64,6 +73,7 @@ class LearnedPlanner:
 
     def project(self, scan: ScanInput, inference: Inference) -> Plan:
         start = time.perf_counter()
-        projection = self.projector.project(inference.q_star, scan.velocity, scan.acceleration, inference.g)
+        g = inference.g if self.constraint_row else None
+        projection = self.projector.project(inference.q_star, scan.velocity, scan.acceleration, g)
         timings = dict(inference.timings, qp=(time.perf_counter() - start) * 1e3)
         return Plan(projection.q, projection.status, timings)

@@ -86,6 +86,12 @@ class PolicyConfig:
     v_max: tuple[float, float, float] = (3.5, 3.5, 3.5)  # m/s per axis
     a_max: tuple[float, float, float] = (20.0, 20.0, 9.6)  # m/s^2 per axis
     horizon: float = 1.0  # t_f, s
+    # q* = q_scale * (trajectory branch output) + (constant-velocity flight from the current state when
+    # q_residual): the branch then learns how far to deviate from going on as now, in units of
+    # q_scale metres, instead of whole trajectories in metres from a ~0.1 initial output. (1.0, False)
+    # is the paper's plain output.
+    q_scale: float = 1.0
+    q_residual: bool = False
     gnn: bool = True  # False: "ours w/o GNN", plain MLP layers, nothing is communicated
     use_constraint: bool = True  # False: "ours w/o opt", no collision branch and no g row in the QP
     point_encoder: str = "pointnet_dmon"  # one of POINT_ENCODERS
@@ -113,11 +119,12 @@ class PolicyConfig:
         set_(self, "v_max", _positive_float_triple("v_max", self.v_max))
         set_(self, "a_max", _positive_float_triple("a_max", self.a_max))
         set_(self, "horizon", _positive_float("horizon", self.horizon))
+        set_(self, "q_scale", _positive_float("q_scale", self.q_scale))
         set_(self, "pointnet2_centroids", _positive_int("pointnet2_centroids", self.pointnet2_centroids))
         set_(self, "pointnet2_radius", _positive_float("pointnet2_radius", self.pointnet2_radius))
         set_(self, "pointnet2_samples", _positive_int("pointnet2_samples", self.pointnet2_samples))
         set_(self, "pointnet2_widths", _positive_int_tuple("pointnet2_widths", self.pointnet2_widths))
-        for name in ("gnn", "use_constraint", "self_through_codec"):
+        for name in ("gnn", "use_constraint", "self_through_codec", "q_residual"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"PolicyConfig.{name} must be True or False, got {getattr(self, name)!r}")
         if self.point_encoder not in POINT_ENCODERS:

@@ -20,6 +20,7 @@ from agent.policy.features import Observation
 from agent.policy.magat import MAGATLayer, MLPLayer
 from agent.policy.pointnet import PointNet, masked_max, segment_max
 from agent.policy.pointnet2 import PointNet2
+from agent.trajectory import BSpline
 
 
 class BatchOutput(NamedTuple):
@@ -46,6 +47,25 @@ def adjacency_from_positions(positions: torch.Tensor, radius: float) -> torch.Te
     n = positions.shape[-2]
     close = torch.cdist(positions, positions) <= radius
     return close & ~torch.eye(n, dtype=torch.bool, device=positions.device)
+
+
+def kaiming_init_(model: PolicyNet) -> int:
+    """He initialisation (normal, fan-in, zero bias) of every layer followed by a ReLU: the point
+    encoder's convolutions and T-Net layers (not its zero-initialised output) and the GNN filters with
+    a ReLU. torch's default Linear init shrinks the signal about 1.7x per ReLU layer, and with points
+    in units of R the pooled scan features came out ~0.07 and varied 0.026 between scans against the
+    state's ~0.3: the branches started out blind to the scan. Returns the layers changed."""
+    layers = [m for m in model.point_encoder.modules() if isinstance(m, nn.Linear)]
+    if isinstance(model.point_encoder, PointNet):
+        layers.remove(model.point_encoder.tnet.out)
+    for layer in [*model.traj_layers, *model.collision_layers]:
+        if getattr(layer, "final_relu", True):
+            layers.append(layer.graph_filter if isinstance(layer, MAGATLayer) else layer.linear)
+    with torch.no_grad():
+        for layer in layers:
+            nn.init.kaiming_normal_(layer.weight, nonlinearity="relu")
+            nn.init.zeros_(layer.bias)
+    return len(layers)
 
 
 class PolicyNet(nn.Module):
@@ -79,6 +99,9 @@ class PolicyNet(nn.Module):
         else:
             self.collision_layers = nn.ModuleList()
             self.collision_head = None
+        greville = torch.tensor(BSpline(c.horizon).greville, dtype=torch.float32)
+        self.register_buffer("greville", greville, persistent=False)
+        self.register_buffer("v_max", torch.tensor(c.v_max, dtype=torch.float32), persistent=False)
 
     def _layers(self, in_dim: int, widths: tuple[int, ...], last_relu: bool) -> nn.ModuleList:
         c = self.config
@@ -131,6 +154,16 @@ class PolicyNet(nn.Module):
         values, assigned = self.dmon.forward_packed(features, cloud, n_clouds)
         assignments = assigned.new_zeros(n_clouds, m, assigned.shape[-1]).index_put((cloud, slot), assigned)
         return PointSummary(values.reshape(*lead, -1), pooled, assignments.reshape(*lead, m, -1))
+
+    def output_q(self, raw: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """q* from the trajectory branch's output (..., 30): scaled, plus flight at the current velocity
+        (state's normalised velocity times v_max at the Greville times, axis-major) when q_residual."""
+        c = self.config
+        q = raw * c.q_scale if c.q_scale != 1.0 else raw
+        if c.q_residual:
+            velocity = state[..., 3:6] * self.v_max  # m/s
+            q = q + (velocity.unsqueeze(-1) * self.greville).flatten(-2)
+        return q
 
     def _branch_inputs(
         self, summary: PointSummary, state: torch.Tensor
@@ -198,7 +231,7 @@ class PolicyNet(nn.Module):
                 else:
                     x = layer(x)
             outputs.append(x)
-        q_star = outputs[0]
+        q_star = self.output_q(outputs[0], state)
         g = self.collision_head(outputs[1]) if self.collision_head is not None else None
         stacked = torch.stack(messages, dim=2) if messages else points.new_zeros(b, n, 0, c.G)
         return BatchOutput(q_star, g, stacked, summary.assignments)
@@ -247,4 +280,4 @@ class PolicyNet(nn.Module):
             outputs.append(x)
         g = self.collision_head(outputs[1]) if self.collision_head is not None else None
         out_msgs = torch.stack(outgoing) if outgoing else state.new_zeros(0, c.G)
-        return AgentOutput(outputs[0], g, out_msgs)
+        return AgentOutput(self.output_q(outputs[0], state), g, out_msgs)

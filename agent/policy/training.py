@@ -50,6 +50,7 @@ class TrainConfig:
     epochs: int = 200
     qp_after: int = 50  # epochs_i: L_q on q* before, on the QP layer's output after
     lr: float = 1e-3
+    lr_schedule: str = "constant"  # or "cosine": from lr down to lr / 100 over the epochs
     betas: tuple[float, float] = (0.9, 0.999)
     batch_graphs: int = 8
     split: tuple[float, float, float] = (0.8, 0.1, 0.1)  # train, validation, test
@@ -70,6 +71,8 @@ class TrainConfig:
             raise ValueError(f"need epochs >= 1, batch_graphs >= 1, qp_after >= 0: {self}")
         if len(self.split) != 3 or min(self.split) < 0 or not math.isclose(sum(self.split), 1.0):
             raise ValueError(f"split must be three fractions summing to 1, got {self.split}")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
         if self.split_by not in ("mission", "tick"):
             raise ValueError(f"split_by must be 'mission' or 'tick', got {self.split_by!r}")
         if self.dmon_clouds < 1:
@@ -386,6 +389,14 @@ ClosedLoop = Callable[[int], dict[str, Any]]
 Snapshot = Callable[[dict[str, Any]], None]
 
 
+def learning_rate(config: TrainConfig, epoch: int) -> float:
+    """The epoch's learning rate: constant, or a cosine from lr to lr / 100 over the epochs."""
+    if config.lr_schedule == "constant" or config.epochs == 1:
+        return config.lr
+    low = config.lr / 100
+    return low + 0.5 * (config.lr - low) * (1 + math.cos(math.pi * epoch / (config.epochs - 1)))
+
+
 def selection_key(row: dict[str, Any]) -> tuple[float, ...]:
     """What model selection maximises: closed-loop missions succeeded, then drones that reached their
     goal, then minus the validation L_q (the validation total when there is no closed loop)."""
@@ -426,7 +437,10 @@ def train(
         first = int(resume["epoch"]) + 1
     for epoch in range(first, config.epochs):
         start = time.perf_counter()
-        row: dict[str, Any] = {"epoch": epoch, "qp": epoch >= config.qp_after}
+        lr = learning_rate(config, epoch)
+        for group in trainer.optimiser.param_groups:
+            group["lr"] = lr
+        row: dict[str, Any] = {"epoch": epoch, "qp": epoch >= config.qp_after, "lr": lr}
         row["train"] = trainer.epoch(graphs, train_idx, epoch, train=True)
         if len(val_idx):
             row["validation"] = trainer.epoch(graphs, val_idx, epoch, train=False)

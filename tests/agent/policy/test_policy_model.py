@@ -21,6 +21,7 @@ CONFIGS = {
     "no_dmon": BASE.replace(point_encoder="pointnet_maxpool"),
     "pointnet2": BASE.replace(point_encoder="pointnet2_maxpool", pointnet2_centroids=8, pointnet2_samples=8),
     "literal_codec": BASE.replace(self_through_codec=True),
+    "residual_maxpool": BASE.replace(point_encoder="pointnet_maxpool", q_residual=True, q_scale=2.0),
 }
 
 # Positions (m) of 6 drones over 4 ticks, R = 4. Drone 5 is always alone; 0-1 are neighbours until
@@ -182,3 +183,36 @@ def test_bad_inputs_are_rejected() -> None:
         net.forward_agent(obs[0], {1: torch.zeros(4, 5)})
     with pytest.raises(ValueError, match="points"):
         net(points[0], mask, state, positions=torch.zeros(1, 2, 3))
+
+
+def test_residual_output_is_constant_velocity_flight_plus_the_scaled_branch() -> None:
+    from agent.trajectory import BSpline, control_points_from_q
+
+    cfg = BASE.replace(q_residual=True, q_scale=2.0)
+    net = _net(cfg)
+    state = torch.zeros(1, 1, 13)
+    state[..., 3:6] = torch.tensor([0.5, -0.2, 0.1])  # velocity / v_max
+    raw = torch.zeros(1, 1, 30)
+    cp = control_points_from_q(net.output_q(raw, state)[0, 0].double().numpy())
+    spline = BSpline(cfg.horizon)
+    velocity = np.array([0.5, -0.2, 0.1]) * np.array(cfg.v_max)
+    times = np.linspace(0.0, cfg.horizon, 7)
+    np.testing.assert_allclose(spline.evaluate(cp, times), times[:, None] * velocity, atol=1e-5)
+    raw[..., 5] = 1.0
+    assert float(net.output_q(raw, state)[0, 0, 5] - net.output_q(raw * 0, state)[0, 0, 5]) == 2.0
+
+
+def test_kaiming_init_wakes_up_the_scan_features() -> None:
+    from agent.policy.model import kaiming_init_
+
+    rng = np.random.default_rng(0)
+    obs = [[_random_obs(rng, BASE, 40)] for _ in range(6)]
+    points, mask, _ = stack_observations(obs)
+    spread = []
+    for init in (False, True):
+        net = _net(BASE)
+        if init:
+            assert kaiming_init_(net) > 0
+        with torch.no_grad():
+            spread.append(float(net.summarise_points(points / 4, mask).pooled.std(0).mean()))
+    assert spread[1] > 3 * spread[0], spread

@@ -1,0 +1,41 @@
+# The recipe of models/forest-d10-n8.pt: `python launch/reproduce.py models/forest-d10-n8.recipe.yaml`
+# (resumable: run it again after an interruption). Work files go under `work` (ignored by git).
+# Timings on the team's 2-core CPU machine are in models/README.md.
+name: forest-d10-n8
+scenario: scenarios/forest-d10-n8.yaml
+work: data/recipes/forest-d10-n8
+output: models/forest-d10-n8.pt
+stages:
+  # Round 0: the expert (guidance from what the drone senses) flies 24 missions.
+  - collect: {seeds: 100-123, out: r0, guidance: sensed, random: 35, workers: 2}
+  # Behavioural cloning; the checkpoint is chosen on closed-loop flights of 4 held-back seeds.
+  - train:
+      data: [r0]
+      out: r0.pt
+      epochs: 30
+      qp_after: 30
+      lr_schedule: cosine
+      point_encoder: pointnet_maxpool
+      q_residual: true
+      q_scale: 2.0
+      eval_seeds: 200-203
+      eval_every: 5
+      eval_workers: 2
+      threads: 2
+  # DAgger round 1: the round-0 learner flies, the expert labels and takes over within 0.3 m.
+  - collect: {seeds: 300-311, out: r1, dagger: r0.pt, round: 1, takeover_margin: 0.3, workers: 2}
+  - train:
+      data: [r0, r1]
+      init: r0.pt
+      out: r1.pt
+      epochs: 10
+      qp_after: 10
+      lr: 0.0003
+      lr_schedule: cosine
+      point_encoder: pointnet_maxpool
+      q_residual: true
+      q_scale: 2.0
+      eval_seeds: 200-203
+      eval_every: 2
+      eval_workers: 2
+      threads: 2
