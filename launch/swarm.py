@@ -138,7 +138,7 @@ def shipped_model_mismatch(scenario: object) -> str | None:
     """None when the shipped model exists and was trained for the scenario's drone (limits, horizon,
     range); else why not, in words."""
     if not SHIPPED_MODEL.is_file():
-        return f"no shipped model at {SHIPPED_MODEL.relative_to(ROOT)}"
+        return f"no trained model ships yet ({SHIPPED_MODEL.relative_to(ROOT)} is absent)"
     from agent.policy.checkpoint import load_checkpoint  # torch, only when a model is there
 
     trained = load_checkpoint(SHIPPED_MODEL).config
@@ -189,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.planner is None:
         args.planner = "learned" if shipped_fits is None else "direct"
         if args.planner == "direct":
-            print(f"swarm: the shipped model does not fit this scenario ({shipped_fits})")
+            print(f"swarm: not flying the learned planner by default: {shipped_fits}")
     if args.planner == "learned" and not args.checkpoint:
         if shipped_fits is not None:
             print(f"swarm: --planner learned needs --checkpoint PATH: {shipped_fits}", file=sys.stderr)

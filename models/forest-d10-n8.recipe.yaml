@@ -1,10 +1,11 @@
-# The recipe of models/forest-d10-n8.pt: `python launch/reproduce.py models/forest-d10-n8.recipe.yaml`
-# (resumable: run it again after an interruption). Work files go under `work` (ignored by git).
-# Timings on the team's 2-core CPU machine are in models/README.md.
+# The recipe for a forest-d10-n8 model: `python launch/reproduce.py models/forest-d10-n8.recipe.yaml`
+# (resumable: run it again after an interruption). Everything it writes stays under data/ (ignored by
+# git); a model is shipped by copying it to models/forest-d10-n8.pt only once it passes the bar of
+# models/README.md, because swarm.py flies that file by default. Today's result: models/README.md.
 name: forest-d10-n8
 scenario: scenarios/forest-d10-n8.yaml
 work: data/recipes/forest-d10-n8
-output: models/forest-d10-n8.pt
+output: data/models/forest-d10-n8.pt
 stages:
   # Round 0: the expert (guidance from what the drone senses) flies 24 missions.
   - collect: {seeds: 100-123, out: r0, guidance: sensed, random: 35, workers: 2}
@@ -23,13 +24,13 @@ stages:
       eval_workers: 2
       threads: 2
   # DAgger round 1: the round-0 learner flies, the expert labels and takes over within 0.3 m.
-  - collect: {seeds: 300-311, out: r1, dagger: r0.pt, round: 1, takeover_margin: 0.3, workers: 2}
+  - collect: {seeds: 300-303, out: r1, dagger: r0.pt, round: 1, takeover_margin: 0.3, workers: 2}
   - train:
       data: [r0, r1]
       init: r0.pt
       out: r1.pt
-      epochs: 10
-      qp_after: 10
+      epochs: 6
+      qp_after: 6
       lr: 0.0003
       lr_schedule: cosine
       point_encoder: pointnet_maxpool

@@ -1,0 +1,27 @@
+"""launch/evaluate.py: the ladder's first rung (the expert's labels through the projection) and seeds
+flown in parallel processes giving the same rows as one process."""
+
+from __future__ import annotations
+
+import pytest
+
+from launch.collect import DEFAULT_SCENARIO
+from launch.evaluate import evaluate
+
+
+def test_the_expert_through_the_projection_flies_and_reports_as_itself():
+    report = evaluate(str(DEFAULT_SCENARIO), [1], timeout_s=1.0, planner="expert-projected", quiet=True)
+    row = report["seeds"][0]
+    assert report["planner"] == "expert-projected" and row["collisions"] == 0
+    assert sum(row["plan_statuses"].values()) == 8 * 15  # 8 drones, 15 ticks, one plan each
+
+
+@pytest.mark.slow
+def test_parallel_seeds_give_the_rows_of_one_process():
+    kwargs = dict(timeout_s=0.5, planner="direct", quiet=True)
+    serial = evaluate(str(DEFAULT_SCENARIO), [1, 2], **kwargs)
+    parallel = evaluate(str(DEFAULT_SCENARIO), [1, 2], workers=2, **kwargs)
+    drop = ("wall_s", "replan_ms_p50", "replan_ms_p99")
+    assert [{k: v for k, v in r.items() if k not in drop} for r in serial["seeds"]] == [
+        {k: v for k, v in r.items() if k not in drop} for r in parallel["seeds"]
+    ]

@@ -1,0 +1,40 @@
+"""swarm.py's default planner: the shipped model where it was trained for the scenario's drone, the
+`direct` test planner elsewhere, and always saying which."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from agent.policy.checkpoint import save_checkpoint
+from agent.policy.config import crazyflie_config, default_config
+from agent.policy.model import PolicyNet
+from launch import swarm
+from world.scenarios import load_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture()
+def shipped(tmp_path, monkeypatch):
+    path = tmp_path / "models" / "forest-d10-n8.pt"
+    monkeypatch.setattr(swarm, "SHIPPED_MODEL", path)
+    monkeypatch.setattr(swarm, "ROOT", tmp_path)
+    return path
+
+
+def test_no_shipped_model_means_the_direct_default(shipped):
+    reason = swarm.shipped_model_mismatch(load_scenario(ROOT / "scenarios" / "default.yaml"))
+    assert reason is not None and "no trained model ships yet" in reason
+
+
+def test_the_shipped_model_fits_scenes_of_its_limits_only(shipped):
+    small = default_config().replace(n_points=64, pointnet_widths=(8, 16, 32), tnet_widths=(8, 16))
+    save_checkpoint(shipped, PolicyNet(small))
+    assert swarm.shipped_model_mismatch(load_scenario(ROOT / "scenarios" / "default.yaml")) is None
+    crazyflie = load_scenario(ROOT / "scenarios" / "forest-d10-n8-crazyflie.yaml")
+    reason = swarm.shipped_model_mismatch(crazyflie)
+    assert reason is not None and "v_max" in reason and "horizon" in reason
+    save_checkpoint(shipped, PolicyNet(crazyflie_config().replace(n_points=64)))
+    assert swarm.shipped_model_mismatch(crazyflie) is None
