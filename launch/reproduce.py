@@ -33,6 +33,7 @@ _TRAIN_KEYS = {
     "data", "out", "epochs", "qp_after", "batch", "lr", "lr_schedule", "seed", "collision_weight",
     "dmon_weight", "init", "eval_seeds", "eval_every", "eval_workers", "threads", "point_encoder",
     "dmon_init_scale", "q_residual", "q_scale", "kaiming",
+    "no_acceleration_input",
 }  # fmt: skip
 _PATH_KEYS = {"out", "dagger", "init", "data"}  # relative to the work folder
 

@@ -172,6 +172,11 @@ def main(argv: list[str] | None = None) -> int:
         help="the trajectory branch learns the deviation from flying on at the current velocity",
     )
     parser.add_argument("--q-scale", type=float, default=1.0, help="metres per unit of the branch's output")
+    parser.add_argument(
+        "--no-acceleration-input",
+        action="store_true",
+        help="the network reads neither acceleration nor attitude (against copying the expert's turn)",
+    )
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument("--collision-weight", type=float, default=defaults.collision_weight)
     parser.add_argument("--dmon-weight", type=float, default=defaults.dmon_weight)
@@ -260,6 +265,7 @@ def main(argv: list[str] | None = None) -> int:
         point_encoder=args.point_encoder,
         q_residual=args.q_residual,
         q_scale=args.q_scale,
+        use_acceleration=not args.no_acceleration_input,
     )
     start = time.perf_counter()
     graphs = graphs_from_missions(missions, policy_config)

@@ -92,6 +92,11 @@ class PolicyConfig:
     # is the paper's plain output.
     q_scale: float = 1.0
     q_residual: bool = False
+    # False: the network does not read the drone's acceleration nor its attitude (a function of the
+    # acceleration in the kinematic setting); they are zeroed at its input. In the expert's data they
+    # carry the expert's manoeuvre already under way, which lets a cloned policy copy it instead of
+    # reading the scan (docs/NOTES.md, issue 9). The projection still pins the trajectory to them.
+    use_acceleration: bool = True
     gnn: bool = True  # False: "ours w/o GNN", plain MLP layers, nothing is communicated
     use_constraint: bool = True  # False: "ours w/o opt", no collision branch and no g row in the QP
     point_encoder: str = "pointnet_dmon"  # one of POINT_ENCODERS
@@ -124,7 +129,7 @@ class PolicyConfig:
         set_(self, "pointnet2_radius", _positive_float("pointnet2_radius", self.pointnet2_radius))
         set_(self, "pointnet2_samples", _positive_int("pointnet2_samples", self.pointnet2_samples))
         set_(self, "pointnet2_widths", _positive_int_tuple("pointnet2_widths", self.pointnet2_widths))
-        for name in ("gnn", "use_constraint", "self_through_codec", "q_residual"):
+        for name in ("gnn", "use_constraint", "self_through_codec", "q_residual", "use_acceleration"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"PolicyConfig.{name} must be True or False, got {getattr(self, name)!r}")
         if self.point_encoder not in POINT_ENCODERS:

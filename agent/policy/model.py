@@ -102,6 +102,10 @@ class PolicyNet(nn.Module):
         greville = torch.tensor(BSpline(c.horizon).greville, dtype=torch.float32)
         self.register_buffer("greville", greville, persistent=False)
         self.register_buffer("v_max", torch.tensor(c.v_max, dtype=torch.float32), persistent=False)
+        seen = torch.ones(STATE_SIZE)
+        if not c.use_acceleration:
+            seen[6:] = 0.0  # acceleration (3) and quaternion (4)
+        self.register_buffer("state_seen", seen, persistent=False)
 
     def _layers(self, in_dim: int, widths: tuple[int, ...], last_relu: bool) -> nn.ModuleList:
         c = self.config
@@ -168,6 +172,8 @@ class PolicyNet(nn.Module):
     def _branch_inputs(
         self, summary: PointSummary, state: torch.Tensor
     ) -> list[tuple[torch.Tensor, nn.ModuleList]]:
+        if not self.config.use_acceleration:
+            state = state * self.state_seen
         branches = [(torch.cat([summary.traj, state], dim=-1), self.traj_layers)]
         if self.collision_head is not None:
             branches.append((summary.pooled, self.collision_layers))

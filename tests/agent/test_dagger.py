@@ -13,30 +13,19 @@ from agent.planners.dagger import DaggerPlanner
 from agent.planners.direct import DirectPlanner
 from agent.planners.expert import ExpertPlanner
 from launch.inprocess import run_inprocess
-from world.scenarios import expand, parse_scenario
 
 sys.path.insert(0, str(Path(__file__).parent / "expert"))
-from expert_test_helpers import DRONE  # noqa: E402
+from expert_test_helpers import DRONE, scenario  # noqa: E402
 
-PILLAR_CROSSING = {
-    "name": "unit-dagger",
-    "seed": 0,
-    "dynamics": "kinematic",
-    "limits": {"v_max": [3.5, 3.5, 3.5], "a_max": [20.0, 20.0, 9.6], "radius": 0.15, "horizon": 1.0},
-    "sensing": {"range": 4.0, "rate_hz": 15, "max_points": 1500},
-    "timeout_s": 8,
-    "world": {"generator": "none"},
-    "agents": {"placement": "explicit", "explicit": [{"start": [-4.0, 0.0, 1.0], "goal": [4.0, 0.0, 1.0]}]},
-    "obstacles": [
-        {"shape": "cylinder", "center": [0, 0, 1], "radius": 0.3, "half_length": 3.0, "axis": [0, 0, 1]}
-    ],
-}
+PILLAR = {"shape": "cylinder", "center": [0, 0, 1], "radius": 0.3, "half_length": 3.0, "axis": [0, 0, 1]}
 
 
 def _fly(make):
     plans = []
     result = run_inprocess(
-        expand(parse_scenario(PILLAR_CROSSING)), make, on_tick=lambda world, scans, p: plans.append(p[0])
+        scenario([([-4.0, 0.0, 1.0], [4.0, 0.0, 1.0])], [PILLAR], timeout_s=8),
+        make,
+        on_tick=lambda world, scans, p: plans.append(p[0]),
     )
     return result, plans
 

@@ -13,6 +13,31 @@ from agent.projection import Limits
 from comms.messages import MotionColumn, MotionKind, ObstacleShape
 from world.geometry import motion_positions
 
+# A scenario of the paper's kinematic drone without generated obstacles (explicit endpoints and obstacles).
+BASE_SCENARIO = {
+    "name": "unit-expert",
+    "seed": 0,
+    "dynamics": "kinematic",
+    "limits": {"v_max": [3.5, 3.5, 3.5], "a_max": [20.0, 20.0, 9.6], "radius": 0.15, "horizon": 1.0},
+    "sensing": {"range": 4.0, "rate_hz": 15, "max_points": 1500},
+    "timeout_s": 10,
+    "world": {"generator": "none"},
+}
+
+
+def scenario(endpoints, obstacles, **overrides):
+    """The expanded BASE_SCENARIO with drones flying `endpoints` [(start, goal), ...] among `obstacles`."""
+    from world.scenarios import expand, parse_scenario
+
+    d = dict(
+        BASE_SCENARIO,
+        agents={"placement": "explicit", "explicit": [{"start": s, "goal": g} for s, g in endpoints]},
+        obstacles=obstacles,
+        **overrides,
+    )
+    return expand(parse_scenario(d))
+
+
 DRONE = DroneConfig(limits=Limits([3.5] * 3, [20.0, 20.0, 9.6]), horizon=1.0, sensing_range=4.0, radius=0.15)
 
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from expert_test_helpers import DRONE, obstacles_msg
+from expert_test_helpers import DRONE, obstacles_msg, scenario
 
 from agent.expert.guidance import Guidance
 from agent.planners.base import Inference, Plan
@@ -11,25 +11,6 @@ from agent.planners.expert import ExpertPlanner
 from comms.messages import PlanStatus
 from launch.evaluate import parse_seeds
 from launch.inprocess import run_inprocess
-from world.scenarios import expand, parse_scenario
-
-BASE = {
-    "name": "unit-expert",
-    "seed": 0,
-    "dynamics": "kinematic",
-    "limits": {"v_max": [3.5, 3.5, 3.5], "a_max": [20.0, 20.0, 9.6], "radius": 0.15, "horizon": 1.0},
-    "sensing": {"range": 4.0, "rate_hz": 15, "max_points": 1500},
-    "timeout_s": 10,
-    "world": {"generator": "none"},
-}
-
-
-def scenario(endpoints, obstacles):
-    d = dict(
-        BASE, agents={"placement": "explicit", "explicit": [{"start": s, "goal": g} for s, g in endpoints]}
-    )
-    d["obstacles"] = obstacles
-    return expand(parse_scenario(d))
 
 
 def test_two_drones_pass_a_pillar_and_each_other_without_collision():

@@ -22,6 +22,7 @@ CONFIGS = {
     "pointnet2": BASE.replace(point_encoder="pointnet2_maxpool", pointnet2_centroids=8, pointnet2_samples=8),
     "literal_codec": BASE.replace(self_through_codec=True),
     "residual_maxpool": BASE.replace(point_encoder="pointnet_maxpool", q_residual=True, q_scale=2.0),
+    "no_acceleration": BASE.replace(use_acceleration=False, q_residual=True),
 }
 
 # Positions (m) of 6 drones over 4 ticks, R = 4. Drone 5 is always alone; 0-1 are neighbours until
@@ -216,3 +217,21 @@ def test_kaiming_init_wakes_up_the_scan_features() -> None:
         with torch.no_grad():
             spread.append(float(net.summarise_points(points / 4, mask).pooled.std(0).mean()))
     assert spread[1] > 3 * spread[0], spread
+
+
+def test_without_the_acceleration_input_the_network_cannot_read_it() -> None:
+    cfg = BASE.replace(use_acceleration=False, q_residual=True)
+    net = _net(cfg)
+    rng = np.random.default_rng(1)
+    points, mask, state = stack_observations([[_random_obs(rng, cfg, 30) for _ in range(2)]])
+    other = state.clone()
+    other[..., 6:13] = torch.randn_like(other[..., 6:13])  # another acceleration and attitude
+    with torch.no_grad():
+        a = net(points, mask, state, adjacency=torch.ones(1, 2, 2, dtype=torch.bool))
+        b = net(points, mask, other, adjacency=torch.ones(1, 2, 2, dtype=torch.bool))
+    torch.testing.assert_close(a.q_star, b.q_star)
+    changed = state.clone()
+    changed[..., 3] += 0.5  # the velocity is still read
+    with torch.no_grad():
+        c = net(points, mask, changed, adjacency=torch.ones(1, 2, 2, dtype=torch.bool))
+    assert not torch.allclose(a.q_star, c.q_star)
