@@ -76,3 +76,23 @@ def test_bad_arguments_fail_before_flying(tmp_path, capsys):
     assert main(["--scenario", str(bad), "--out", str(tmp_path)]) == 2
     assert "bad.yaml" in capsys.readouterr().err
     assert not (tmp_path / "manifest.json").exists()
+
+
+def test_a_dagger_round_records_the_experts_labels_and_its_round(tmp_path, capsys):
+    from agent.policy.checkpoint import save_checkpoint
+    from agent.policy.config import default_config
+    from agent.policy.model import PolicyNet
+
+    learner = tmp_path / "learner.pt"
+    save_checkpoint(learner, PolicyNet(default_config()))  # untrained: the expert will take over
+    out = tmp_path / "r1"
+    assert main([*ARGS, "--out", str(out), "--dagger", str(learner), "--takeover-margin", "0.3"]) == 0
+    data = load_mission(out / "mission-3.npz")
+    assert data.meta["round"] == 1 and data.meta["learner"] == "learner.pt"
+    outcome = data.meta["outcome"]
+    assert outcome["learner_ticks"] == len(data) == 32 and 0 <= outcome["takeovers"] <= 32
+    assert "take-overs" in capsys.readouterr().out
+    # The labels are the expert's fresh plans from each visited state: they start there.
+    assert set(data.status) <= {"ok", "previous", "braking"}
+    np.testing.assert_allclose(control_points_from_q(data.q[0])[0], 0.0, atol=1e-9)
+    assert main([*ARGS, "--out", str(out), "--dagger", str(tmp_path / "absent.pt")]) == 2
