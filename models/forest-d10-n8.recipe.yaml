@@ -25,17 +25,18 @@ stages:
       threads: 2
   # DAgger round 1: the round-0 learner flies, the expert labels and takes over within 0.3 m.
   - collect: {seeds: 300-303, out: r1, dagger: r0.pt, round: 1, takeover_margin: 0.3, workers: 2}
+  # Retrain from scratch on both rounds, the network blind to acceleration and attitude (they let a
+  # cloned policy copy the expert's manoeuvre instead of reading the scan: docs/NOTES.md).
   - train:
       data: [r0, r1]
-      init: r0.pt
       out: r1.pt
-      epochs: 6
-      qp_after: 6
-      lr: 0.0003
+      epochs: 8
+      qp_after: 8
       lr_schedule: cosine
       point_encoder: pointnet_maxpool
       q_residual: true
       q_scale: 2.0
+      no_acceleration_input: true
       eval_seeds: 200-203
       eval_every: 2
       eval_workers: 2
