@@ -198,9 +198,9 @@ _QUARTER_TURNS = [
     torch.tensor([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),
 ]
 
-# Attitude of a drone from its (world-frame) acceleration, quaternions (n, 3) -> (n, 4): the world's
-# rule in the kinematic setting (world.sim.attitude_from_acceleration). Used to give a turned sample the
-# attitude the world would have reported for it.
+# The drone's attitude as a function of its world-frame acceleration, (n, 3) -> quaternions (n, 4): the
+# world's rule in the kinematic setting (world.sim.attitude_from_acceleration). It gives a turned sample
+# the attitude the world would have reported for it.
 AttitudeFn = Callable[[np.ndarray], np.ndarray]
 
 
