@@ -25,3 +25,20 @@ def test_parallel_seeds_give_the_rows_of_one_process():
     assert [{k: v for k, v in r.items() if k not in drop} for r in serial["seeds"]] == [
         {k: v for k, v in r.items() if k not in drop} for r in parallel["seeds"]
     ]
+
+
+@pytest.mark.slow
+def test_a_failure_is_drawn_with_its_saliency(tmp_path, capsys):
+    from agent.policy.checkpoint import save_checkpoint
+    from agent.policy.config import default_config
+    from agent.policy.model import PolicyNet
+    from launch.saliency_failure import main
+
+    torch = pytest.importorskip("torch")
+    torch.manual_seed(0)
+    checkpoint = tmp_path / "untrained.pt"
+    save_checkpoint(checkpoint, PolicyNet(default_config()))  # flies into the first trunk in its way
+    out = tmp_path / "failure.png"
+    assert main(["--checkpoint", str(checkpoint), "--seed", "1", "--out", str(out)]) == 0
+    assert out.stat().st_size > 10_000
+    assert "of the saliency" in capsys.readouterr().out

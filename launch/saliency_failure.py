@@ -1,0 +1,126 @@
+"""`python launch/saliency_failure.py --checkpoint PT --seed S [--out FILE.png]`: look at one failure of
+a learned planner with PointBackProp (the paper's Algorithm 1, agent/policy/saliency.py).
+
+Flies the seed in process (launch/inprocess.py), takes the first drone that collides, and at the
+tick before its collision draws, from above and from the side: its scan with each point's saliency as
+opacity, the obstacle it then hit, the trajectory it committed and the direction of its goal. Prints
+how much of the saliency fell on that obstacle's returns against their share of the scan.
+"""
+
+from __future__ import annotations
+
+if __package__ in (None, ""):  # run as a file: make the project importable without installing it
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from agent.planners.base import DroneConfig
+from agent.planners.learned import LearnedPlanner
+from agent.policy.saliency import point_saliency
+from agent.trajectory import control_points_from_q
+from launch.inprocess import run_inprocess
+from world.collisions import ObstacleGeometry
+from world.scenarios import expand, load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="launch/saliency_failure.py", description=__doc__)
+    parser.add_argument("--checkpoint", required=True)
+    parser.add_argument("--scenario", default=str(ROOT / "scenarios" / "forest-d10-n8.yaml"))
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("saliency-failure.png"))
+    args = parser.parse_args(argv)
+    scenario = load_scenario(args.scenario)
+    expanded = expand(scenario, seed=args.seed)
+    drone = DroneConfig.from_scenario(scenario)
+    planners: list[LearnedPlanner] = []
+
+    def make(i: int) -> LearnedPlanner:
+        planners.append(LearnedPlanner(drone, args.checkpoint, warm_start=False))
+        return planners[-1]
+
+    history: dict[int, list[dict[str, Any]]] = {}
+
+    def on_tick(world, scans, plans) -> None:
+        centers = np.asarray(world.obstacle_snapshot()["centers"], float)
+        for i, scan in scans.items():
+            history.setdefault(i, []).append(
+                {"tick": scan.tick, "scan": scan, "q": plans[i].q, "centers": centers}
+            )
+
+    result = run_inprocess(expanded, make, on_tick=on_tick)
+    hits = [(c["t"], a["id"], c) for a in result["agents"] for c in a["collisions"]]
+    hits = [h for h in hits if h[2]["with"].startswith("obstacle:")]
+    if not hits:
+        print(f"saliency_failure: seed {args.seed}: no drone hit an obstacle", file=sys.stderr)
+        return 1
+    t_hit, agent, hit = min(hits, key=lambda h: h[0])
+    k = int(hit["with"].split(":")[1])
+    record = [r for r in history[agent] if r["tick"] < hit["tick"]][-1]
+    scan = record["scan"]
+    model = planners[agent].policy.model
+    points = torch.as_tensor(np.asarray(scan.points, np.float32) / model.config.R)
+    with torch.no_grad():
+        saliency = point_saliency(model, points).numpy()
+    geometry = ObstacleGeometry.from_obstacles(expanded.obstacles)
+    on_hit = geometry.distances(scan.position + scan.points, record["centers"])[:, k] < 0.05
+    top = saliency >= np.quantile(saliency, 0.8)
+    share = float(on_hit.mean())
+    share_top = float(on_hit[top].mean())
+    mass = float(saliency[on_hit].sum() / max(saliency.sum(), 1e-12))
+    print(
+        f"saliency_failure: seed {args.seed}, drone {agent} hit obstacle {k} at t = {t_hit:.2f} s;"
+        f" its returns are {100 * share:.0f} % of the scan, {100 * share_top:.0f} % of the most salient"
+        f" fifth, {100 * mass:.0f} % of the saliency"
+    )
+    _draw(args.out, scan, saliency, on_hit, record, expanded.obstacles[k], drone, agent, k, t_hit)
+    print(f"saliency_failure: {args.out}")
+    return 0
+
+
+def _draw(path, scan, saliency, on_hit, record, obstacle, drone, agent, k, t_hit) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 5), dpi=100)
+    FigureCanvasAgg(fig)
+    cp = control_points_from_q(record["q"])
+    trajectory = drone.spline.evaluate(cp, np.linspace(0.0, drone.horizon, 30))
+    goal = np.asarray(scan.goal) - np.asarray(scan.position)
+    goal = goal / max(float(np.linalg.norm(goal)), 1e-9) * drone.sensing_range
+    for n, (a, b, name) in enumerate(((0, 1, "top (x, y)"), (0, 2, "side (x, z)"))):
+        ax = fig.add_subplot(1, 2, n + 1)
+        colours = np.where(on_hit[:, None], [[0.85, 0.1, 0.1]], [[0.1, 0.3, 0.8]])
+        rgba = np.column_stack([colours, 0.1 + 0.9 * saliency])
+        ax.scatter(scan.points[:, a], scan.points[:, b], c=rgba, s=8, linewidths=0)
+        ax.plot(trajectory[:, a], trajectory[:, b], "k-", lw=2, label="committed trajectory (1 s)")
+        ax.annotate("", xy=(goal[a], goal[b]), xytext=(0, 0), arrowprops={"arrowstyle": "->", "color": "g"})
+        ax.plot([], [], "g-", label="goal direction")
+        ax.scatter([0], [0], marker="x", c="k", s=60, label=f"drone {agent}")
+        ax.scatter([], [], c=[[0.85, 0.1, 0.1]], s=8, label=f"returns of obstacle {k} ({obstacle.shape})")
+        ax.set_aspect("equal")
+        ax.set_xlabel("xyz"[a] + " offset (m)")
+        ax.set_ylabel("xyz"[b] + " offset (m)")
+        ax.set_title(f"{name}: opacity = saliency")
+        ax.grid(alpha=0.3)
+        if n == 0:
+            ax.legend(fontsize=7, loc="lower left")
+    fig.suptitle(f"drone {agent}, tick {record['tick']} (hit obstacle {k} at t = {t_hit:.2f} s)")
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
