@@ -28,7 +28,9 @@ import yaml
 from launch import collect, train
 
 ROOT = Path(__file__).resolve().parents[1]
-_COLLECT_KEYS = {"seeds", "out", "random", "workers", "guidance", "dagger", "round", "takeover_margin", "n"}
+_COLLECT_KEYS = {
+    "seeds", "out", "random", "workers", "guidance", "dagger", "round", "takeover_margin", "n", "max_ticks",
+}  # fmt: skip
 _TRAIN_KEYS = {
     "data", "out", "epochs", "qp_after", "batch", "lr", "lr_schedule", "seed", "collision_weight",
     "dmon_weight", "init", "eval_seeds", "eval_every", "eval_workers", "threads", "point_encoder",

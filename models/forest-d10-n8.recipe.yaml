@@ -41,3 +41,21 @@ stages:
       eval_every: 2
       eval_workers: 2
       threads: 2
+  # DAgger round 2: the acceleration-blind learner flies; missions cut at 30 s (450 ticks).
+  - collect: {seeds: 304-307, out: r2, dagger: r1.pt, round: 2, takeover_margin: 0.3, workers: 2, max_ticks: 450}
+  - train:
+      data: [r0, r1, r2]
+      init: r1.pt
+      out: r2.pt
+      epochs: 4
+      qp_after: 4
+      lr: 0.0003
+      lr_schedule: cosine
+      point_encoder: pointnet_maxpool
+      q_residual: true
+      q_scale: 2.0
+      no_acceleration_input: true
+      eval_seeds: 200-203
+      eval_every: 2
+      eval_workers: 2
+      threads: 2
