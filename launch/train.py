@@ -310,8 +310,6 @@ def main(argv: list[str] | None = None) -> int:
         save_checkpoint(args.out, model, meta={**sources, "epoch": epoch, "selected_on": row})
 
     def progress(epoch: int, row: dict[str, Any]) -> None:
-        write_json_atomically(history_path, history_so_far + [row], indent=1)
-        history_so_far.append(row)
         val, tr = row.get("validation", {}), row["train"]
         line = (
             f"train: epoch {epoch + 1}/{config.epochs}{' (QP)' if row['qp'] else ''}"
@@ -333,7 +331,9 @@ def main(argv: list[str] | None = None) -> int:
         print(line, flush=True)
 
     def snapshot(state: dict[str, Any]) -> None:
+        """After every epoch: what a resumed run needs, and the history so far (nothing lost on a stop)."""
         write_atomically(resume_path, lambda f: torch.save(state, f))
+        write_json_atomically(history_path, state["history"], indent=1)
 
     closed_loop = None
     if eval_seeds:
@@ -343,7 +343,6 @@ def main(argv: list[str] | None = None) -> int:
         def closed_loop(epoch: int) -> dict[str, Any]:
             return closed_loop_check(model, scenario, eval_seeds, args.eval_workers, eval_path)
 
-    history_so_far: list[dict[str, Any]] = list(resume["history"]) if resume else []
     final = train(
         model,
         graphs,
