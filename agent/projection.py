@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import proxsuite
 
+from agent.corridor import Corridor
 from agent.trajectory import N_AXES, Q_SIZE, BSpline, per_axis_rows
 from comms.messages import PlanStatus
 
@@ -195,7 +196,11 @@ class Projector:
         return b, self._pin_solve @ b
 
     def _accept(
-        self, q: np.ndarray | None, q_pinned: np.ndarray, g: np.ndarray | None = None
+        self,
+        q: np.ndarray | None,
+        q_pinned: np.ndarray,
+        g: np.ndarray | None = None,
+        corridor_rows: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> np.ndarray | None:
         """Snap the pinned control points to their exact values and check every row."""
         if q is None or not np.isfinite(q.sum()):
@@ -205,6 +210,38 @@ class Projector:
             return None
         if g is not None and float(g @ q) > FEASIBILITY_SLACK * float(np.linalg.norm(g)):
             return None
+        if corridor_rows is not None and (corridor_rows[0] @ q - corridor_rows[1]).max() > FEASIBILITY_SLACK:
+            return None
+        return q
+
+    def corridor_rows(self, corridor: Corridor) -> tuple[np.ndarray, np.ndarray]:
+        """Rows R, bounds u with R q <= u: every free control point inside every corridor plane
+        (unit rows: each normal's three components on one control point's three axes)."""
+        free = np.setdiff1d(np.arange(self.spline.n_control), np.arange(3))
+        n_free, n = free.size, self.spline.n_control
+        rows = np.zeros((corridor.n_planes, n_free, Q_SIZE))
+        for axis in range(N_AXES):
+            rows[:, np.arange(n_free), axis * n + free] = corridor.normals[:, axis, None]
+        return rows.reshape(-1, Q_SIZE), np.repeat(corridor.offsets, n_free)
+
+    def _solve_corridor(
+        self,
+        q_star: np.ndarray,
+        b: np.ndarray,
+        q_pinned: np.ndarray,
+        rows: tuple[np.ndarray, np.ndarray],
+        g: np.ndarray | None,
+    ) -> np.ndarray | None:
+        """The limits, the corridor's rows and (if given) the learned row in one problem; its size
+        changes with the corridor, so it is set up afresh (cold) every call."""
+        c, lo, hi = [self._c, rows[0]], [-self._bound, np.full(rows[1].shape, -_INF)], [self._bound, rows[1]]
+        if g is not None:
+            c.append(g[None, :] / max(float(np.linalg.norm(g)), 1e-12))
+            lo.append(np.array([-_INF]))
+            hi.append(np.array([0.0]))
+        qp = self._init_qp(-q_star, b / self._eq_norms, np.vstack(c), np.concatenate(lo), np.concatenate(hi))
+        q = self._accept(_solve(qp), q_pinned, g, rows)
+        self.last_iterations += int(qp.results.info.iter)
         return q
 
     def _init_qp(self, g: np.ndarray, b: np.ndarray, c: np.ndarray, lo: np.ndarray, hi: np.ndarray):
@@ -247,11 +284,20 @@ class Projector:
         return q
 
     def project(
-        self, q_star: np.ndarray, v0: np.ndarray, a0: np.ndarray, g: np.ndarray | None = None
+        self,
+        q_star: np.ndarray,
+        v0: np.ndarray,
+        a0: np.ndarray,
+        g: np.ndarray | None = None,
+        corridor: Corridor | None = None,
     ) -> Projection:
         """Solve eq. (1). Never returns NaN and always keeps the initial conditions: if the problem with
         g is infeasible, the g row is dropped (status FALLBACK); if even the limits alone are
-        infeasible, a braking trajectory from the current state is returned (status BRAKING)."""
+        infeasible, a braking trajectory from the current state is returned (status BRAKING).
+
+        With a `corridor` (agent/corridor.py) every free control point must also stay inside it; the
+        corridor outranks the learned row: if both cannot hold, g is dropped (FALLBACK), and if the
+        corridor cannot hold with the limits, the drone brakes (BRAKING)."""
         q_star = _check_vector("q_star", q_star, Q_SIZE)
         v0 = _check_vector("v0", v0, N_AXES)
         a0 = _check_vector("a0", a0, N_AXES)
@@ -263,6 +309,8 @@ class Projector:
         if q is None:
             log.debug("QP with limits only infeasible (v0=%s, a0=%s); braking", v0, a0)
             return Projection(self._braking.solve(q_pinned), PlanStatus.BRAKING, self.last_iterations)
+        if corridor is not None and corridor.n_planes > 0:
+            return self._project_in_corridor(q, q_star, b, q_pinned, g, self.corridor_rows(corridor))
         if g is None or float(g @ q) <= 0.0:
             return Projection(q, PlanStatus.OK, self.last_iterations)
         learned = self._solve_learned(q_star, b, q_pinned, g)
@@ -270,6 +318,28 @@ class Projector:
             return Projection(learned, PlanStatus.OK, self.last_iterations)
         log.debug("QP with the learned row infeasible; dropping the row")
         return Projection(q, PlanStatus.FALLBACK, self.last_iterations)
+
+    def _project_in_corridor(
+        self,
+        q_limits: np.ndarray,
+        q_star: np.ndarray,
+        b: np.ndarray,
+        q_pinned: np.ndarray,
+        g: np.ndarray | None,
+        rows: tuple[np.ndarray, np.ndarray],
+    ) -> Projection:
+        inside = float((rows[0] @ q_limits - rows[1]).max()) <= 0.0
+        if inside and (g is None or float(g @ q_limits) <= 0.0):
+            return Projection(q_limits, PlanStatus.OK, self.last_iterations)
+        q = self._solve_corridor(q_star, b, q_pinned, rows, g)
+        if q is not None:
+            return Projection(q, PlanStatus.OK, self.last_iterations)
+        if g is not None:
+            q = self._solve_corridor(q_star, b, q_pinned, rows, None)
+            if q is not None:
+                return Projection(q, PlanStatus.FALLBACK, self.last_iterations)
+        log.debug("QP inside the scan corridor infeasible; braking")
+        return Projection(self._braking.solve(q_pinned), PlanStatus.BRAKING, self.last_iterations)
 
 
 class _AxisQP:

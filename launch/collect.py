@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from agent.corridor import CorridorConfig
 from agent.expert.config import GUIDANCE_SCOPES, ExpertConfig
 from agent.planners.base import DroneConfig, Plan, ScanInput
 from agent.planners.dagger import DaggerPlanner
@@ -64,6 +65,9 @@ class CollectConfig:
     dagger: Path | None = None
     round: int = 0
     takeover_margin_m: float = 0.3
+    # DAgger: the learner flies inside its scan corridor with this clearance (agent/corridor.py),
+    # as the shipped planner does; None: the paper's projection alone.
+    corridor_m: float | None = None
 
 
 def mission_path(out: Path, seed: int) -> Path:
@@ -155,6 +159,7 @@ def collect_mission(config: CollectConfig, seed: int) -> dict[str, Any]:
         "round": config.round,
         "learner": None if config.dagger is None else config.dagger.name,
         "takeover_margin_m": None if config.dagger is None else config.takeover_margin_m,
+        "learner_corridor_m": None if config.dagger is None else config.corridor_m,
     }
     # Cold QP solves: the random trajectories must be the same run after run.
     recorder = _TickRecorder(meta, config, seed, Projector(drone.spline, drone.limits, warm_start=False))
@@ -164,7 +169,8 @@ def collect_mission(config: CollectConfig, seed: int) -> dict[str, Any]:
         expert = ExpertPlanner(drone, i, expert_config=ExpertConfig(guidance_scope=config.guidance))
         if config.dagger is None:
             return expert
-        learner = LearnedPlanner(drone, config.dagger, warm_start=False)
+        corridor = None if config.corridor_m is None else CorridorConfig(clearance_m=config.corridor_m)
+        learner = LearnedPlanner(drone, config.dagger, warm_start=False, corridor=corridor)
         planners.append(DaggerPlanner(learner, expert, config.takeover_margin_m))
         return planners[-1]
 
@@ -252,6 +258,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--guidance", choices=GUIDANCE_SCOPES, default="sensed", help="the expert's guide (see CollectConfig)"
     )
+    parser.add_argument(
+        "--corridor",
+        type=float,
+        default=None,
+        metavar="CLEARANCE_M",
+        help="DAgger: the learner keeps its plans inside its scan corridor with this clearance",
+    )
     args = parser.parse_args(argv)
     try:
         seeds = parse_seeds(args.seeds)
@@ -277,6 +290,7 @@ def main(argv: list[str] | None = None) -> int:
         args.dagger,
         round_,
         args.takeover_margin,
+        args.corridor,
     )
     args.out.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []

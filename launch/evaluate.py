@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from agent.corridor import CorridorConfig
 from agent.expert.config import GUIDANCE_SCOPES, ExpertConfig
 from agent.planners import PLANNERS, make_planner
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput
@@ -113,6 +114,7 @@ def _planner_for(
     expert_config: ExpertConfig | None,
     checkpoint: str | None,
     constraint_row: bool,
+    corridor: CorridorConfig | None,
     agent_id: int,
 ) -> Any:
     if planner == "expert":
@@ -127,6 +129,7 @@ def _planner_for(
         warm_start=False,
         agent_id=agent_id,
         constraint_row=constraint_row,
+        corridor=corridor,
     )
 
 
@@ -165,6 +168,7 @@ def evaluate(
     checkpoint: str | None = None,
     workers: int = 1,
     constraint_row: bool = True,
+    corridor: CorridorConfig | None = None,
 ) -> dict[str, Any]:
     """Run every seed; returns {'scenario', 'planner', 'budget_s', 'seeds': [...], 'summary': {...}}.
     Raises ValueError / FileNotFoundError before any flight for an unknown planner or a missing or
@@ -174,7 +178,7 @@ def evaluate(
         scenario = dataclasses.replace(scenario, timeout_s=float(timeout_s))
     config = DroneConfig.from_scenario(scenario)
     make = functools.partial(
-        _planner_for, planner, config, budget_s, expert_config, checkpoint, constraint_row
+        _planner_for, planner, config, budget_s, expert_config, checkpoint, constraint_row, corridor
     )
     make(0)  # fail here, not mid-sweep
     jobs = [(scenario, n_agents, seed, make, out_dir) for seed in seeds]
@@ -208,6 +212,7 @@ def evaluate(
     return {
         "scenario": scenario.name,
         "planner": planner,
+        "corridor": None if corridor is None else dataclasses.asdict(corridor),
         "n_agents": n_agents,
         "budget_s": budget_s,
         "seeds": rows,
@@ -244,9 +249,18 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="learned: project onto the limits only, without the learned row (diagnostic)",
     )
+    parser.add_argument(
+        "--corridor",
+        type=float,
+        default=None,
+        metavar="CLEARANCE_M",
+        help="direct/learned: keep every free control point inside the scan's free region with this"
+        " clearance (agent/corridor.py); default off",
+    )
     args = parser.parse_args(argv)
     try:
         seeds = parse_seeds(args.seeds)
+        corridor = None if args.corridor is None else CorridorConfig(clearance_m=args.corridor)
         start = time.perf_counter()
         report = evaluate(
             args.scenario,
@@ -260,6 +274,7 @@ def main(argv: list[str] | None = None) -> int:
             checkpoint=args.checkpoint,
             workers=args.workers,
             constraint_row=not args.no_constraint_row,
+            corridor=corridor,
         )
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"evaluate: {err}", file=sys.stderr)
@@ -271,7 +286,9 @@ def main(argv: list[str] | None = None) -> int:
     else:
         mtt = s["mean_travel_time_s"]
         print(
-            f"{report['scenario']} ({report['planner']}): success {s['successes']}/{s['missions']}"
+            f"{report['scenario']} ({report['planner']}"
+            f"{'' if corridor is None else f', corridor {corridor.clearance_m} m'}):"
+            f" success {s['successes']}/{s['missions']}"
             f" ({100 * s['success_rate']:.0f}%), drones reached {s['reached']}/{s['drones']},"
             f" missions with collisions {s['collision_missions']},"
             f" mean travel time {mtt if mtt is None else round(mtt, 2)} s,"

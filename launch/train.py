@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from agent.corridor import CorridorConfig
 from agent.policy.checkpoint import load_checkpoint, save_checkpoint
 from agent.policy.config import POINT_ENCODERS, default_config
 from agent.policy.dataset import DatasetError, MissionData, load_mission
@@ -123,14 +124,26 @@ def scenario_for(data_meta: dict[str, Any]) -> Path:
 
 
 def closed_loop_check(
-    model: PolicyNet, scenario: Path, seeds: list[int], workers: int, path: Path
+    model: PolicyNet,
+    scenario: Path,
+    seeds: list[int],
+    workers: int,
+    path: Path,
+    corridor: CorridorConfig | None = None,
 ) -> dict[str, Any]:
-    """Fly the model as it is now on `seeds` in process (launch/evaluate.py) and summarise."""
+    """Fly the model as it is now on `seeds` in process (launch/evaluate.py) and summarise; with a
+    corridor, as the shipped planner flies it (agent/corridor.py)."""
     threads = torch.get_num_threads()  # the learned planner pins torch to one thread
     save_checkpoint(path, model, meta={"purpose": "closed-loop check during training"})
     try:
         report = evaluate(
-            str(scenario), seeds, planner="learned", checkpoint=str(path), workers=workers, quiet=True
+            str(scenario),
+            seeds,
+            planner="learned",
+            checkpoint=str(path),
+            workers=workers,
+            quiet=True,
+            corridor=corridor,
         )
     finally:
         torch.set_num_threads(threads)
@@ -138,6 +151,7 @@ def closed_loop_check(
     return {
         "scenario": report["scenario"],
         "seeds": seeds,
+        "corridor_m": None if corridor is None else corridor.clearance_m,
         "missions": s["missions"],
         "successes": s["successes"],
         "drones": s["drones"],
@@ -209,6 +223,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--eval-every", type=int, default=5, help="epochs between closed-loop checks")
     parser.add_argument("--eval-workers", type=int, default=2, help="processes for the closed-loop check")
+    parser.add_argument(
+        "--eval-corridor",
+        type=float,
+        default=None,
+        metavar="CLEARANCE_M",
+        help="fly the closed-loop checks inside the scan corridor (the shipped planner's safety layer)",
+    )
     parser.add_argument("--fresh", action="store_true", help="ignore <out>.resume.pt and start over")
     parser.add_argument(
         "--include-failed",
@@ -339,9 +360,10 @@ def main(argv: list[str] | None = None) -> int:
     if eval_seeds:
         scenario = scenario_for(meta)
         eval_path = args.out.with_suffix(".eval.pt")
+        corridor = None if args.eval_corridor is None else CorridorConfig(clearance_m=args.eval_corridor)
 
         def closed_loop(epoch: int) -> dict[str, Any]:
-            return closed_loop_check(model, scenario, eval_seeds, args.eval_workers, eval_path)
+            return closed_loop_check(model, scenario, eval_seeds, args.eval_workers, eval_path, corridor)
 
     final = train(
         model,

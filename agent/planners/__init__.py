@@ -35,6 +35,7 @@ def _learned(config: DroneConfig, options: dict[str, Any]) -> Planner:
         checkpoint=options.get("checkpoint"),
         warm_start=options.get("warm_start", True),
         constraint_row=options.get("constraint_row", True),
+        corridor=options.get("corridor"),
     )
 
 
@@ -48,7 +49,9 @@ def _expert(config: DroneConfig, options: dict[str, Any]) -> Planner:
 
 
 PLANNERS: dict[str, Callable[[DroneConfig, dict[str, Any]], Planner]] = {
-    "direct": lambda config, options: DirectPlanner(config, warm_start=options.get("warm_start", True)),
+    "direct": lambda config, options: DirectPlanner(
+        config, warm_start=options.get("warm_start", True), corridor=options.get("corridor")
+    ),
     "learned": _learned,
     "expert": _expert,
 }
@@ -57,7 +60,8 @@ PLANNERS: dict[str, Callable[[DroneConfig, dict[str, Any]], Planner]] = {
 def make_planner(name: str, config: DroneConfig, **options: Any) -> Planner:
     """Build a planner by name; unknown names raise a ValueError listing the valid ones. Options:
     `checkpoint` (learned), `warm_start` (False in sim time: see agent.projection.Projector),
-    `agent_id` and `budget_s` (expert)."""
+    `agent_id` and `budget_s` (expert), `corridor` (a CorridorConfig: direct and learned keep their
+    plans inside the scan's free region, agent/corridor.py)."""
     try:
         factory = PLANNERS[name]
     except KeyError:

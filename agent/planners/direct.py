@@ -9,6 +9,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from agent.corridor import CorridorConfig, scan_corridor
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput, local_goal
 from agent.projection import Projector
 from agent.trajectory import N_CONTROL_POINTS, q_from_control_points
@@ -18,8 +19,13 @@ class DirectPlanner:
     name = "direct"
     uses_layers = False
 
-    def __init__(self, config: DroneConfig, warm_start: bool = True) -> None:
+    def __init__(
+        self, config: DroneConfig, warm_start: bool = True, corridor: CorridorConfig | None = None
+    ) -> None:
         self.config = config
+        # With the scan corridor (agent/corridor.py) this is the geometric baseline the learned
+        # planner is measured against: the straight line, kept inside the scan's free region.
+        self.corridor = corridor
         self.projector = Projector(config.spline, config.limits, warm_start=warm_start)
         self._ramp = np.linspace(0.0, 1.0, N_CONTROL_POINTS)[:, None]
 
@@ -30,5 +36,8 @@ class DirectPlanner:
 
     def project(self, scan: ScanInput, inference: Inference) -> Plan:
         start = time.perf_counter()
-        projection = self.projector.project(inference.q_star, scan.velocity, scan.acceleration, inference.g)
+        corridor = None if self.corridor is None else scan_corridor(scan.points, self.corridor)
+        projection = self.projector.project(
+            inference.q_star, scan.velocity, scan.acceleration, inference.g, corridor
+        )
         return Plan(projection.q, projection.status, {"qp": (time.perf_counter() - start) * 1e3})

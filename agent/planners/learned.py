@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.corridor import CorridorConfig, scan_corridor
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput
 from agent.policy.runtime import LearnedPolicy
 from agent.projection import Projector
@@ -26,6 +27,7 @@ class LearnedPlanner:
         checkpoint: str | Path | None,
         warm_start: bool = True,
         constraint_row: bool = True,
+        corridor: CorridorConfig | None = None,
     ) -> None:
         if checkpoint is None:
             raise ValueError(
@@ -54,6 +56,9 @@ class LearnedPlanner:
         # False: project onto the limits only, ignoring the learned row g^T q <= 0 (a diagnostic: does
         # the row help or hurt this checkpoint?). The network still computes g.
         self.constraint_row = constraint_row
+        # The geometric safety layer (agent/corridor.py): every free control point kept inside the
+        # convex free region of this tick's scan. None: the paper's projection alone.
+        self.corridor = corridor
         self.projector = Projector(config.spline, config.limits, warm_start=warm_start)
 
     @property
@@ -74,6 +79,7 @@ class LearnedPlanner:
     def project(self, scan: ScanInput, inference: Inference) -> Plan:
         start = time.perf_counter()
         g = inference.g if self.constraint_row else None
-        projection = self.projector.project(inference.q_star, scan.velocity, scan.acceleration, g)
+        corridor = None if self.corridor is None else scan_corridor(scan.points, self.corridor)
+        projection = self.projector.project(inference.q_star, scan.velocity, scan.acceleration, g, corridor)
         timings = dict(inference.timings, qp=(time.perf_counter() - start) * 1e3)
         return Plan(projection.q, projection.status, timings)

@@ -1,0 +1,87 @@
+"""A convex free region around the drone, built from its own LiDAR scan: the safety corridor that
+the planners' QP may keep every free control point inside.
+
+Why: a clamped B-spline lies in the convex hull of its control points, so if every control point
+is in a convex set that keeps a clearance c from every scanned point, so is the whole trajectory
+(the pinned first three control points follow from the current state and are left alone; they
+lie within v0*dt of the drone). No learned model is involved: this is the geometric safety layer
+of docs/NOTES.md's issue-9 section, on top of the network's guess and the paper's learned row.
+
+Construction (greedy separating planes, as in safe-flight-corridor planners seeded at one point):
+take the scan's points nearest first; each point p not yet excluded adds the half-space
+n . x <= n . p - c with n = p / |p| (the plane through p facing the drone, moved c towards it),
+and every point with n . p' >= n . p is then excluded, since it lies at least c beyond that
+half-space. When every point is excluded, each one is at least c from the intersection. The
+planes of a trunk's front face exclude its flanks and the forest behind it, so a 10 % forest
+needs about ten planes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class CorridorConfig:
+    """clearance_m: the distance every control point keeps from every scanned point (the drone's
+    radius plus a margin for what moves between two scans); max_planes: a cap on the planes (the
+    nearest first), beyond which the farthest points are not excluded (`Corridor.complete`)."""
+
+    clearance_m: float = 0.3
+    max_planes: int = 24
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.clearance_m) and self.clearance_m > 0):
+            raise ValueError(f"CorridorConfig.clearance_m must be positive metres, got {self.clearance_m}")
+        if self.max_planes < 1:
+            raise ValueError(f"CorridorConfig.max_planes must be at least 1, got {self.max_planes}")
+
+
+@dataclass(frozen=True)
+class Corridor:
+    """The half-spaces normals @ x <= offsets (ego frame), and whether every point was excluded."""
+
+    normals: np.ndarray  # (P, 3) unit
+    offsets: np.ndarray  # (P,)
+    complete: bool
+
+    @property
+    def n_planes(self) -> int:
+        return int(self.offsets.shape[0])
+
+    def violation(self, points: np.ndarray) -> np.ndarray:
+        """How far each point (K, 3) lies outside the corridor (0 inside), metres."""
+        if self.n_planes == 0:
+            return np.zeros(len(points))
+        return np.maximum((np.asarray(points) @ self.normals.T - self.offsets).max(axis=1), 0.0)
+
+
+def scan_corridor(points: np.ndarray, config: CorridorConfig) -> Corridor:
+    """The corridor of one scan: points (m, 3), offsets from the drone (world axes). Points at the
+    drone's own centre (closer than 1 mm) carry no direction and are skipped."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    if not np.isfinite(pts.sum()):
+        raise ValueError("scan points contain NaN or inf; the corridor needs finite points")
+    dist = np.linalg.norm(pts, axis=1)
+    keep = dist > 1e-3
+    order = np.argsort(dist[keep], kind="stable")
+    pts, dist = pts[keep][order], dist[keep][order]
+    alive = np.ones(len(pts), dtype=bool)
+    normals, offsets = [], []
+    for i in range(len(pts)):
+        if not alive[i]:
+            continue
+        if len(offsets) == config.max_planes:
+            return Corridor(np.array(normals), np.array(offsets), complete=False)
+        n = pts[i] / dist[i]
+        reach = dist[i]  # n . p
+        normals.append(n)
+        offsets.append(reach - config.clearance_m)
+        # Exclude every later point beyond this plane (1e-9: the point itself, to rounding).
+        later = slice(i, None)
+        alive[later] &= pts[later] @ n < reach - 1e-9
+    if not normals:
+        return Corridor(np.zeros((0, 3)), np.zeros(0), complete=True)
+    return Corridor(np.array(normals), np.array(offsets), complete=True)
