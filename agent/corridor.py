@@ -41,15 +41,27 @@ class CorridorConfig:
 
 @dataclass(frozen=True)
 class Corridor:
-    """The half-spaces normals @ x <= offsets (ego frame), and whether every point was excluded."""
+    """The half-spaces normals @ x <= reach - clearance_m (ego frame): each plane's point is at
+    distance `reach` along its normal. Which points a plane excludes does not depend on the
+    clearance, so the same planes with a smaller clearance (`relaxed`) are still a valid corridor."""
 
     normals: np.ndarray  # (P, 3) unit
-    offsets: np.ndarray  # (P,)
-    complete: bool
+    reach: np.ndarray  # (P,) n . p of each plane's point
+    clearance_m: float
+    complete: bool  # every scanned point excluded (False when max_planes cut it short)
 
     @property
     def n_planes(self) -> int:
-        return int(self.offsets.shape[0])
+        return int(self.reach.shape[0])
+
+    @property
+    def offsets(self) -> np.ndarray:
+        return self.reach - self.clearance_m
+
+    def relaxed(self, clearance_m: float) -> Corridor:
+        """The same planes, keeping a smaller clearance (the projection's fallback when the full one
+        cannot hold with the limits: a drone that an obstacle came too close to backs off less)."""
+        return Corridor(self.normals, self.reach, clearance_m, self.complete)
 
     def violation(self, points: np.ndarray) -> np.ndarray:
         """How far each point (K, 3) lies outside the corridor (0 inside), metres."""
@@ -69,19 +81,17 @@ def scan_corridor(points: np.ndarray, config: CorridorConfig) -> Corridor:
     order = np.argsort(dist[keep], kind="stable")
     pts, dist = pts[keep][order], dist[keep][order]
     alive = np.ones(len(pts), dtype=bool)
-    normals, offsets = [], []
+    planes: list[int] = []
+    complete = True
     for i in range(len(pts)):
         if not alive[i]:
             continue
-        if len(offsets) == config.max_planes:
-            return Corridor(np.array(normals), np.array(offsets), complete=False)
-        n = pts[i] / dist[i]
-        reach = dist[i]  # n . p
-        normals.append(n)
-        offsets.append(reach - config.clearance_m)
-        # Exclude every later point beyond this plane (1e-9: the point itself, to rounding).
+        if len(planes) == config.max_planes:
+            complete = False
+            break
+        planes.append(i)
+        # Exclude every later point beyond this plane (n . p' >= n . p = |p|; 1e-9: p itself).
         later = slice(i, None)
-        alive[later] &= pts[later] @ n < reach - 1e-9
-    if not normals:
-        return Corridor(np.zeros((0, 3)), np.zeros(0), complete=True)
-    return Corridor(np.array(normals), np.array(offsets), complete=True)
+        alive[later] &= pts[later] @ (pts[i] / dist[i]) < dist[i] - 1e-9
+    normals = pts[planes] / dist[planes, None] if planes else np.zeros((0, 3))
+    return Corridor(normals, dist[planes], config.clearance_m, complete)

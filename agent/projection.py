@@ -25,6 +25,9 @@ log = logging.getLogger(__name__)
 # and g^T q <= this slack times |g|; ProxQP's eps_abs on the unit-norm rows is tighter.
 FEASIBILITY_SLACK = 1e-3
 _INF = 1e20
+# When the scan corridor cannot hold with the limits (an obstacle came closer than the clearance
+# faster than the drone can back off), the same planes are tried with these fractions of it.
+CORRIDOR_RELAXATION = (0.5, 0.25)
 
 
 @dataclass(frozen=True)
@@ -296,8 +299,9 @@ class Projector:
         infeasible, a braking trajectory from the current state is returned (status BRAKING).
 
         With a `corridor` (agent/corridor.py) every free control point must also stay inside it; the
-        corridor outranks the learned row: if both cannot hold, g is dropped (FALLBACK), and if the
-        corridor cannot hold with the limits, the drone brakes (BRAKING)."""
+        corridor outranks the learned row: if both cannot hold, g is dropped (FALLBACK); if the
+        corridor cannot hold with the limits, the same planes with half the clearance, then a
+        quarter, are tried (FALLBACK), and only then does the drone brake (BRAKING)."""
         q_star = _check_vector("q_star", q_star, Q_SIZE)
         v0 = _check_vector("v0", v0, N_AXES)
         a0 = _check_vector("a0", a0, N_AXES)
@@ -310,7 +314,7 @@ class Projector:
             log.debug("QP with limits only infeasible (v0=%s, a0=%s); braking", v0, a0)
             return Projection(self._braking.solve(q_pinned), PlanStatus.BRAKING, self.last_iterations)
         if corridor is not None and corridor.n_planes > 0:
-            return self._project_in_corridor(q, q_star, b, q_pinned, g, self.corridor_rows(corridor))
+            return self._project_in_corridor(q, q_star, b, q_pinned, g, corridor)
         if g is None or float(g @ q) <= 0.0:
             return Projection(q, PlanStatus.OK, self.last_iterations)
         learned = self._solve_learned(q_star, b, q_pinned, g)
@@ -326,8 +330,9 @@ class Projector:
         b: np.ndarray,
         q_pinned: np.ndarray,
         g: np.ndarray | None,
-        rows: tuple[np.ndarray, np.ndarray],
+        corridor: Corridor,
     ) -> Projection:
+        rows = self.corridor_rows(corridor)
         inside = float((rows[0] @ q_limits - rows[1]).max()) <= 0.0
         if inside and (g is None or float(g @ q_limits) <= 0.0):
             return Projection(q_limits, PlanStatus.OK, self.last_iterations)
@@ -336,6 +341,11 @@ class Projector:
             return Projection(q, PlanStatus.OK, self.last_iterations)
         if g is not None:
             q = self._solve_corridor(q_star, b, q_pinned, rows, None)
+            if q is not None:
+                return Projection(q, PlanStatus.FALLBACK, self.last_iterations)
+        for fraction in CORRIDOR_RELAXATION:
+            relaxed = self.corridor_rows(corridor.relaxed(corridor.clearance_m * fraction))
+            q = self._solve_corridor(q_star, b, q_pinned, relaxed, None)
             if q is not None:
                 return Projection(q, PlanStatus.FALLBACK, self.last_iterations)
         log.debug("QP inside the scan corridor infeasible; braking")

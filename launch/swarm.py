@@ -37,6 +37,9 @@ DEFAULT_SCENARIO = ROOT / "scenarios" / "default.yaml"
 # The shipped model (models/README.md): the learned planner flies it by default wherever the scenario's
 # limits are the ones it was trained for; elsewhere the default is the `direct` test planner.
 SHIPPED_MODEL = ROOT / "models" / "forest-d10-n8.pt"
+# The learned planner flies inside its scan corridor by default (models/README.md: the network alone
+# does not keep clear of trunks); `--corridor off` flies the paper's projection alone.
+DEFAULT_CORRIDOR_M = 0.3
 FORKABLE_PLANNERS = ("direct", "learned", "expert")  # launch/zygote.py knows what these import
 
 
@@ -74,6 +77,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument(
         "--checkpoint", default=None, help="model for the learned planner (default: the shipped one)"
+    )
+    parser.add_argument(
+        "--corridor",
+        default=None,
+        metavar="CLEARANCE_M|off",
+        help="learned/direct: keep each plan inside the drone's scan corridor with this clearance"
+        f" (agent/corridor.py; default {DEFAULT_CORRIDOR_M} m for the learned planner, off for direct)",
     )
     parser.add_argument(
         "--budget-s",
@@ -195,8 +205,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"swarm: --planner learned needs --checkpoint PATH: {shipped_fits}", file=sys.stderr)
             return 2
         args.checkpoint = str(SHIPPED_MODEL)
+    try:
+        args.corridor = corridor_clearance(args.corridor, args.planner)
+    except ValueError as err:
+        print(f"swarm: {err}", file=sys.stderr)
+        return 2
     if args.planner == "learned":
-        print(f"swarm: planner 'learned', model {args.checkpoint}")
+        corridor = "off" if args.corridor is None else f"{args.corridor} m"
+        print(f"swarm: planner 'learned', model {args.checkpoint}, scan corridor {corridor}")
     if args.planner == "direct":
         print("swarm: planner 'direct' (runtime test planner: flies straight at the goal, avoids nothing)")
 
@@ -258,6 +274,8 @@ def main(argv: list[str] | None = None) -> int:
                     agent_argv += ["--checkpoint", args.checkpoint]
                 if args.budget_s is not None:
                     agent_argv += ["--budget-s", str(args.budget_s)]
+                if args.corridor is not None:
+                    agent_argv += ["--corridor", str(args.corridor)]
                 if args.sim_time:
                     agent_argv.append("--sim-time")
                 if group.fork_server is not None:
@@ -271,6 +289,23 @@ def main(argv: list[str] | None = None) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return finish(run_dir, group, interrupted.is_set(), aborted)
+
+
+def corridor_clearance(value: str | None, planner: str) -> float | None:
+    """--corridor as given (metres or 'off') or the planner's default; None means off."""
+    if value is None:
+        return DEFAULT_CORRIDOR_M if planner == "learned" else None
+    if value.strip().lower() == "off":
+        return None
+    try:
+        clearance = float(value)
+    except ValueError:
+        raise ValueError(f"--corridor takes metres or 'off', got {value!r}") from None
+    if not clearance > 0:
+        raise ValueError(f"--corridor must be positive metres (or 'off'), got {value!r}")
+    if planner not in ("learned", "direct"):
+        raise ValueError(f"--corridor applies to the learned and direct planners, not {planner!r}")
+    return clearance
 
 
 def use_fork_server(args: argparse.Namespace) -> bool:

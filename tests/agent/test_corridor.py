@@ -98,3 +98,18 @@ def test_corridor_outranks_the_learned_row():
     result = projector.project(q_star, np.array([2.0, 0.0, 0.0]), np.zeros(3), g=g, corridor=corridor)
     assert result.status is PlanStatus.FALLBACK
     assert corridor.violation(control_points_from_q(result.q)[3:]).max() <= 1e-3
+
+
+def test_a_corridor_too_close_to_stop_in_is_relaxed_before_braking():
+    """At 3 m/s towards a wall 0.6 m ahead, the drone cannot stop 0.3 m short of it but can stop
+    0.15 m short: the projection keeps half the clearance (FALLBACK); 0.4 m ahead it brakes."""
+    projector = Projector(SPLINE, LIMITS, warm_start=False)
+    q_star = q_from_control_points(np.linspace(0, 1, 10)[:, None] * np.array([3.0, 0.0, 0.0]))
+    v0 = np.array([3.0, 0.0, 0.0])
+    wall = scan_corridor(np.array([[0.6, 0.0, 0.0]]), CorridorConfig(clearance_m=0.3))
+    result = projector.project(q_star, v0, np.zeros(3), corridor=wall)
+    assert result.status is PlanStatus.FALLBACK
+    assert wall.violation(control_points_from_q(result.q)[3:]).max() > 1e-3  # the full one broken
+    assert wall.relaxed(0.15).violation(control_points_from_q(result.q)[3:]).max() <= 1e-3
+    closer = scan_corridor(np.array([[0.4, 0.0, 0.0]]), CorridorConfig(clearance_m=0.3))
+    assert projector.project(q_star, v0, np.zeros(3), corridor=closer).status is PlanStatus.BRAKING

@@ -38,3 +38,15 @@ def test_the_shipped_model_fits_scenes_of_its_limits_only(shipped):
     assert reason is not None and "v_max" in reason and "horizon" in reason
     save_checkpoint(shipped, PolicyNet(crazyflie_config().replace(n_points=64)))
     assert swarm.shipped_model_mismatch(crazyflie) is None
+
+
+def test_the_corridor_defaults_on_for_the_learned_planner_only():
+    assert swarm.corridor_clearance(None, "learned") == swarm.DEFAULT_CORRIDOR_M
+    assert swarm.corridor_clearance(None, "direct") is None
+    assert swarm.corridor_clearance("off", "learned") is None
+    assert swarm.corridor_clearance("0.4", "direct") == 0.4
+    for bad, match in (("-1", "positive"), ("wide", "metres or 'off'")):
+        with pytest.raises(ValueError, match=match):
+            swarm.corridor_clearance(bad, "learned")
+    with pytest.raises(ValueError, match="not 'expert'"):
+        swarm.corridor_clearance("0.3", "expert")
