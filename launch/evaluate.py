@@ -133,12 +133,27 @@ def _planner_for(
     )
 
 
+def collision_kinds(collided_with: list[str], obstacles: list[Any]) -> dict[str, int]:
+    """Collisions by what was hit: a static obstacle, a dynamic (moving) one, or another drone."""
+    kinds = {"static": 0, "dynamic": 0, "agent": 0}
+    for partner in collided_with:
+        kind, _, index = partner.partition(":")
+        if kind == "obstacle":
+            kinds["dynamic" if obstacles[int(index)].is_dynamic else "static"] += 1
+        else:
+            kinds["agent"] += 1
+    return kinds
+
+
 def _fly_seed(job: tuple) -> dict[str, Any]:
     scenario, n_agents, seed, make, out_dir = job
-    result = run_inprocess(expand(scenario, n_agents=n_agents, seed=seed), make)
+    expanded = expand(scenario, n_agents=n_agents, seed=seed)
+    result = run_inprocess(expanded, make)
     if out_dir is not None:
         write_result(out_dir / f"{scenario.name}-seed{seed}.json", result)
-    return seed_summary(result)
+    row = seed_summary(result)
+    row["collision_kinds"] = collision_kinds(row["collided_with"], list(expanded.obstacles))
+    return row
 
 
 def _print_seed(row: dict[str, Any]) -> None:
@@ -146,7 +161,7 @@ def _print_seed(row: dict[str, Any]) -> None:
     print(
         f"seed {row['seed']}: {'SUCCESS' if row['success'] else 'FAIL'}"
         f" reached {row['reached']}/{row['n_agents']}"
-        f" collisions {row['collisions']} breaches {row['breaches']}"
+        f" collisions {row['collisions']} {row['collision_kinds']} breaches {row['breaches']}"
         f" travel {np.mean(times) if times else float('nan'):.2f} s"
         f" replan p50 {row['replan_ms_p50']:.1f} p99 {row['replan_ms_p99']:.1f} ms"
         f" statuses {row['plan_statuses']} wall {row['wall_s']:.0f} s",
@@ -204,6 +219,9 @@ def evaluate(
         "drones": sum(r["n_agents"] for r in rows),
         "collisions": sum(r["collisions"] for r in rows),
         "collision_missions": sum(r["collisions"] > 0 for r in rows),
+        "collision_kinds": {
+            kind: sum(r["collision_kinds"][kind] for r in rows) for kind in ("static", "dynamic", "agent")
+        },
         "mean_travel_time_s": float(np.mean(reached_times)) if reached_times else None,
         "std_travel_time_s": float(np.std(reached_times)) if reached_times else None,
         "replan_ms_p50_median": float(np.median([r["replan_ms_p50"] for r in rows])),
@@ -290,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{'' if corridor is None else f', corridor {corridor.clearance_m} m'}):"
             f" success {s['successes']}/{s['missions']}"
             f" ({100 * s['success_rate']:.0f}%), drones reached {s['reached']}/{s['drones']},"
-            f" missions with collisions {s['collision_missions']},"
+            f" missions with collisions {s['collision_missions']} (collisions {s['collision_kinds']}),"
             f" mean travel time {mtt if mtt is None else round(mtt, 2)} s,"
             f" replan p50 {s['replan_ms_p50_median']:.1f} ms p99 max {s['replan_ms_p99_max']:.1f} ms"
         )

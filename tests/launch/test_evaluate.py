@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import pytest
 
+from agent.corridor import CorridorConfig
 from launch.collect import DEFAULT_SCENARIO
-from launch.evaluate import evaluate
+from launch.evaluate import collision_kinds, evaluate
+from world.scenarios import expand, load_scenario
 
 
 def test_the_expert_through_the_projection_flies_and_reports_as_itself():
@@ -14,6 +16,22 @@ def test_the_expert_through_the_projection_flies_and_reports_as_itself():
     row = report["seeds"][0]
     assert report["planner"] == "expert-projected" and row["collisions"] == 0
     assert sum(row["plan_statuses"].values()) == 8 * 15  # 8 drones, 15 ticks, one plan each
+
+
+def test_collisions_are_told_apart_by_what_was_hit():
+    obstacles = expand(load_scenario(DEFAULT_SCENARIO), seed=200).obstacles
+    static = next(i for i, ob in enumerate(obstacles) if not ob.is_dynamic)
+    moving = next(i for i, ob in enumerate(obstacles) if ob.is_dynamic)
+    hits = [f"obstacle:{static}", f"obstacle:{moving}", f"obstacle:{moving}", "agent:3"]
+    assert collision_kinds(hits, list(obstacles)) == {"static": 1, "dynamic": 2, "agent": 1}
+
+
+def test_the_corridor_is_reported_with_the_planner():
+    report = evaluate(
+        str(DEFAULT_SCENARIO), [1], timeout_s=0.5, planner="direct", quiet=True, corridor=CorridorConfig(0.4)
+    )
+    assert report["corridor"] == {"clearance_m": 0.4, "max_planes": 24}
+    assert set(report["summary"]["collision_kinds"]) == {"static", "dynamic", "agent"}
 
 
 @pytest.mark.slow
