@@ -31,6 +31,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="direct/learned: keep each plan inside the scan's free region with this clearance"
         " (agent/corridor.py; default off)",
     )
+    parser.add_argument(
+        "--corridor-share",
+        type=float,
+        default=1.0,
+        help="with --corridor: the fraction of each return's distance to claim (agent/corridor.py)",
+    )
     parser.add_argument("--sim-time", action="store_true", help="lockstep with the world's ticks")
     parser.add_argument("--stats-out", default=None, help="write this agent's own stats (JSON) at exit")
     parser.add_argument("--log-level", default="WARNING")
@@ -54,7 +60,9 @@ def main(argv: list[str] | None = None) -> int:
             warm_start=not args.sim_time,
             agent_id=args.id,
             budget_s=args.budget_s,
-            corridor=None if args.corridor is None else CorridorConfig(clearance_m=args.corridor),
+            corridor=None
+            if args.corridor is None
+            else CorridorConfig(clearance_m=args.corridor, share=args.corridor_share),
         )
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"agent {args.id}: {err}", file=sys.stderr)

@@ -27,28 +27,37 @@ import numpy as np
 class CorridorConfig:
     """clearance_m: the distance every control point keeps from every scanned point (the drone's
     radius plus a margin for what moves between two scans); max_planes: a cap on the planes (the
-    nearest first), beyond which the farthest points are not excluded (`Corridor.complete`)."""
+    nearest first), beyond which the farthest points are not excluded (`Corridor.complete`);
+    share: the fraction of each return's distance the drone may claim. 1 claims everything up to
+    the clearance; 0.5 claims half (a buffered Voronoi cell): two drones that both fly inside such
+    corridors claim disjoint space even when they fly at each other, which 1 does not guarantee
+    (every return is taken as static), at the price of half the room near static obstacles."""
 
     clearance_m: float = 0.3
     max_planes: int = 24
+    share: float = 1.0
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.clearance_m) and self.clearance_m > 0):
             raise ValueError(f"CorridorConfig.clearance_m must be positive metres, got {self.clearance_m}")
+        if not 0 < self.share <= 1:
+            raise ValueError(f"CorridorConfig.share must be in (0, 1], got {self.share}")
         if self.max_planes < 1:
             raise ValueError(f"CorridorConfig.max_planes must be at least 1, got {self.max_planes}")
 
 
 @dataclass(frozen=True)
 class Corridor:
-    """The half-spaces normals @ x <= reach - clearance_m (ego frame): each plane's point is at
-    distance `reach` along its normal. Which points a plane excludes does not depend on the
-    clearance, so the same planes with a smaller clearance (`relaxed`) are still a valid corridor."""
+    """The half-spaces normals @ x <= share * reach - clearance_m (ego frame): each plane's point is
+    at distance `reach` along its normal. Which points a plane excludes does not depend on the
+    clearance or the share, so the same planes with a smaller clearance (`relaxed`) are still a
+    valid corridor."""
 
     normals: np.ndarray  # (P, 3) unit
     reach: np.ndarray  # (P,) n . p of each plane's point
     clearance_m: float
     complete: bool  # every scanned point excluded (False when max_planes cut it short)
+    share: float = 1.0
 
     @property
     def n_planes(self) -> int:
@@ -56,12 +65,12 @@ class Corridor:
 
     @property
     def offsets(self) -> np.ndarray:
-        return self.reach - self.clearance_m
+        return self.share * self.reach - self.clearance_m
 
     def relaxed(self, clearance_m: float) -> Corridor:
         """The same planes, keeping a smaller clearance (the projection's fallback when the full one
         cannot hold with the limits: a drone that an obstacle came too close to backs off less)."""
-        return Corridor(self.normals, self.reach, clearance_m, self.complete)
+        return Corridor(self.normals, self.reach, clearance_m, self.complete, self.share)
 
     def violation(self, points: np.ndarray) -> np.ndarray:
         """How far each point (K, 3) lies outside the corridor (0 inside), metres."""
@@ -94,4 +103,4 @@ def scan_corridor(points: np.ndarray, config: CorridorConfig) -> Corridor:
         later = slice(i, None)
         alive[later] &= pts[later] @ (pts[i] / dist[i]) < dist[i] - 1e-9
     normals = pts[planes] / dist[planes, None] if planes else np.zeros((0, 3))
-    return Corridor(normals, dist[planes], config.clearance_m, complete)
+    return Corridor(normals, dist[planes], config.clearance_m, complete, config.share)

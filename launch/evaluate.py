@@ -275,10 +275,21 @@ def main(argv: list[str] | None = None) -> int:
         help="direct/learned: keep every free control point inside the scan's free region with this"
         " clearance (agent/corridor.py); default off",
     )
+    parser.add_argument(
+        "--corridor-share",
+        type=float,
+        default=1.0,
+        help="with --corridor: the fraction of each return's distance a drone may claim (0.5: buffered"
+        " Voronoi cells, drones flying at each other keep apart)",
+    )
     args = parser.parse_args(argv)
     try:
         seeds = parse_seeds(args.seeds)
-        corridor = None if args.corridor is None else CorridorConfig(clearance_m=args.corridor)
+        corridor = (
+            None
+            if args.corridor is None
+            else CorridorConfig(clearance_m=args.corridor, share=args.corridor_share)
+        )
         start = time.perf_counter()
         report = evaluate(
             args.scenario,
@@ -305,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
         mtt = s["mean_travel_time_s"]
         print(
             f"{report['scenario']} ({report['planner']}"
-            f"{'' if corridor is None else f', corridor {corridor.clearance_m} m'}):"
+            f"{'' if corridor is None else f', corridor {corridor.clearance_m} m share {corridor.share}'}):"
             f" success {s['successes']}/{s['missions']}"
             f" ({100 * s['success_rate']:.0f}%), drones reached {s['reached']}/{s['drones']},"
             f" missions with collisions {s['collision_missions']} (collisions {s['collision_kinds']}),"

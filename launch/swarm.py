@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from agent.corridor import CorridorConfig
 from agent.planners import PLANNERS
 from comms import keys
 from comms.bus import Bus
@@ -84,6 +85,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         metavar="CLEARANCE_M|off",
         help="learned/direct: keep each plan inside the drone's scan corridor with this clearance"
         f" (agent/corridor.py; default {DEFAULT_CORRIDOR_M} m for the learned planner, off for direct)",
+    )
+    parser.add_argument(
+        "--corridor-share",
+        type=float,
+        default=1.0,
+        help="with the corridor: the fraction of each return's distance a drone may claim (0.5: buffered"
+        " Voronoi cells, so drones flying at each other keep apart; default %(default)s)",
     )
     parser.add_argument(
         "--budget-s",
@@ -207,11 +215,13 @@ def main(argv: list[str] | None = None) -> int:
         args.checkpoint = str(SHIPPED_MODEL)
     try:
         args.corridor = corridor_clearance(args.corridor, args.planner)
+        if args.corridor is not None:
+            CorridorConfig(args.corridor, share=args.corridor_share)  # refuse a bad share here
     except ValueError as err:
         print(f"swarm: {err}", file=sys.stderr)
         return 2
     if args.planner == "learned":
-        corridor = "off" if args.corridor is None else f"{args.corridor} m"
+        corridor = "off" if args.corridor is None else f"{args.corridor} m, share {args.corridor_share}"
         print(f"swarm: planner 'learned', model {args.checkpoint}, scan corridor {corridor}")
     if args.planner == "direct":
         print("swarm: planner 'direct' (runtime test planner: flies straight at the goal, avoids nothing)")
@@ -276,6 +286,7 @@ def main(argv: list[str] | None = None) -> int:
                     agent_argv += ["--budget-s", str(args.budget_s)]
                 if args.corridor is not None:
                     agent_argv += ["--corridor", str(args.corridor)]
+                    agent_argv += ["--corridor-share", str(args.corridor_share)]
                 if args.sim_time:
                     agent_argv.append("--sim-time")
                 if group.fork_server is not None:

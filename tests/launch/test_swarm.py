@@ -118,6 +118,29 @@ def test_collision_is_detected_end_to_end(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("share, collides", [(1.0, True), (0.5, False)])
+def test_head_on_drones_inside_scan_corridors(tmp_path, share, collides):
+    """The head-on scene with --corridor: claiming the space up to each return (share 1) treats the
+    other drone as static and both fly into the same space; claiming half (a buffered Voronoi
+    cell) keeps them apart."""
+    proc, result = run_swarm(
+        tmp_path,
+        "--planner",
+        "direct",
+        "--corridor",
+        "0.3",
+        "--corridor-share",
+        str(share),
+        "--sim-time",
+        "--scenario",
+        str(ROOT / "scenarios" / "collide.yaml"),
+    )
+    assert proc.returncode == 0, proc.stderr
+    collided = [a["collided"] for a in result["agents"]]
+    assert any(collided) == collides, json.dumps(result["agents"], indent=1)
+
+
+@pytest.mark.slow
 def test_sim_time_runs_are_deterministic(tmp_path, crossing):
     _, first = run_swarm(tmp_path / "a", "--n", "4", "--sim-time", "--scenario", str(crossing), "--seed", "3")
     _, second = run_swarm(
