@@ -41,6 +41,9 @@ SHIPPED_MODEL = ROOT / "models" / "forest-d10-n8.pt"
 # The learned planner flies inside its scan corridor by default (models/README.md: the network alone
 # does not keep clear of trunks); `--corridor off` flies the paper's projection alone.
 DEFAULT_CORRIDOR_M = 0.3
+# Claiming half of each return's distance: measured on forest-d10-n8's test seeds it cut the learned
+# planner's collisions with moving obstacles (docs/NOTES.md, "Issue 9 (fourth session)").
+DEFAULT_CORRIDOR_SHARE = 0.5
 FORKABLE_PLANNERS = ("direct", "learned", "expert")  # launch/zygote.py knows what these import
 
 
@@ -89,9 +92,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--corridor-share",
         type=float,
-        default=1.0,
+        default=DEFAULT_CORRIDOR_SHARE,
         help="with the corridor: the fraction of each return's distance a drone may claim (0.5: buffered"
-        " Voronoi cells, so drones flying at each other keep apart; default %(default)s)",
+        " Voronoi cells, so drones flying at each other keep apart; 1: up to the clearance; default"
+        " %(default)s)",
     )
     parser.add_argument(
         "--budget-s",

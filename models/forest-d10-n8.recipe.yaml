@@ -49,3 +49,22 @@ stages:
       eval_workers: 2
       eval_corridor: 0.3
       threads: 2
+  # DAgger round 2: the fine-tuned learner flies.
+  - collect: {seeds: 308-311, out: c2, dagger: c1.pt, round: 2, takeover_margin: 0.2, corridor: 0.3, workers: 2, max_ticks: 450}
+  - train:
+      data: [r0, c1, c2]
+      init: c1.pt
+      out: c2.pt
+      epochs: 2
+      qp_after: 2
+      lr: 0.0003
+      lr_schedule: cosine
+      point_encoder: pointnet_maxpool
+      q_residual: true
+      q_scale: 2.0
+      no_acceleration_input: true
+      eval_seeds: 200-203
+      eval_every: 2
+      eval_workers: 2
+      eval_corridor: 0.3
+      threads: 2
