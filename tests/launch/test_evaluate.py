@@ -30,7 +30,7 @@ def test_the_corridor_is_reported_with_the_planner():
     report = evaluate(
         str(DEFAULT_SCENARIO), [1], timeout_s=0.5, planner="direct", quiet=True, corridor=CorridorConfig(0.4)
     )
-    assert report["corridor"] == {"clearance_m": 0.4, "max_planes": 24}
+    assert report["corridor"] == {"clearance_m": 0.4, "max_planes": 24, "share": 1.0}
     assert set(report["summary"]["collision_kinds"]) == {"static", "dynamic", "agent"}
 
 
