@@ -7,7 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
-from agent.corridor import CorridorConfig
+from agent.corridor import add_corridor_args, corridor_from_args
 from agent.node import NodeConfig, run_agent
 from agent.planners import PLANNERS, DroneConfig, make_planner
 from comms.session import ZenohOptions, add_zenoh_args
@@ -23,20 +23,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--budget-s", type=float, default=None, help="expert: seconds per replan (default unlimited)"
     )
-    parser.add_argument(
-        "--corridor",
-        type=float,
-        default=None,
-        metavar="CLEARANCE_M",
-        help="direct/learned: keep each plan inside the scan's free region with this clearance"
-        " (agent/corridor.py; default off)",
-    )
-    parser.add_argument(
-        "--corridor-share",
-        type=float,
-        default=1.0,
-        help="with --corridor: the fraction of each return's distance to claim (agent/corridor.py)",
-    )
+    add_corridor_args(parser)
     parser.add_argument("--sim-time", action="store_true", help="lockstep with the world's ticks")
     parser.add_argument("--stats-out", default=None, help="write this agent's own stats (JSON) at exit")
     parser.add_argument("--log-level", default="WARNING")
@@ -60,9 +47,7 @@ def main(argv: list[str] | None = None) -> int:
             warm_start=not args.sim_time,
             agent_id=args.id,
             budget_s=args.budget_s,
-            corridor=None
-            if args.corridor is None
-            else CorridorConfig(clearance_m=args.corridor, share=args.corridor_share),
+            corridor=corridor_from_args(args),
         )
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"agent {args.id}: {err}", file=sys.stderr)

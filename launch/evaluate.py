@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from agent.corridor import CorridorConfig
+from agent.corridor import CorridorConfig, add_corridor_args, corridor_from_args
 from agent.expert.config import GUIDANCE_SCOPES, ExpertConfig
 from agent.planners import PLANNERS, make_planner
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput
@@ -267,29 +267,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="learned: project onto the limits only, without the learned row (diagnostic)",
     )
-    parser.add_argument(
-        "--corridor",
-        type=float,
-        default=None,
-        metavar="CLEARANCE_M",
-        help="direct/learned: keep every free control point inside the scan's free region with this"
-        " clearance (agent/corridor.py); default off",
-    )
-    parser.add_argument(
-        "--corridor-share",
-        type=float,
-        default=1.0,
-        help="with --corridor: the fraction of each return's distance a drone may claim (0.5: buffered"
-        " Voronoi cells, drones flying at each other keep apart)",
-    )
+    add_corridor_args(parser)
     args = parser.parse_args(argv)
     try:
         seeds = parse_seeds(args.seeds)
-        corridor = (
-            None
-            if args.corridor is None
-            else CorridorConfig(clearance_m=args.corridor, share=args.corridor_share)
-        )
+        corridor = corridor_from_args(args)
         start = time.perf_counter()
         report = evaluate(
             args.scenario,
