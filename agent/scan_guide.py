@@ -132,6 +132,20 @@ class ScanGuide:
         self._target_from_goal = target - goal
         return target
 
+    def aim(self, points: np.ndarray, goal_rel: np.ndarray) -> np.ndarray:
+        """The guide's direction at the full reach: this tick's target (__call__) stretched to
+        min(R, |goal|). The target is the farthest point in sight along the path, often only a metre
+        or two away (median 1.22 m on round-0 states), and a plan ramped to it crawls; aimed this
+        way the straight line in the corridor went from 7/20 to 12/20 missions on forest-d10-n8's
+        test seeds (docs/NOTES.md, issue 9, fifth session). What every consumer of the guide uses:
+        `direct`, the network's goal feature and the expert that labels for it."""
+        goal = np.asarray(goal_rel, float).reshape(3)
+        target = self(points, goal)
+        length = float(np.linalg.norm(target))
+        if length <= 1e-9:
+            return target
+        return target * (min(self.sensing_range, float(np.linalg.norm(goal))) / length)
+
     def reset(self) -> None:
         """Forget everything (a new flight)."""
         self._exit_from_goal: np.ndarray | None = None

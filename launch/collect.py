@@ -40,6 +40,7 @@ from agent.planners.learned import LearnedPlanner
 from agent.policy.dataset import MissionRecorder, load_mission, save_mission
 from agent.policy.files import write_json_atomically
 from agent.policy.safe_set import SafeSetLabeller, cloud_without_self, joint_cloud, sample_trajectories
+from agent.policy.training import end_point_angles
 from agent.projection import Projector
 from launch.evaluate import parse_seeds
 from launch.inprocess import run_inprocess
@@ -207,21 +208,8 @@ def collect_mission(config: CollectConfig, seed: int) -> dict[str, Any]:
 
 
 def label_goal_angles(data: Any) -> dict[str, float] | None:
-    """How far the labels turn from the goal the network is shown: the angle between the expert's end
-    control point (ego frame) and the goal offset, per sample; median, 90th percentile, share > 20 deg."""
-    if not len(data):
-        return None
-    end = data.q.reshape(-1, 3, data.q.shape[1] // 3)[:, :, -1]  # axis-major q: last point per axis
-    goal = data.goal - data.position
-    cos = np.einsum("ij,ij->i", end, goal) / np.maximum(
-        np.linalg.norm(end, axis=1) * np.linalg.norm(goal, axis=1), 1e-12
-    )
-    angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-    return {
-        "median": float(np.median(angle)),
-        "p90": float(np.percentile(angle, 90)),
-        "over_20": float(np.mean(angle > 20.0)),
-    }
+    """How far the labels turn from the straight goal: training.end_point_angles against goal - position."""
+    return end_point_angles(data.q, data.goal - data.position) if len(data) else None
 
 
 def write_manifest(out: Path, config: CollectConfig, rows: list[dict[str, Any]]) -> Path:

@@ -30,13 +30,13 @@ from launch import collect, train
 ROOT = Path(__file__).resolve().parents[1]
 _COLLECT_KEYS = {
     "seeds", "out", "random", "workers", "guidance", "dagger", "round", "takeover_margin", "n", "max_ticks",
-    "corridor",
+    "corridor", "corridor_share",
 }  # fmt: skip
 _TRAIN_KEYS = {
     "data", "out", "epochs", "qp_after", "batch", "lr", "lr_schedule", "seed", "collision_weight",
     "dmon_weight", "init", "eval_seeds", "eval_every", "eval_workers", "threads", "point_encoder",
     "dmon_init_scale", "q_residual", "q_scale", "kaiming",
-    "no_acceleration_input", "eval_corridor",
+    "no_acceleration_input", "eval_corridor", "eval_corridor_share", "goal_source", "q_base",
 }  # fmt: skip
 _PATH_KEYS = {"out", "dagger", "init", "data"}  # relative to the work folder
 

@@ -28,11 +28,17 @@ import torch
 
 from agent.corridor import CorridorConfig
 from agent.policy.checkpoint import load_checkpoint, save_checkpoint
-from agent.policy.config import POINT_ENCODERS, default_config
+from agent.policy.config import POINT_ENCODERS, Q_BASES, default_config
 from agent.policy.dataset import DatasetError, MissionData, load_mission
 from agent.policy.files import write_atomically, write_json_atomically
 from agent.policy.model import PolicyNet, kaiming_init_
-from agent.policy.training import PAPER_POINT_WEIGHTS, TrainConfig, graphs_from_missions, train
+from agent.policy.training import (
+    PAPER_POINT_WEIGHTS,
+    TrainConfig,
+    graphs_from_missions,
+    label_feature_angles,
+    train,
+)
 from agent.scan_guide import GOAL_SOURCES
 from launch.evaluate import evaluate, parse_seeds
 from world.sim import attitude_from_acceleration
@@ -187,6 +193,12 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="the trajectory branch learns the deviation from flying on at the current velocity",
     )
+    parser.add_argument(
+        "--q-base",
+        choices=Q_BASES,
+        default="velocity",
+        help="with --q-residual: deviate from flying on at the current velocity or from the ramp to the goal",
+    )
     parser.add_argument("--q-scale", type=float, default=1.0, help="metres per unit of the branch's output")
     parser.add_argument(
         "--no-acceleration-input",
@@ -300,6 +312,7 @@ def main(argv: list[str] | None = None) -> int:
         R=meta["sensing_range"],
         point_encoder=args.point_encoder,
         q_residual=args.q_residual,
+        q_base=args.q_base,
         q_scale=args.q_scale,
         use_acceleration=not args.no_acceleration_input,
         goal_source=args.goal_source,
@@ -312,6 +325,13 @@ def main(argv: list[str] | None = None) -> int:
         f" {len(graphs)} graphs (loaded in {time.perf_counter() - start:.0f} s)",
         flush=True,
     )
+    angles = label_feature_angles(graphs)
+    if angles is not None:
+        print(
+            f"train: labels' end points vs the {policy_config.goal_source} goal feature: median"
+            f" {angles['median']:.1f} deg, p90 {angles['p90']:.1f}, {100 * angles['over_20']:.0f} % over 20",
+            flush=True,
+        )
     torch.manual_seed(config.seed)
     model = PolicyNet(policy_config)
     if args.init is not None:
@@ -336,6 +356,7 @@ def main(argv: list[str] | None = None) -> int:
         "missions": [[m.meta["seed"], int(m.meta.get("round", 0))] for m in missions],
         "scenario": meta["scenario"],
         "samples": int(graphs.agent_mask.sum()),
+        "label_feature_angle_deg": angles,
         "train_config": dataclasses.asdict(config),
         "init": str(args.init) if args.init else None,
         "dmon_init_scale": args.dmon_init_scale,

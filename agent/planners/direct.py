@@ -42,22 +42,22 @@ class DirectPlanner:
         # planner is measured against: the straight line, kept inside the scan's free region.
         self.corridor = corridor
         self.projector = Projector(config.spline, config.limits, warm_start=warm_start)
-        self._ramp = np.linspace(0.0, 1.0, N_CONTROL_POINTS)[:, None]
 
     def infer(self, scan: ScanInput, neighbours: Mapping[int, np.ndarray]) -> Inference:
         goal_rel = scan.goal - scan.position
         if self.goal_source == "scan_guide":
-            # The guide's direction at the full reach: its local goal is the farthest point in sight
-            # along the path, often only a metre or two away, and the ramp to it sets the speed
-            # (docs/NOTES.md, issue 9, fifth session); the corridor keeps the longer ramp clear.
-            target = self.guide(scan.points, goal_rel)
-            length = float(np.linalg.norm(target))
-            if length > 1e-9:
-                target = target * (min(self.config.sensing_range, float(np.linalg.norm(goal_rel))) / length)
+            # The corridor keeps the ramp to the full reach clear (ScanGuide.aim says why it is long).
+            target = self.guide.aim(scan.points, goal_rel)
         else:
             target = local_goal(goal_rel, self.config.sensing_range)
-        # Control points evenly spaced on the segment to the local goal; the QP makes it feasible.
-        return Inference(q_star=q_from_control_points(self._ramp * target[None, :]))
+        return Inference(q_star=self._ramp_to(target))
+
+    @staticmethod
+    def _ramp_to(target: np.ndarray) -> np.ndarray:
+        """Control points evenly spaced on the segment to `target`, as q; the QP makes it feasible
+        (also the learned planner's base with PolicyConfig.q_base "goal")."""
+        ramp = np.linspace(0.0, 1.0, N_CONTROL_POINTS)[:, None]
+        return q_from_control_points(ramp * np.asarray(target, float).reshape(1, 3))
 
     def project(self, scan: ScanInput, inference: Inference) -> Plan:
         start = time.perf_counter()

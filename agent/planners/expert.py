@@ -193,7 +193,7 @@ class ExpertPlanner:
         changes (so it forgets routes it blocked: nearly memoryless, like the learner)."""
         c = self.expert.config
         if c.guidance and c.guidance_scope == "scan":
-            return scan.position + self._scan_guide(scan.points, scan.goal - scan.position)
+            return scan.position + self._scan_guide.aim(scan.points, scan.goal - scan.position)
         if not c.guidance or obstacles is None:
             return scan.goal
         goal = np.asarray(scan.goal, float)

@@ -14,6 +14,8 @@ from typing import Any
 
 from agent.scan_guide import GOAL_SOURCES
 
+Q_BASES = ("velocity", "goal")  # PolicyConfig.q_base
+
 # Ablations of the paper's Sec. EXPERIMENTS, by the name used in the config.
 POINT_ENCODERS = ("pointnet_dmon", "pointnet_maxpool", "pointnet2_maxpool")
 
@@ -95,6 +97,11 @@ class PolicyConfig:
     # is the paper's plain output.
     q_scale: float = 1.0
     q_residual: bool = False
+    # What q_residual adds, one of Q_BASES: "velocity" (above) or "goal", the straight ramp of control
+    # points from the drone to its goal feature (the `direct` planner's guess): with the scan guide's
+    # aim as the goal feature, an untrained branch flies like `direct` along the guide (12/20
+    # forest-d10-n8 test missions in the corridor) and training learns the expert's corrections.
+    q_base: str = "velocity"
     # False: the network does not read the drone's acceleration nor its attitude (a function of the
     # acceleration in the kinematic setting); they are zeroed at its input. In the expert's data they
     # carry the expert's manoeuvre already under way, which lets a cloned policy copy it instead of
@@ -142,6 +149,8 @@ class PolicyConfig:
             raise ConfigError(
                 f"PolicyConfig.point_encoder {self.point_encoder!r} is not one of {', '.join(POINT_ENCODERS)}"
             )
+        if self.q_base not in Q_BASES:
+            raise ConfigError(f"PolicyConfig.q_base {self.q_base!r} is not one of {', '.join(Q_BASES)}")
         if self.goal_source not in GOAL_SOURCES:
             raise ConfigError(
                 f"PolicyConfig.goal_source {self.goal_source!r} is not one of {', '.join(GOAL_SOURCES)}"

@@ -166,13 +166,14 @@ def build_observation(
 
 def goal_targets(scans: Sequence[np.ndarray], goals_rel: np.ndarray, config: PolicyConfig) -> np.ndarray:
     """(S, 3) what the goal feature shows for one drone's samples, in tick order: goal - position
-    ("straight"; build_observation projects it onto the R-sphere) or the scan guide's local goal,
+    ("straight"; build_observation projects it onto the R-sphere) or the scan guide's aim (its
+    direction at the full reach, ScanGuide.aim),
     the guide carrying its memory from one sample to the next as the runtime's does."""
     goals_rel = np.asarray(goals_rel, float).reshape(-1, 3)
     if config.goal_source == "straight":
         return goals_rel.copy()
     guide = ScanGuide(config.R)
-    return np.array([guide(points, goal) for points, goal in zip(scans, goals_rel, strict=True)]).reshape(
+    return np.array([guide.aim(points, goal) for points, goal in zip(scans, goals_rel, strict=True)]).reshape(
         -1, 3
     )
 

@@ -101,6 +101,8 @@ class PolicyNet(nn.Module):
             self.collision_head = None
         greville = torch.tensor(BSpline(c.horizon).greville, dtype=torch.float32)
         self.register_buffer("greville", greville, persistent=False)
+        ramp = torch.linspace(0.0, 1.0, greville.numel(), dtype=torch.float32)
+        self.register_buffer("ramp", ramp, persistent=False)
         self.register_buffer("v_max", torch.tensor(c.v_max, dtype=torch.float32), persistent=False)
         seen = torch.ones(STATE_SIZE)
         if not c.use_acceleration:
@@ -160,11 +162,15 @@ class PolicyNet(nn.Module):
         return PointSummary(values.reshape(*lead, -1), pooled, assignments.reshape(*lead, m, -1))
 
     def output_q(self, raw: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        """q* from the trajectory branch's output (..., 30): scaled, plus flight at the current velocity
-        (state's normalised velocity times v_max at the Greville times, axis-major) when q_residual."""
+        """q* from the trajectory branch's output (..., 30): scaled, plus, when q_residual, flight at the
+        current velocity (q_base "velocity": state's normalised velocity times v_max at the Greville
+        times) or the even ramp to the goal feature (q_base "goal": `direct`'s guess), axis-major."""
         c = self.config
         q = raw * c.q_scale if c.q_scale != 1.0 else raw
-        if c.q_residual:
+        if c.q_residual and c.q_base == "goal":
+            goal = state[..., 0:3] * c.R  # m, the goal feature is the goal (or aim) on the R-sphere / R
+            q = q + (goal.unsqueeze(-1) * self.ramp).flatten(-2)
+        elif c.q_residual:
             velocity = state[..., 3:6] * self.v_max  # m/s
             q = q + (velocity.unsqueeze(-1) * self.greville).flatten(-2)
         return q

@@ -135,7 +135,7 @@ class LearnedPolicy:
         neighbour_messages: sender id -> (L, G) from the previous tick (the node keeps only neighbours
         within R). Invalid scan points and messages are dropped and counted, never raised on."""
         t0 = time.perf_counter()
-        target = np.asarray(goal_rel, float) if self.guide is None else self.guide(scan_points, goal_rel)
+        target = np.asarray(goal_rel, float) if self.guide is None else self.guide.aim(scan_points, goal_rel)
         obs = build_observation(scan_points, velocity, acceleration, quaternion, target, self.config)
         heard, rejected = self._accept(neighbour_messages)
         t1 = time.perf_counter()

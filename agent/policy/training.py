@@ -169,6 +169,31 @@ def graphs_from_missions(missions: Sequence[MissionData], config: PolicyConfig) 
     return Graphs(**out)
 
 
+def end_point_angles(q: np.ndarray, directions: np.ndarray) -> dict[str, float] | None:
+    """How far labels turn from what the network is shown: the angle between each label's end control
+    point (axis-major q, ego frame) and a direction per sample; median, 90th percentile, share over 20
+    degrees. None without samples (issue 9 asks for this figure before training on a data set)."""
+    q, directions = np.asarray(q, float), np.asarray(directions, float).reshape(-1, 3)
+    if not len(q):
+        return None
+    end = q.reshape(len(q), 3, q.shape[1] // 3)[:, :, -1]
+    cos = np.einsum("ij,ij->i", end, directions) / np.maximum(
+        np.linalg.norm(end, axis=1) * np.linalg.norm(directions, axis=1), 1e-12
+    )
+    angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return {
+        "median": float(np.median(angle)),
+        "p90": float(np.percentile(angle, 90)),
+        "over_20": float(np.mean(angle > 20.0)),
+    }
+
+
+def label_feature_angles(graphs: Graphs) -> dict[str, float] | None:
+    """end_point_angles of the labels that enter L_q against the goal feature the network reads."""
+    keep = (graphs.agent_mask & graphs.label_mask).numpy()
+    return end_point_angles(graphs.q_expert.numpy()[keep], graphs.state[..., 0:3].numpy()[keep])
+
+
 def _goal_targets(mission: MissionData, config: PolicyConfig) -> np.ndarray:
     """(S, 3) what each sample's goal feature shows, each drone's samples run in tick order."""
     out = np.zeros((len(mission.tick), 3))

@@ -61,6 +61,18 @@ def test_a_wall_in_the_way_is_flown_around_in_sight(offset):
     assert np.sign(target[1]) == -np.sign(offset) and abs(target[1]) > abs(target[2])
 
 
+def test_the_aim_is_the_targets_direction_at_the_full_reach():
+    points = wall((2.0, 0.3), 1.5)
+    far, near = np.array([15.0, 0.0, 0.0]), np.array([2.5, 0.2, 0.0])
+    for goal, reach in ((far, R), (near, float(np.linalg.norm(near)))):
+        target, aim = ScanGuide(R)(points, goal), ScanGuide(R).aim(points, goal)
+        assert np.linalg.norm(aim) == pytest.approx(reach)
+        cos = aim @ target / (np.linalg.norm(aim) * np.linalg.norm(target))
+        assert cos == pytest.approx(1.0)
+    # Nothing in the way: the straight goal on the R-sphere, as the straight goal feature.
+    np.testing.assert_allclose(ScanGuide(R).aim(np.zeros((0, 3)), far), local_goal(far, R))
+
+
 def test_non_finite_returns_are_ignored():
     goal = np.array([15.0, 0.0, 0.0])
     points = wall((2.0, 0.3), 1.5)

@@ -203,6 +203,22 @@ def test_residual_output_is_constant_velocity_flight_plus_the_scaled_branch() ->
     assert float(net.output_q(raw, state)[0, 0, 5] - net.output_q(raw * 0, state)[0, 0, 5]) == 2.0
 
 
+def test_goal_based_residual_starts_from_the_direct_planners_ramp() -> None:
+    from agent.planners.direct import DirectPlanner
+
+    cfg = BASE.replace(q_residual=True, q_base="goal", q_scale=2.0)
+    net = _net(cfg)
+    goal = np.array([0.6, -0.5, 0.2])  # the goal feature: goal (or aim) on the R-sphere / R
+    state = torch.zeros(1, 1, 13)
+    state[..., 0:3] = torch.tensor(goal, dtype=torch.float32)
+    state[..., 3:6] = torch.tensor([0.5, -0.2, 0.1])  # a velocity the goal base ignores
+    q = net.output_q(torch.zeros(1, 1, 30), state)[0, 0].double().numpy()
+    direct_ramp = DirectPlanner._ramp_to(goal * cfg.R)
+    np.testing.assert_allclose(q, direct_ramp, atol=1e-5)
+    with pytest.raises(ValueError, match="q_base"):
+        BASE.replace(q_base="straight")
+
+
 def test_kaiming_init_wakes_up_the_scan_features() -> None:
     from agent.policy.model import kaiming_init_
 
