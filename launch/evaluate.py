@@ -4,6 +4,10 @@ process (launch/inprocess.py: the sim-time runtime's tick order, no Zenoh, fast)
 report, per seed, success, collisions, travel times and replan latency, then the success rate and the
 mean travel time of the agents that reached their goals. A progress line per seed goes to stderr;
 `--json` prints one JSON document.
+
+`--protocol paper|quick --planners expert,direct,learned,... [--scenario FILE ...] --out DIR
+[--checkpoint NAME=PT ...]` runs the paper's success-rate and travel-time study instead
+(launch/study.py): a process pool, a missions CSV that a rerun resumes, a summary and two panels.
 """
 
 from __future__ import annotations
@@ -253,15 +257,27 @@ def evaluate(
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="launch/evaluate.py", description=__doc__)
-    parser.add_argument("--scenario", required=True, help="scenario YAML")
+    # One file, required, without --protocol; a protocol takes several (default: forest and corridor).
+    parser.add_argument("--scenario", nargs="+", default=None, metavar="FILE", help="scenario YAML")
     parser.add_argument(
-        "--planner", default="expert", choices=sorted([*PLANNERS, ExpertThroughProjection.name])
+        "--planner",
+        default=None,
+        choices=sorted([*PLANNERS, ExpertThroughProjection.name]),
+        help="default expert",
     )
-    parser.add_argument("--checkpoint", default=None, help="trained policy (learned planner)")
-    parser.add_argument("--seeds", default="0-9", help="e.g. 0-9 or 0,3,5-7")
+    parser.add_argument(
+        "--checkpoint",
+        action="append",
+        default=None,
+        help="trained policy (learned planner); with --protocol NAME=PT, once per model planner",
+    )
+    parser.add_argument("--seeds", default=None, help="e.g. 0-9 or 0,3,5-7 (default 0-9)")
     parser.add_argument("--n", type=int, default=None, help="number of drones (default: the file's)")
     parser.add_argument(
-        "--budget-s", type=float, default=None, help="time budget per replan (default unlimited)"
+        "--budget-s",
+        type=float,
+        default=None,
+        help="expert: time budget per replan (default unlimited; with --protocol the paper's 0.35 s)",
     )
     parser.add_argument(
         "--timeout", type=float, default=None, help="mission timeout, sim s (default: the file's)"
@@ -272,9 +288,18 @@ def main(argv: list[str] | None = None) -> int:
         default="global",
         help="expert: guide around every static obstacle (global) or only those within R (sensed)",
     )
-    parser.add_argument("--out", default=None, help="write each seed's result JSON into this folder")
+    parser.add_argument(
+        "--out",
+        default=None,
+        help="write each seed's result JSON into this folder (with --protocol: the study's folder)",
+    )
     parser.add_argument("--json", action="store_true", help="print the report as JSON on stdout")
-    parser.add_argument("--workers", type=int, default=1, help="seeds flown in parallel processes")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="seeds flown in parallel processes (default 1; with --protocol, one per CPU core)",
+    )
     parser.add_argument(
         "--no-constraint-row",
         action="store_true",
@@ -288,22 +313,44 @@ def main(argv: list[str] | None = None) -> int:
         " (agent/scan_guide.py); learned: override the checkpoint's goal feature (diagnostic)",
     )
     add_corridor_args(parser)
+    parser.add_argument(
+        "--protocol",
+        choices=("paper", "quick"),
+        default=None,
+        help="run the success-rate and travel-time study (launch/study.py) instead of one scenario",
+    )
+    parser.add_argument(
+        "--planners",
+        default=None,
+        help="with --protocol: comma-separated planners (direct, expert, learned, no_gnn, no_opt,"
+        " pointnetpp, no_dmon; the model ones need --checkpoint NAME=PT)",
+    )
     args = parser.parse_args(argv)
+    if args.protocol is not None:
+        from launch.study import main_from_args  # imported here: study imports this module
+
+        return main_from_args(args)
+    if args.planners is not None:
+        parser.error("--planners needs --protocol")
+    if args.scenario is None:
+        parser.error("the following arguments are required: --scenario")
+    if len(args.scenario) > 1:
+        parser.error("several --scenario files need --protocol")
     try:
-        seeds = parse_seeds(args.seeds)
+        seeds = parse_seeds(args.seeds if args.seeds is not None else "0-9")
         corridor = corridor_from_args(args)
         start = time.perf_counter()
         report = evaluate(
-            args.scenario,
+            args.scenario[0],
             seeds,
             args.n,
             args.budget_s,
             args.timeout,
             Path(args.out) if args.out else None,
             expert_config=ExpertConfig(guidance_scope=args.guidance),
-            planner=args.planner,
-            checkpoint=args.checkpoint,
-            workers=args.workers,
+            planner=args.planner if args.planner is not None else "expert",
+            checkpoint=args.checkpoint[-1] if args.checkpoint else None,
+            workers=args.workers if args.workers is not None else 1,
             constraint_row=not args.no_constraint_row,
             corridor=corridor,
             goal_source=args.goal_source,

@@ -1,0 +1,870 @@
+"""The paper's success-rate and travel-time study (Sec. EXPERIMENTS, Fig. "success rate"): planners flown
+over the number of drones at 10 % density and over the obstacle density at 8 drones, in forest and
+corridor scenes, in process (launch/inprocess.py through launch/evaluate.py's planner factory).
+
+`python launch/evaluate.py --protocol paper|quick --planners ... --out DIR` dispatches here. DIR gets
+`missions.csv` (one row per mission, appended as each mission ends, so a rerun skips what is done),
+`summary.csv` / `summary.md` (rates with 95 % Wilson intervals, travel times) and the two panels
+`panel_n.png` and `panel_density.png`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import functools
+import json
+import math
+import multiprocessing
+import os
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agent.corridor import CorridorConfig, corridor_from_args
+from agent.expert.config import ExpertConfig
+from agent.planners import PLANNERS
+from agent.planners.base import DroneConfig
+from launch.evaluate import ExpertThroughProjection, _planner_for, collision_kinds
+from launch.inprocess import run_inprocess
+from world.scenarios import ExpandedScenario, Scenario, ScenarioError, expand, load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+# The paper's two test scenes; each condition is derived from them by overriding N and density.
+DEFAULT_SCENES = ("scenarios/forest-d10-n8.yaml", "scenarios/corridor-d10-n8.yaml")
+EXPERT_BUDGET_S = 0.35  # the paper's MADER budget per optimisation
+# Study seeds start here, clear of the seeds the data and model-selection recipes fly (0-19, 100-123,
+# 200-203, 300-311), so a learned row is not scored on its own training worlds.
+SEED_BASE = 1000
+
+# The learned network and the paper's four ablations: each is its own trained checkpoint, flown by the
+# learned planner. The check says what the checkpoint's PolicyConfig must show for that name.
+MODEL_PLANNERS: dict[str, Callable[[Any], bool] | None] = {
+    "learned": None,
+    "no_gnn": lambda config: not config.gnn,
+    "no_opt": lambda config: not config.use_constraint,
+    "pointnetpp": lambda config: config.point_encoder == "pointnet2_maxpool",
+    "no_dmon": lambda config: config.point_encoder == "pointnet_maxpool",
+}
+ABLATION_SWITCH = {
+    "no_gnn": "gnn=False",
+    "no_opt": "use_constraint=False",
+    "pointnetpp": "point_encoder='pointnet2_maxpool'",
+    "no_dmon": "point_encoder='pointnet_maxpool'",
+}
+# Planners flown as they are, by their evaluate.py name.
+PLAIN_PLANNERS = tuple(
+    sorted(name for name in [*PLANNERS, ExpertThroughProjection.name] if name != "learned")
+)
+LABELS = {  # the paper's names in the legends
+    "learned": "ours",
+    "no_gnn": "ours w/o GNN",
+    "no_opt": "ours w/o opt",
+    "pointnetpp": "ours w/ PointNet++",
+    "no_dmon": "ours w/o DMoN",
+    "expert": "MADER-style",
+    "direct": "test planner",
+}
+
+Z95 = 1.959963984540054  # two-sided 95 % normal quantile
+
+
+class StudyError(ValueError):
+    """A study cannot run as asked (a missing model, a clash with the missions already in --out)."""
+
+
+class MissionError(RuntimeError):
+    """A mission raised while flying; the message names the mission."""
+
+
+# --- protocols -------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Condition:
+    n_agents: int
+    density: float
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """Two sweeps that share one condition: N at `base_density`, density at `base_n`.
+    `missions` per condition are split between the scenes; `timeout_s` overrides the scenes' own."""
+
+    name: str
+    n_sweep: tuple[int, ...]
+    density_sweep: tuple[float, ...]
+    base_n: int
+    base_density: float
+    missions: int
+    timeout_s: float | None = None
+
+    def conditions(self) -> list[Condition]:
+        """The N sweep, then the density sweep, the shared condition once."""
+        out = [Condition(n, self.base_density) for n in self.n_sweep]
+        out += [Condition(self.base_n, d) for d in self.density_sweep]
+        return list(dict.fromkeys(out))
+
+
+PROTOCOLS = {
+    "paper": Protocol("paper", (4, 8, 12, 16, 20, 25), (0.05, 0.10, 0.15, 0.20, 0.25), 8, 0.10, 50),
+    # Sized for 2 cores, the issue's six planners, well under 20 minutes (docs/RESULTS.md "Quick"):
+    # one mission a scene and condition, missions cut at 30 s sim (the expert's take 5-10 s).
+    "quick": Protocol("quick", (4, 8, 16), (0.05, 0.10, 0.20), 8, 0.10, 2, timeout_s=30.0),
+}
+
+
+def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """The Wilson score interval for a binomial rate (95 % by default); (nan, nan) for n = 0."""
+    if n == 0:
+        return math.nan, math.nan
+    if not 0 <= successes <= n:
+        raise ValueError(f"successes must be within 0..{n}, got {successes}")
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    # Exact ends at 0 and n: rounding would put the rate a hair outside its own interval.
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)
+    hi = 1.0 if successes == n else min(1.0, centre + half)
+    return lo, hi
+
+
+def derive_scenario(base: Scenario, condition: Condition, timeout_s: float | None = None) -> Scenario:
+    """`base` with its drone count and its generator's obstacle density set to `condition`."""
+    config = base.world.config
+    if not hasattr(config, "density"):
+        raise StudyError(
+            f"scenario {base.name} ({base.source}): generator {base.world.generator!r} has no obstacle"
+            " density to set; the study needs a generator with one (forest, corridor)"
+        )
+    if base.agents.placement == "explicit" and len(base.agents.explicit) != condition.n_agents:
+        raise StudyError(
+            f"scenario {base.name} ({base.source}) places {len(base.agents.explicit)} drones explicitly;"
+            f" the study needs {condition.n_agents}"
+        )
+    scenario = dataclasses.replace(
+        base,
+        world=dataclasses.replace(base.world, config=dataclasses.replace(config, density=condition.density)),
+        agents=dataclasses.replace(base.agents, count=condition.n_agents),
+    )
+    if timeout_s is not None:
+        scenario = dataclasses.replace(scenario, timeout_s=float(timeout_s))
+    return scenario
+
+
+def split_missions(missions: int, n_scenes: int) -> list[int]:
+    """Missions per scene: an even split, the remainder to the first scenes."""
+    return [missions // n_scenes + (i < missions % n_scenes) for i in range(n_scenes)]
+
+
+# --- planners --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PlannerSpec:
+    """One row of the study: `name` as the user wrote it, flown by evaluate.py's `runtime` planner."""
+
+    name: str
+    runtime: str
+    checkpoint: str | None = None
+    budget_s: float | None = None
+
+
+def parse_planners(text: str) -> list[str]:
+    names = [part.strip() for part in text.split(",") if part.strip()]
+    if not names:
+        raise StudyError(f"no planners in --planners {text!r}")
+    valid = [*MODEL_PLANNERS, *PLAIN_PLANNERS]
+    unknown = [n for n in names if n not in valid]
+    if unknown:
+        raise StudyError(f"unknown planner(s) {', '.join(unknown)}; valid: {', '.join(valid)}")
+    return list(dict.fromkeys(names))
+
+
+def parse_checkpoints(values: Sequence[str] | None) -> dict[str, str]:
+    """['learned=models/x.pt', ...] -> {'learned': 'models/x.pt', ...}."""
+    out: dict[str, str] = {}
+    for value in values or ():
+        name, sep, path = value.partition("=")
+        if not sep or name not in MODEL_PLANNERS or not path:
+            raise StudyError(
+                f"--checkpoint takes NAME=PATH with the protocol (NAME one of {', '.join(MODEL_PLANNERS)}),"
+                f" got {value!r}"
+            )
+        out[name] = path
+    return out
+
+
+def planner_specs(
+    names: Sequence[str], checkpoints: dict[str, str], expert_budget_s: float | None = None
+) -> list[PlannerSpec]:
+    """Each requested planner with what it flies; a model planner without its checkpoint file is an
+    error naming the model (none ships yet), never a silent skip."""
+    extra = sorted(set(checkpoints) - set(names))
+    if extra:
+        raise StudyError(f"--checkpoint given for {', '.join(extra)}, not in --planners")
+    specs = []
+    for name in names:
+        if name in MODEL_PLANNERS:
+            path = checkpoints.get(name)
+            if path is None:
+                raise StudyError(
+                    f"planner {name!r} needs its trained model: pass --checkpoint {name}=PATH"
+                    " (no trained model ships yet; launch/train.py trains one)"
+                )
+            if not Path(path).is_file():
+                raise StudyError(f"planner {name!r}: model file {path} not found")
+            specs.append(PlannerSpec(name, "learned", checkpoint=path))
+        elif name == "expert":
+            budget = EXPERT_BUDGET_S if expert_budget_s is None else float(expert_budget_s)
+            if not budget > 0:
+                raise StudyError(f"the expert's --budget-s must be positive seconds, got {expert_budget_s}")
+            specs.append(PlannerSpec(name, "expert", budget_s=budget))
+        else:
+            specs.append(PlannerSpec(name, name))
+    return specs
+
+
+@dataclass(frozen=True)
+class FlightOptions:
+    """What every mission of a study shares, besides its planner."""
+
+    expert_config: ExpertConfig = dataclasses.field(default_factory=ExpertConfig)
+    corridor: CorridorConfig | None = None
+    goal_source: str | None = None
+    constraint_row: bool = True
+
+
+def _factory(spec: PlannerSpec, scenario: Scenario, options: FlightOptions) -> Callable[[int], Any]:
+    """make(agent_id) for one planner in one scenario (picklable: the pool sends it to workers)."""
+    return functools.partial(
+        _planner_for,
+        spec.runtime,
+        DroneConfig.from_scenario(scenario),
+        spec.budget_s,
+        options.expert_config,
+        spec.checkpoint,
+        options.constraint_row,
+        options.corridor,
+        options.goal_source,
+    )
+
+
+def check_planner(spec: PlannerSpec, scenario: Scenario, options: FlightOptions) -> None:
+    """Build the planner once before any flight: a bad checkpoint (another drone's limits, or the
+    wrong ablation for its name) fails here, not mid-study."""
+    planner = _factory(spec, scenario, options)(0)
+    switch = MODEL_PLANNERS.get(spec.name)
+    if switch is not None and not switch(planner.policy.config):
+        raise StudyError(
+            f"planner {spec.name!r}: checkpoint {spec.checkpoint} is not that ablation"
+            f" (its PolicyConfig lacks {ABLATION_SWITCH[spec.name]})"
+        )
+
+
+def settings(spec: PlannerSpec, scenario: Scenario, options: FlightOptions) -> dict[str, Any]:
+    """What changes a mission's outcome besides its world: a rerun into the same --out must match."""
+    out: dict[str, Any] = {"timeout_s": scenario.timeout_s}
+    if spec.runtime == "expert":
+        out.update(budget_s=spec.budget_s, guidance=options.expert_config.guidance_scope)
+    if spec.runtime in ("direct", "learned"):
+        if options.corridor is not None:
+            out["corridor"] = dataclasses.asdict(options.corridor)
+        if options.goal_source is not None:
+            out["goal_source"] = options.goal_source
+    if spec.runtime == "learned":
+        out["checkpoint"] = spec.checkpoint
+        if not options.constraint_row:
+            out["constraint_row"] = False
+    return out
+
+
+# --- missions and the CSV --------------------------------------------------------------------------
+
+FIELDS = (
+    "scenario",
+    "generator",
+    "seed",
+    "planner",
+    "n_agents",
+    "density",
+    "density_measured",
+    "success",
+    "reached",
+    "collisions",
+    "collisions_static",
+    "collisions_dynamic",
+    "collisions_agent",
+    "mean_travel_time_s",
+    "travel_times_s",
+    "min_distance_obstacles_m",
+    "min_distance_agents_m",
+    "collisions_per_agent",
+    "t_end",
+    "replan_ms_p50",
+    "replan_ms_p99",
+    "wall_s",
+    "settings",
+)
+# Per-agent lists travel as JSON in one cell (null where an agent never reached, say).
+LIST_FIELDS = ("travel_times_s", "min_distance_obstacles_m", "min_distance_agents_m", "collisions_per_agent")
+
+MissionKey = tuple[str, str, int, float, int]  # scenario, planner, N, density, seed
+
+
+def mission_key(scenario: str, planner: str, n_agents: int, density: float, seed: int) -> MissionKey:
+    return (scenario, planner, int(n_agents), round(float(density), 6), int(seed))
+
+
+@dataclass(frozen=True)
+class Mission:
+    scenario: Scenario  # already derived for the condition
+    planner: str
+    condition: Condition
+    seed: int
+    settings_json: str
+
+    @property
+    def key(self) -> MissionKey:
+        return mission_key(
+            self.scenario.name, self.planner, self.condition.n_agents, self.condition.density, self.seed
+        )
+
+
+def plan_missions(
+    protocol: Protocol,
+    scenes: Sequence[Scenario],
+    specs: Sequence[PlannerSpec],
+    options: FlightOptions,
+    timeout_s: float | None = None,
+) -> list[Mission]:
+    """Every mission of the study, seed-major: a study stopped early has a few of each condition."""
+    timeout = protocol.timeout_s if timeout_s is None else timeout_s
+    per_scene = split_missions(protocol.missions, len(scenes))
+    missions = []
+    for k in range(max(per_scene)):
+        for condition in protocol.conditions():
+            for scene, count in zip(scenes, per_scene, strict=True):
+                if k >= count:
+                    continue
+                scenario = derive_scenario(scene, condition, timeout)
+                for spec in specs:
+                    text = json.dumps(settings(spec, scenario, options), sort_keys=True)
+                    missions.append(Mission(scenario, spec.name, condition, SEED_BASE + k, text))
+    return missions
+
+
+def _json_cell(values: Iterable[Any]) -> str:
+    return json.dumps([None if v is None or not np.isfinite(v) else round(float(v), 4) for v in values])
+
+
+def mission_row(mission: Mission, expanded: ExpandedScenario, result: dict[str, Any]) -> dict[str, Any]:
+    """The CSV row of one flown mission, from its world and the World's result dict."""
+    agents = result["agents"]
+    kinds = collision_kinds([c["with"] for a in agents for c in a["collisions"]], list(expanded.obstacles))
+    density_measured = expanded.density
+    plan = result["measurements"]["plan_ms"]
+    return {
+        "scenario": mission.scenario.name,
+        "generator": mission.scenario.world.generator,
+        "seed": mission.seed,
+        "planner": mission.planner,
+        "n_agents": result["n_agents"],
+        "density": f"{mission.condition.density:g}",
+        "density_measured": "" if density_measured is None else round(float(density_measured), 4),
+        "success": int(bool(result["success"])),
+        "reached": sum(a["reached"] for a in agents),
+        "collisions": sum(kinds.values()),
+        "collisions_static": kinds["static"],
+        "collisions_dynamic": kinds["dynamic"],
+        "collisions_agent": kinds["agent"],
+        "mean_travel_time_s": ""
+        if result["mean_travel_time_s"] is None
+        else round(float(result["mean_travel_time_s"]), 4),
+        "travel_times_s": _json_cell(a["travel_time_s"] for a in agents),
+        "min_distance_obstacles_m": _json_cell(a["min_distance_obstacles_m"] for a in agents),
+        "min_distance_agents_m": _json_cell(a["min_distance_agents_m"] for a in agents),
+        "collisions_per_agent": json.dumps([len(a["collisions"]) for a in agents]),
+        "t_end": round(float(result["t_end"]), 4),
+        "replan_ms_p50": round(float(plan["p50"]), 3),
+        "replan_ms_p99": round(float(plan["p99"]), 3),
+        "wall_s": round(float(result["measurements"]["wall_s"]), 2),
+        "settings": mission.settings_json,
+    }
+
+
+@dataclass(frozen=True)
+class _Job:
+    mission: Mission
+    make: Callable[[int], Any]
+
+
+def _fly_mission(job: _Job) -> dict[str, Any]:
+    mission = job.mission
+    try:
+        expanded = expand(mission.scenario, seed=mission.seed)
+        return mission_row(mission, expanded, run_inprocess(expanded, job.make))
+    except Exception as err:  # a pool worker's traceback is lost: name the mission in the message
+        raise MissionError(f"mission {describe(mission.key)}: {type(err).__name__}: {err}") from None
+
+
+def describe(key: MissionKey) -> str:
+    scenario, planner, n, density, seed = key
+    return f"{scenario} {planner} N={n} density={density:g} seed {seed}"
+
+
+def read_rows(csv_path: Path) -> list[dict[str, Any]]:
+    """The rows already in `csv_path`, typed (lists decoded). A last line cut off mid-write (the
+    process killed) is dropped from the file, so the next append starts on its own line."""
+    if not csv_path.exists():
+        return []
+    text = csv_path.read_text()
+    if text and not text.endswith("\n"):
+        kept = text[: text.rfind("\n") + 1]
+        print(f"study: dropping a cut-off last row of {csv_path.name}", file=sys.stderr)
+        csv_path.write_text(kept)
+        text = kept
+    reader = csv.DictReader(text.splitlines())
+    if text and tuple(reader.fieldnames or ()) != FIELDS:
+        raise StudyError(
+            f"{csv_path.name} in the --out folder has other columns ({reader.fieldnames});"
+            " it was written by another version: use another --out"
+        )
+    return [_typed(row) for row in reader]
+
+
+def _typed(row: dict[str, str]) -> dict[str, Any]:
+    out: dict[str, Any] = dict(row)
+    for name in ("seed", "n_agents", "success", "reached", "collisions"):
+        out[name] = int(row[name])
+    for name in ("collisions_static", "collisions_dynamic", "collisions_agent"):
+        out[name] = int(row[name])
+    out["density"] = float(row["density"])
+    for name in ("mean_travel_time_s", "density_measured"):
+        out[name] = float(row[name]) if row[name] != "" else None
+    for name in ("t_end", "replan_ms_p50", "replan_ms_p99", "wall_s"):
+        out[name] = float(row[name])
+    for name in LIST_FIELDS:
+        out[name] = json.loads(row[name])
+    return out
+
+
+def _row_key(row: dict[str, Any]) -> MissionKey:
+    return mission_key(row["scenario"], row["planner"], row["n_agents"], row["density"], row["seed"])
+
+
+class MissionLog:
+    """missions.csv, appended one row at a time and flushed to disk as each mission ends."""
+
+    def __init__(self, csv_path: Path) -> None:
+        self.path = csv_path
+        new = not csv_path.exists() or csv_path.stat().st_size == 0
+        self._file = csv_path.open("a", newline="")
+        self._writer = csv.DictWriter(self._file, fieldnames=FIELDS)
+        if new:
+            self._writer.writeheader()
+            self._sync()
+
+    def write(self, row: dict[str, Any]) -> None:
+        self._writer.writerow(row)
+        self._sync()
+
+    def _sync(self) -> None:
+        self._file.flush()
+        os.fsync(self._file.fileno())
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def pending(missions: Sequence[Mission], done: Sequence[dict[str, Any]]) -> list[Mission]:
+    """The missions not yet in the CSV. A done mission flown with other settings (another checkpoint,
+    budget or timeout) is an error: mixing them would corrupt the table."""
+    flown = {_row_key(row): row for row in done}
+    todo = []
+    for mission in missions:
+        row = flown.get(mission.key)
+        if row is None:
+            todo.append(mission)
+        elif json.loads(row["settings"]) != json.loads(mission.settings_json):
+            raise StudyError(
+                f"the --out folder already holds {describe(mission.key)} flown with settings"
+                f" {row['settings']}, this run asks {mission.settings_json}: use another --out"
+            )
+    return todo
+
+
+# --- summary and panels ----------------------------------------------------------------------------
+
+SUMMARY_FIELDS = (
+    "planner",
+    "n_agents",
+    "density",
+    "missions",
+    "successes",
+    "success_rate",
+    "success_lo95",
+    "success_hi95",
+    "collision_free",
+    "collision_free_rate",
+    "collision_free_lo95",
+    "collision_free_hi95",
+    "drones",
+    "reached",
+    "travel_time_mean_s",
+    "travel_time_std_s",
+    "travel_time_drones",
+    "scenes",
+)
+
+
+def summarise(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One line per (planner, N, density) over every scene: success (every drone reached its goal
+    without a collision) and collision-free rates with 95 % Wilson intervals; travel time over the
+    drones that reached their goals without a collision (the paper's "successful trajectories")."""
+    groups: dict[tuple[str, int, float], list[dict[str, Any]]] = {}
+    for row in rows:
+        groups.setdefault((row["planner"], row["n_agents"], row["density"]), []).append(row)
+    order = {name: i for i, name in enumerate(dict.fromkeys(r["planner"] for r in rows))}
+    out = []
+    for (planner, n, density), group in sorted(groups.items(), key=lambda kv: (order[kv[0][0]], *kv[0][1:])):
+        successes = sum(r["success"] for r in group)
+        clean = sum(r["collisions"] == 0 for r in group)
+        times = [
+            t
+            for r in group
+            for t, hits in zip(r["travel_times_s"], r["collisions_per_agent"], strict=True)
+            if t is not None and hits == 0
+        ]
+        scenes: dict[str, int] = {}
+        for r in group:
+            scenes[r["scenario"]] = scenes.get(r["scenario"], 0) + 1
+        lo, hi = wilson_interval(successes, len(group))
+        clo, chi = wilson_interval(clean, len(group))
+        out.append(
+            {
+                "planner": planner,
+                "n_agents": n,
+                "density": density,
+                "missions": len(group),
+                "successes": successes,
+                "success_rate": successes / len(group),
+                "success_lo95": lo,
+                "success_hi95": hi,
+                "collision_free": clean,
+                "collision_free_rate": clean / len(group),
+                "collision_free_lo95": clo,
+                "collision_free_hi95": chi,
+                "drones": sum(r["n_agents"] for r in group),
+                "reached": sum(r["reached"] for r in group),
+                "travel_time_mean_s": float(np.mean(times)) if times else None,
+                "travel_time_std_s": float(np.std(times)) if times else None,
+                "travel_time_drones": len(times),
+                "scenes": " ".join(f"{name}:{count}" for name, count in sorted(scenes.items())),
+            }
+        )
+    return out
+
+
+def _in_n_sweep(line: dict[str, Any], protocol: Protocol) -> bool:
+    return math.isclose(line["density"], protocol.base_density)
+
+
+def _in_density_sweep(line: dict[str, Any], protocol: Protocol) -> bool:
+    return line["n_agents"] == protocol.base_n
+
+
+def _markdown_line(s: dict[str, Any]) -> str:
+    travel = (
+        "-"
+        if s["travel_time_mean_s"] is None
+        else f"{s['travel_time_mean_s']:.2f} ± {s['travel_time_std_s']:.2f} ({s['travel_time_drones']})"
+    )
+    return (
+        f"| {s['planner']} | {s['n_agents']} | {100 * s['density']:g} % | {s['missions']}"
+        f" | {s['successes']}/{s['missions']} = {100 * s['success_rate']:.0f} %"
+        f" [{100 * s['success_lo95']:.0f}, {100 * s['success_hi95']:.0f}]"
+        f" | {100 * s['collision_free_rate']:.0f} %"
+        f" [{100 * s['collision_free_lo95']:.0f}, {100 * s['collision_free_hi95']:.0f}]"
+        f" | {s['reached']}/{s['drones']} | {travel} | {s['scenes']} |"
+    )
+
+
+def write_summary(
+    summary: Sequence[dict[str, Any]], out_dir: Path, title: str, protocol: Protocol
+) -> tuple[Path, Path]:
+    """summary.csv (every line) and summary.md: the two sweeps as the paper draws them (their shared
+    condition in both), then any other condition the CSV holds."""
+    csv_path, md_path = out_dir / "summary.csv", out_dir / "summary.md"
+    with csv_path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=SUMMARY_FIELDS)
+        writer.writeheader()
+        for line in summary:
+            writer.writerow({k: ("" if v is None else v) for k, v in line.items()})
+    lines = [
+        f"# {title}",
+        "",
+        "Success: every drone reached its goal without a collision. Collision-free: no collision at all."
+        " Brackets: 95 % Wilson interval. Travel time: mean ± std (drones) over the drones that reached"
+        " their goal without a collision. Scenes: missions per scene.",
+    ]
+    sections = [
+        (f"Against the number of drones (density {100 * protocol.base_density:g} %)", "n_agents",
+         lambda s: _in_n_sweep(s, protocol)),
+        (f"Against the obstacle density (N = {protocol.base_n})", "density",
+         lambda s: _in_density_sweep(s, protocol)),
+        ("Other conditions", "n_agents",
+         lambda s: not _in_n_sweep(s, protocol) and not _in_density_sweep(s, protocol)),
+    ]  # fmt: skip
+    order = {name: i for i, name in enumerate(dict.fromkeys(s["planner"] for s in summary))}
+    for heading, x_field, keep in sections:
+        chosen = sorted((s for s in summary if keep(s)), key=lambda s: (order[s["planner"]], s[x_field]))
+        if not chosen and heading == "Other conditions":
+            continue
+        lines += [
+            "",
+            f"## {heading}",
+            "",
+            "| planner | N | density | missions | success | collision-free | drones reached"
+            " | travel time (s) | scenes |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+            *(_markdown_line(s) for s in chosen),
+        ]
+    md_path.write_text("\n".join(lines) + "\n")
+    return csv_path, md_path
+
+
+def plot_panels(summary: Sequence[dict[str, Any]], out_dir: Path, protocol: Protocol) -> list[Path]:
+    """The paper's two panels: success rate (Wilson bars) and travel time (± std) against N at the
+    base density, and against density at the base N; one line per planner."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    panels = [
+        (
+            "panel_n.png",
+            "n_agents",
+            "number of drones N",
+            lambda s: _in_n_sweep(s, protocol),
+            f"density {100 * protocol.base_density:g} %",
+        ),
+        (
+            "panel_density.png",
+            "density",
+            "obstacle density (%)",
+            lambda s: _in_density_sweep(s, protocol),
+            f"N = {protocol.base_n}",
+        ),
+    ]
+    paths = []
+    planners = list(dict.fromkeys(s["planner"] for s in summary))
+    for filename, x_field, x_label, keep, fixed in panels:
+        fig = Figure(figsize=(6.4, 6.4), constrained_layout=True)
+        FigureCanvasAgg(fig)
+        ax_rate, ax_time = fig.subplots(2, 1, sharex=True)
+        ticks: set[float] = set()
+        for planner in planners:
+            line = sorted(
+                (s for s in summary if s["planner"] == planner and keep(s)), key=lambda s: s[x_field]
+            )
+            if not line:
+                continue
+            scale = 100.0 if x_field == "density" else 1.0
+            x = [scale * s[x_field] for s in line]
+            ticks.update(x)
+            rate = np.array([100 * s["success_rate"] for s in line])
+            bars = np.array(
+                [[100 * s["success_lo95"] for s in line], [100 * s["success_hi95"] for s in line]]
+            )
+            label = f"{planner} ({LABELS[planner]})" if planner in LABELS else planner
+            ax_rate.errorbar(
+                x,
+                rate,
+                yerr=np.maximum(0.0, [rate - bars[0], bars[1] - rate]),
+                marker="o",
+                capsize=3,
+                label=label,
+            )
+            mean = [np.nan if s["travel_time_mean_s"] is None else s["travel_time_mean_s"] for s in line]
+            std = [np.nan if s["travel_time_std_s"] is None else s["travel_time_std_s"] for s in line]
+            ax_time.errorbar(x, mean, yerr=std, marker="o", capsize=3, label=label)
+        ax_rate.set_ylabel("success rate (%)")
+        ax_rate.set_ylim(-5, 105)
+        ax_rate.set_title(f"{fixed}; bars: 95 % Wilson interval")
+        ax_time.set_ylabel("travel time (s), mean ± std")
+        ax_time.set_xlabel(x_label)
+        if ticks:
+            ax_time.set_xticks(sorted(ticks))
+        for ax in (ax_rate, ax_time):
+            ax.grid(alpha=0.3)
+        if planners:
+            ax_rate.legend(fontsize="small")
+        path = out_dir / filename
+        fig.savefig(path, dpi=120)
+        paths.append(path)
+    return paths
+
+
+# --- the study -------------------------------------------------------------------------------------
+
+
+def run_study(
+    protocol: str | Protocol,
+    planners: Sequence[str],
+    out_dir: Path,
+    scenario_files: Sequence[str | Path] | None = None,
+    checkpoints: dict[str, str] | None = None,
+    expert_budget_s: float | None = None,
+    timeout_s: float | None = None,
+    options: FlightOptions | None = None,
+    workers: int = 1,
+    quiet: bool = False,
+) -> dict[str, Any]:
+    """Fly every mission of `protocol` not yet in `out_dir`/missions.csv, then write the summary and
+    the panels over every row of the CSV. Returns {'flown', 'skipped', 'csv', 'summary', 'panels'}.
+    Raises StudyError / ScenarioError / FileNotFoundError before any flight for a bad request, and
+    MissionError (rows so far kept) when a mission fails."""
+    if isinstance(protocol, str):
+        if protocol not in PROTOCOLS:
+            raise StudyError(f"unknown protocol {protocol!r}; valid: {', '.join(PROTOCOLS)}")
+        protocol = PROTOCOLS[protocol]
+    options = options or FlightOptions()
+    specs = planner_specs(planners, checkpoints or {}, expert_budget_s)
+    files = list(scenario_files) if scenario_files else [ROOT / f for f in DEFAULT_SCENES]
+    scenes = [load_scenario(f) for f in files]
+    names = [s.name for s in scenes]
+    if len(set(names)) != len(names):
+        raise StudyError(f"two scenario files share a name ({', '.join(names)}); rows are keyed by it")
+    missions = plan_missions(protocol, scenes, specs, options, timeout_s)
+    for scene in scenes:  # every planner built once per scene before anything flies
+        probe = derive_scenario(scene, Condition(protocol.base_n, protocol.base_density))
+        for spec in specs:
+            check_planner(spec, probe, options)
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    csv_path = out_dir / "missions.csv"
+    todo = pending(missions, read_rows(csv_path))
+    if not quiet:
+        print(
+            f"study {protocol.name}: {len(missions)} missions, {len(missions) - len(todo)} already in"
+            f" {csv_path.name}, {len(todo)} to fly with {max(1, min(workers, len(todo)))} worker(s)",
+            file=sys.stderr,
+            flush=True,
+        )
+    factories = {}
+    jobs = []
+    for mission in todo:
+        spec = next(s for s in specs if s.name == mission.planner)
+        cache = (spec.name, mission.scenario.name)  # the planner depends on the drone, not the world
+        if cache not in factories:
+            factories[cache] = _factory(spec, mission.scenario, options)
+        jobs.append(_Job(mission, factories[cache]))
+
+    log = MissionLog(csv_path)
+    start = time.perf_counter()
+    try:
+        if workers > 1 and jobs:
+            # Spawned, not forked, as evaluate.py: a fork of a process whose torch has started its
+            # thread pools can hang. Unordered: each row is written the moment its mission ends.
+            with multiprocessing.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+                for i, row in enumerate(pool.imap_unordered(_fly_mission, jobs), 1):
+                    log.write(row)
+                    _progress(row, i, len(jobs), start, quiet)
+        else:
+            for i, job in enumerate(jobs, 1):
+                row = _fly_mission(job)
+                log.write(row)
+                _progress(row, i, len(jobs), start, quiet)
+    finally:
+        log.close()
+
+    rows = read_rows(csv_path)
+    unique = list({_row_key(r): r for r in reversed(rows)}.values())[::-1]  # the first row of each mission
+    if len(unique) < len(rows) and not quiet:
+        # Two runs into one --out at once can both fly a mission; count it once.
+        print(
+            f"study: {len(rows) - len(unique)} repeated mission rows in {csv_path.name}, counted once",
+            file=sys.stderr,
+        )
+    rows = unique
+    summary = summarise(rows)
+    title = f"Study ({protocol.name} protocol): {len(rows)} missions in {csv_path.name}"
+    summary_csv, summary_md = write_summary(summary, out_dir, title, protocol)
+    panels = plot_panels(summary, out_dir, protocol)
+    return {
+        "flown": len(jobs),
+        "skipped": len(missions) - len(jobs),
+        "csv": csv_path,
+        "summary": summary,
+        "summary_files": [summary_csv, summary_md],
+        "panels": panels,
+    }
+
+
+def _progress(row: dict[str, Any], i: int, total: int, start: float, quiet: bool) -> None:
+    if quiet:
+        return
+    elapsed = time.perf_counter() - start
+    print(
+        f"[{i}/{total}] {row['scenario']} {row['planner']} N={row['n_agents']} density={row['density']}"
+        f" seed {row['seed']}: {'SUCCESS' if row['success'] else 'FAIL'} reached {row['reached']}"
+        f"/{row['n_agents']} collisions {row['collisions']} wall {row['wall_s']:.0f} s"
+        f" (elapsed {elapsed:.0f} s, about {elapsed / i * (total - i):.0f} s left)",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+# Flags of single-scenario evaluate.py that mean nothing to a protocol run (the protocol sets them).
+_SINGLE_ONLY = {"seeds": "--seeds", "n": "--n", "planner": "--planner", "json": "--json"}
+
+
+def main_from_args(args: argparse.Namespace) -> int:
+    """`evaluate.py --protocol ...`: the study from evaluate.py's parsed flags."""
+    try:
+        given = [flag for field, flag in _SINGLE_ONLY.items() if getattr(args, field) not in (None, False)]
+        if given:
+            raise StudyError(f"{', '.join(given)} belong to single-scenario runs, not --protocol")
+        if args.planners is None:
+            raise StudyError("--protocol needs --planners (e.g. --planners expert,direct)")
+        if args.out is None:
+            raise StudyError("--protocol needs --out DIR (the missions CSV, summary and panels go there)")
+        report = run_study(
+            args.protocol,
+            parse_planners(args.planners),
+            Path(args.out),
+            scenario_files=args.scenario,
+            checkpoints=parse_checkpoints(args.checkpoint),
+            expert_budget_s=args.budget_s,
+            timeout_s=args.timeout,
+            options=FlightOptions(
+                expert_config=ExpertConfig(guidance_scope=args.guidance),
+                corridor=corridor_from_args(args),
+                goal_source=args.goal_source,
+                constraint_row=not args.no_constraint_row,
+            ),
+            workers=args.workers if args.workers is not None else (os.cpu_count() or 1),
+        )
+    except (
+        StudyError,
+        ScenarioError,
+        ValueError,
+        FileNotFoundError,
+        NotImplementedError,
+        MissionError,
+    ) as err:
+        print(f"evaluate: {err}", file=sys.stderr)
+        return 2
+    print(
+        f"flew {report['flown']} missions, skipped {report['skipped']} already done;"
+        f" {report['csv']}, {', '.join(str(p) for p in report['summary_files'])},"
+        f" {', '.join(str(p) for p in report['panels'])}"
+    )
+    return 0
