@@ -4,6 +4,16 @@ Data path: swarm/<id>/scan -> planner.infer (with the neighbours' layer messages
 tick) -> swarm/<id>/layer<k> -> planner.project (the QP) -> swarm/<id>/traj. Zenoh callbacks only
 store messages (newest scan, neighbour table); planning runs on the main thread, so a slow QP
 never blocks message handling.
+
+Faults (comms/README.md "Faults"): a neighbour leaves this agent's graph when its presence token goes
+(SIGKILL: milliseconds; a hung process: about one lease) or when it has been silent for
+`NodeConfig.stale_after_s` (then it is no longer waited for, until it speaks again); every such change
+is logged in the agent's stats (`peer_events`). In sim time no wait for neighbours outlasts its tick:
+once the world has sent a newer scan (it gave up on this tick, e.g. a message was lost) the agent plans
+with what it has. When the world's token goes (the world died, hung past
+its lease, or finished), the agent stops planning and exits cleanly (exit code 0, stats written).
+Aggregation is unit delay only: a layer message is used for the tick after the one it claims, never
+later (comms/neighbours.py), so a delayed or replayed message is never aggregated into a newer tick.
 """
 
 from __future__ import annotations
@@ -42,6 +52,10 @@ class AgentStats:
     neighbours_heard: int = 0  # sum over plans of the neighbours whose messages were aggregated
     neighbour_wait_timeouts: int = 0
     privileged_wait_timeouts: int = 0  # expert, sim time: obstacles or lower-id plans not in by the deadline
+    # Each peer leaving or re-entering this agent's graph: {"peer", "event": "dropped" | "rejoined",
+    # "reason": "presence" | "stale" | "message", "wall": time.time(), "tick": the newest scan's tick}.
+    peer_events: list[dict] = field(default_factory=list)
+    exit_reason: str = "signal"  # "signal" (SIGTERM/SIGINT) or "world_gone"
 
     def record(self, plan: Plan, elapsed_ms: float) -> None:
         self.plans += 1
@@ -58,6 +72,8 @@ class AgentStats:
             "mean_neighbours": self.neighbours_heard / max(1, self.plans),
             "neighbour_wait_timeouts": self.neighbour_wait_timeouts,
             "privileged_wait_timeouts": self.privileged_wait_timeouts,
+            "peer_events": list(self.peer_events),
+            "exit_reason": self.exit_reason,
         }
 
 
@@ -68,7 +84,19 @@ class NodeConfig:
     # Sim time: how long to wait for the neighbours' previous-tick layer messages before planning
     # without the missing ones (a dead neighbour's token outlives it by up to the lease).
     neighbour_wait_s: float = 2.0
+    # A peer whose messages (layers; trajectories for the expert) stopped for this many wall seconds is
+    # dropped from the graph: not waited for in sim time and its stored messages forgotten, until it
+    # speaks again. As long as the neighbour wait, so a slow peer is still waited for one full wait (as
+    # before), but a hung one costs one wait in all, not one per tick until its lease runs out.
+    stale_after_s: float = 2.0
     stats_path: Path | None = None
+
+    def __post_init__(self) -> None:
+        if not self.neighbour_wait_s > 0 or not self.stale_after_s > 0:
+            raise ValueError(
+                f"neighbour_wait_s and stale_after_s must be positive seconds, got {self.neighbour_wait_s!r}"
+                f" and {self.stale_after_s!r}"
+            )
 
 
 class PrivilegedFeed:
@@ -81,8 +109,22 @@ class PrivilegedFeed:
     (MADER's check-recheck) the trajectories of this tick from the lower-id drones, in id order.
     That is the order launch/inprocess.py uses too."""
 
-    def __init__(self, bus: Bus, planner: Planner, agent_id: int, sim_time: bool, wait_s: float) -> None:
+    def __init__(
+        self,
+        bus: Bus,
+        planner: Planner,
+        agent_id: int,
+        sim_time: bool,
+        wait_s: float,
+        stop: threading.Event | None = None,
+        on_heard: Callable[[int, int], None] | None = None,
+        superseded: Callable[[int], bool] | None = None,
+    ) -> None:
         self.planner, self.agent_id, self.sim_time, self.wait_s = planner, agent_id, sim_time, wait_s
+        self.stop = stop or threading.Event()
+        # Whether the world has already sent a newer scan than `tick`: a wait for that tick is over.
+        self.superseded = superseded or (lambda tick: False)
+        self._on_heard = on_heard or (lambda sender, tick: None)  # the node's staleness clock
         self.timeouts = 0
         self._delivered: dict[int, int] = {}  # sender -> newest tick delivered
         if sim_time:
@@ -99,12 +141,14 @@ class PrivilegedFeed:
     def _on_traj(self, key: str, msg: dict) -> None:
         sender = keys.parse_agent_id(key)
         if sender != self.agent_id:
+            self._on_heard(sender, int(msg["tick"]))
             self.planner.observe_trajectory(sender, msg)
 
     def _store_traj(self, key: str, msg: dict) -> None:
         sender = keys.parse_agent_id(key)
         if sender == self.agent_id:
             return
+        self._on_heard(sender, int(msg["tick"]))
         with self._cond:
             by_tick = self._history.setdefault(sender, {})
             by_tick[int(msg["tick"])] = msg
@@ -129,22 +173,35 @@ class PrivilegedFeed:
         if not self.sim_time:
             return
         key = keys.WORLD_OBSTACLES
-        if not self.obstacles.wait(lambda latest: key in latest and latest[key]["tick"] >= tick, self.wait_s):
-            self.timeouts += 1
+        deadline = time.monotonic() + self.wait_s
+        # Short waits, so that a stop (the world is gone) ends this one at once.
+        while not self.obstacles.wait(lambda latest: key in latest and latest[key]["tick"] >= tick, 0.05):
+            if self.stop.is_set():
+                return
+            if time.monotonic() > deadline:
+                self.timeouts += 1
+                break
         if (msg := self.obstacles.get(key)) is not None:
             self.planner.observe_obstacles(msg)
         self._deliver(lambda sender, by_tick: max((t for t in by_tick if t < tick), default=None))
 
-    def before_project(self, tick: int, expected: set[int]) -> None:
+    def before_project(self, tick: int, expected: Callable[[], set[int]]) -> None:
+        """`expected()`: the peers to wait for, asked again as the wait goes on (a peer that turns
+        stale or leaves meanwhile is waited for no longer)."""
         if not self.sim_time:
             return
-        lower = {j for j in expected if j < self.agent_id}
+        deadline = time.monotonic() + self.wait_s
         with self._cond:
-            answered = self._cond.wait_for(
-                lambda: all(tick in self._history.get(j, {}) for j in lower), timeout=self.wait_s
-            )
-        if not answered:
-            self.timeouts += 1
+            while True:
+                lower = {j for j in expected() if j < self.agent_id}
+                if all(tick in self._history.get(j, {}) for j in lower):
+                    break
+                if self.stop.is_set():
+                    return
+                if time.monotonic() > deadline or self.superseded(tick):
+                    self.timeouts += 1
+                    break
+                self._cond.wait(timeout=0.05)
         self._deliver(lambda sender, by_tick: tick if sender < self.agent_id and tick in by_tick else None)
 
 
@@ -159,6 +216,17 @@ class AgentNode:
         self._lock = threading.Lock()
         self._last_tick = -1
         me = config.agent_id
+        # The world's token was seen and then went: set from a Zenoh thread, ends run().
+        self.world_gone = threading.Event()
+        self.world_gone_at: float | None = None  # time.monotonic() when it was noticed
+        self._world_seen = False
+        # Staleness (peers whose messages this agent consumes): when each was last heard (monotonic s),
+        # and the peers now out of the graph with why.
+        self._heard: dict[int, float] = {}
+        self._heard_tick: dict[int, int] = {}  # the newest tick each peer's messages claimed
+        self._dropped: dict[int, str] = {}
+        self.privileged: PrivilegedFeed | None = None
+        self._tracks_peers = planner.uses_layers or getattr(planner, "privileged", False)
         self.scans = bus.mailbox("scan", keys.scan(me))
         bus.declare_presence(keys.presence(me))
         # Sim time: which peers the world asked at each tick (from its poses), so a neighbour that
@@ -166,10 +234,20 @@ class AgentNode:
         self._flying_by_tick: dict[int, set[int]] = {}
         if planner.uses_layers:
             bus.subscribe("layer", keys.ALL_LAYERS, self._on_layer)
-            bus.watch_presence(keys.ALL_PRESENCE, on_join=lambda key: None, on_leave=self._on_leave)
-        self.privileged: PrivilegedFeed | None = None
+        # Every planner watches presence: the world's token (its death stops this agent) and the
+        # peers' (a dead peer leaves the graph).
+        bus.watch_presence(keys.ALL_PRESENCE, on_join=self._on_join, on_leave=self._on_leave)
         if getattr(planner, "privileged", False):
-            self.privileged = PrivilegedFeed(bus, planner, me, config.sim_time, config.neighbour_wait_s)
+            self.privileged = PrivilegedFeed(
+                bus,
+                planner,
+                me,
+                config.sim_time,
+                config.neighbour_wait_s,
+                self.stop,
+                self._on_heard,
+                self._superseded,
+            )
         if config.sim_time and (planner.uses_layers or self.privileged is not None):
             bus.subscribe("poses", keys.WORLD_POSES, self._on_poses)
 
@@ -177,7 +255,25 @@ class AgentNode:
     def _on_layer(self, key: str, msg: dict) -> None:
         sender, layer = keys.parse_layer(key)
         if sender != self.config.agent_id:
+            self._on_heard(sender, int(msg["tick"]))
             self.table.update(sender, layer, msg["tick"], msg["position"], msg["features"])
+
+    def _on_heard(self, sender: int, tick: int) -> None:
+        with self._lock:
+            reason = self._dropped.get(sender)
+            if reason == "presence":
+                return  # a message still in flight from a peer whose token went: it rejoins by presence
+            self._heard[sender] = time.monotonic()
+            self._heard_tick[sender] = max(tick, self._heard_tick.get(sender, -1))
+            if reason == "stale":
+                del self._dropped[sender]
+                self._peer_event(sender, "rejoined", "message")
+
+    def _peer_event(self, peer: int, event: str, reason: str) -> None:
+        """Log a graph change (under self._lock)."""
+        self.stats.peer_events.append(
+            {"peer": peer, "event": event, "reason": reason, "wall": time.time(), "tick": self._last_tick}
+        )
 
     def _on_poses(self, key: str, msg: dict) -> None:
         flying = {int(i) for i, status in zip(msg["ids"], msg["statuses"], strict=True) if status == "flying"}
@@ -186,20 +282,81 @@ class AgentNode:
             for old in [t for t in self._flying_by_tick if t < msg["tick"] - 8]:
                 del self._flying_by_tick[old]
 
-    def _on_leave(self, key: str) -> None:
+    def _on_join(self, key: str) -> None:
+        if key == keys.WORLD_PRESENCE:
+            self._world_seen = True
+            return
         try:
-            self.table.remove(keys.parse_agent_id(key))
+            peer = keys.parse_agent_id(key)
         except ValueError:
-            pass  # the world's token, or another non-agent process
+            return  # another non-agent process
+        if peer == self.config.agent_id:
+            return
+        with self._lock:
+            self._heard.setdefault(peer, time.monotonic())  # silence counts from when it appeared
+            if self._dropped.get(peer) == "presence":
+                del self._dropped[peer]
+                self._peer_event(peer, "rejoined", "presence")
+
+    def _on_leave(self, key: str) -> None:
+        if key == keys.WORLD_PRESENCE:
+            if self._world_seen and not self.world_gone.is_set():
+                self.world_gone_at = time.monotonic()
+                self.world_gone.set()
+                self.stop.set()
+            return
+        try:
+            peer = keys.parse_agent_id(key)
+        except ValueError:
+            return  # another non-agent process
+        if peer == self.config.agent_id:
+            return  # its own token, withdrawn as its Bus closes
+        self.table.remove(peer)
+        with self._lock:
+            self._heard.pop(peer, None)
+            self._heard_tick.pop(peer, None)
+            if self._dropped.get(peer) != "presence":
+                self._dropped[peer] = "presence"
+                self._peer_event(peer, "dropped", "presence")
+
+    def stale_peers(self, needed_tick: int) -> set[int]:
+        """Peers (of planners that hear peers) that owe a message of `needed_tick` and have been silent
+        for longer than the staleness bound. A peer that already sent it is not stale however long it
+        has been quiet since: in lockstep it cannot send more before the world's next tick. Each newly
+        stale peer is dropped from the graph here (its stored messages forgotten, logged)."""
+        if not self._tracks_peers:
+            return set()
+        now = time.monotonic()
+        bound = self.config.stale_after_s
+        with self._lock:
+            newly = [
+                p
+                for p, t in self._heard.items()
+                if now - t > bound and self._heard_tick.get(p, -1) < needed_tick and p not in self._dropped
+            ]
+            for p in newly:
+                self._dropped[p] = "stale"
+                self._peer_event(p, "dropped", "stale")
+            stale = {p for p, reason in self._dropped.items() if reason == "stale"}
+        for p in newly:
+            self.table.remove(p)
+        return stale
+
+    def _superseded(self, tick: int) -> bool:
+        """The world already sent a scan newer than `tick` (it gave up waiting for this tick's answer,
+        e.g. a message was lost): waiting longer for this tick's neighbours helps no one."""
+        msg = self.scans.get(keys.scan(self.config.agent_id))
+        return msg is not None and msg["tick"] > tick
 
     def _alive_peers(self) -> set[int]:
         return keys.agent_ids(self.bus.alive()) - {self.config.agent_id}
 
     def _expected_peers(self, tick: int) -> set[int]:
-        """Live peers the world asked at `tick` (all live peers if its poses of that tick are missing)."""
+        """Live, not stale peers the world asked at `tick` (all of them if its poses of that tick are
+        missing)."""
         with self._lock:
             asked = self._flying_by_tick.get(tick)
-        alive = self._alive_peers()
+        alive = self._alive_peers() - self.stale_peers(tick)
         return alive if asked is None else alive & asked
 
     def _wait_for_neighbours(self, tick: int) -> None:
@@ -210,9 +367,14 @@ class AgentNode:
             return
         deadline = time.monotonic() + self.config.neighbour_wait_s
         me = self.config.agent_id
-        while time.monotonic() < deadline and not self.stop.is_set():
+        stale_before = self.stale_peers(tick - 1)
+        while time.monotonic() < deadline and not self.stop.is_set() and not self._superseded(tick):
             heard = self.table.neighbours(me, np.zeros(3), np.inf, tick)  # every sender, any distance
             if self._expected_peers(tick - 1) - {me} <= heard.keys():
+                if self.stale_peers(tick - 1) - stale_before:
+                    # It ended because a peer turned stale while waited for: a wait without it all the
+                    # same (later ticks no longer wait for that peer).
+                    self.stats.neighbour_wait_timeouts += 1
                 return
             time.sleep(0.0005)
         self.stats.neighbour_wait_timeouts += 1
@@ -223,6 +385,9 @@ class AgentNode:
         started = time.perf_counter()
         if self.planner.uses_layers and self.config.sim_time:
             self._wait_for_neighbours(scan.tick)
+        self.stale_peers(scan.tick - 1)  # real time too: a silent peer leaves the graph (logged)
+        if self.stop.is_set():
+            return  # stopping (the world is gone, or a signal): no plan for a tick nobody will fly
         neighbours = {}
         if self.planner.uses_layers:
             heard = self.table.neighbours(me, scan.position, self.planner.config.sensing_range, scan.tick)
@@ -239,7 +404,7 @@ class AgentNode:
                     {"tick": scan.tick, "position": scan.position, "features": features},
                 )
         if self.privileged is not None:
-            self.privileged.before_project(scan.tick, self._expected_peers(scan.tick))
+            self.privileged.before_project(scan.tick, lambda: self._expected_peers(scan.tick))
             self.stats.privileged_wait_timeouts = self.privileged.timeouts
         plan = self.planner.project(scan, inference)
         elapsed_ms = (time.perf_counter() - started) * 1e3
@@ -292,7 +457,7 @@ class AgentNode:
 
 
 def run_agent(config: NodeConfig, planner: Planner, zenoh: ZenohOptions) -> int:
-    """Run until SIGTERM/SIGINT; returns the process exit code."""
+    """Run until SIGTERM/SIGINT or the world's departure; returns the process exit code (0 for both)."""
     with Bus(zenoh, name=f"agent-{config.agent_id}") as bus:
         node = AgentNode(config, planner, bus)
         for sig in (signal.SIGTERM, signal.SIGINT):
@@ -301,5 +466,8 @@ def run_agent(config: NodeConfig, planner: Planner, zenoh: ZenohOptions) -> int:
         try:
             node.run()
         finally:
+            if node.world_gone.is_set():
+                node.stats.exit_reason = "world_gone"
+                log.warning("agent %d: the world's presence is gone: stopping", config.agent_id)
             node.write_stats()
     return 0

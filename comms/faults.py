@@ -1,4 +1,5 @@
-"""Seeded network faults applied at the receiver: fixed delay, uniform jitter and Bernoulli loss.
+"""Seeded network faults applied at the receiver: fixed delay, uniform jitter, Bernoulli or
+Gilbert-Elliott (bursty) loss per key class, and timed partitions between sets of agents.
 
 The kernel here has no netem, so this is how delay and loss get into a run. As in RMADER's simulated
 delay, each received message of a faulted class is either dropped or queued until its delivery time
@@ -8,10 +9,12 @@ thread and no queue: handlers are called directly on the delivery thread, as bef
 
 Reproducible: whether the n-th message on a key is dropped, and its jitter, are a hash of
 (seed, receiving process name, key, n). Two runs with the same seed drop the same messages, whatever
-the thread interleaving between senders, and every process draws its own pattern.
+the thread interleaving between senders, and every process draws its own pattern. Gilbert-Elliott loss
+keeps one two-state chain per key, stepped by a third hashed draw per message. A partition is timed by
+the tick each message claims (tick / tick_hz, in sim seconds), not by the wall clock, so in sim time it
+cuts the same messages run after run.
 
-Not here yet (issue 12): Gilbert-Elliott (bursty) loss, partitions, process faults (--stop, --kill-world,
---kill-random) and the fault timeline in the run's event history.
+Process faults (SIGKILL, SIGSTOP/SIGCONT, the world's death) are the launcher's (launch/swarm.py).
 """
 
 from __future__ import annotations
@@ -19,52 +22,296 @@ from __future__ import annotations
 import argparse
 import hashlib
 import heapq
+import math
+import re
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from comms import keys
+
 # The key classes a fault can apply to (message kinds of comms/messages.py on agent keys).
 FAULT_CLASSES = ("layer", "traj", "scan")
+# What a partition cuts: the kinds an agent publishes that other agents read (layers; the expert
+# reads the others' trajectories). Scans come from the world, and the world is on no side.
+PARTITION_CLASSES = ("layer", "traj")
 
 Deliver = Callable[[str, dict[str, Any]], None]
 
 
+def _check_number(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value:
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    return float(value)
+
+
+def _check_probability(name: str, value: Any) -> float:
+    value = _check_number(name, value)
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"{name} must be a probability in [0, 1], got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class GilbertElliott:
+    """Bursty loss: a two-state Markov chain per key, stepped once per message. In the good state a
+    message is lost with probability `loss_good`, in the bad one with `loss_bad`; after each message
+    the chain goes good -> bad with probability `p_bad` and bad -> good with `p_good` (so a stay in
+    the bad state lasts 1 / p_good messages on average). Every key starts in the good state.
+    `GilbertElliott.from_mean(loss, burst)` is Gilbert's special case (good delivers, bad drops)."""
+
+    p_bad: float
+    p_good: float
+    loss_good: float = 0.0
+    loss_bad: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("p_bad", "p_good", "loss_good", "loss_bad"):
+            object.__setattr__(self, name, _check_probability(name, getattr(self, name)))
+        if self.p_bad == 0 or self.p_good == 0:
+            # A chain that never leaves a state is Bernoulli loss (or no loss): say so rather than
+            # silently never entering (or never leaving) the bad state.
+            raise ValueError(
+                f"p_bad and p_good must be > 0 (got {self.p_bad!r}, {self.p_good!r}); for loss without"
+                " bursts use loss alone"
+            )
+
+    @classmethod
+    def from_mean(cls, loss: float, burst: float) -> GilbertElliott:
+        """Gilbert's model with mean loss `loss` in bursts of `burst` messages on average."""
+        loss, burst = _check_number("loss", loss), _check_number("burst", burst)
+        if not 0.0 < loss < 1.0:
+            raise ValueError(f"bursty loss needs a mean loss in (0, 1), got {loss!r}")
+        if not 1.0 <= burst < math.inf:
+            raise ValueError(f"the mean burst length must be >= 1 message, got {burst!r}")
+        p_good = 1.0 / burst
+        p_bad = loss * p_good / (1.0 - loss)  # stationary P(bad) = p_bad / (p_bad + p_good) = loss
+        if p_bad > 1.0:
+            raise ValueError(
+                f"mean loss {loss:g} in bursts of {burst:g} messages is impossible (the good state would"
+                f" have to last less than one message): use bursts of at least {loss / (1 - loss):.3g}"
+            )
+        return cls(p_bad, p_good, 0.0, 1.0)
+
+    @classmethod
+    def parse(cls, text: str) -> GilbertElliott:
+        """'P_BAD,P_GOOD' or 'P_BAD,P_GOOD,LOSS_GOOD,LOSS_BAD' (see the class)."""
+        parts = [p.strip() for p in str(text).split(",")]
+        if len(parts) not in (2, 4):
+            raise ValueError(f"expected P_BAD,P_GOOD[,LOSS_GOOD,LOSS_BAD], got {text!r}")
+        try:
+            values = [float(p) for p in parts]
+        except ValueError:
+            raise ValueError(f"expected numbers in P_BAD,P_GOOD[,LOSS_GOOD,LOSS_BAD], got {text!r}") from None
+        return cls(*values)
+
+    @property
+    def stationary_bad(self) -> float:
+        return self.p_bad / (self.p_bad + self.p_good)
+
+    @property
+    def mean_loss(self) -> float:
+        pi = self.stationary_bad
+        return pi * self.loss_bad + (1.0 - pi) * self.loss_good
+
+    @property
+    def mean_burst(self) -> float:
+        """Mean length of a stay in the bad state, in messages."""
+        return 1.0 / self.p_good
+
+    def to_text(self) -> str:
+        return f"{self.p_bad!r},{self.p_good!r},{self.loss_good!r},{self.loss_bad!r}"
+
+    def as_dict(self) -> dict[str, float]:
+        return {
+            "p_bad": self.p_bad,
+            "p_good": self.p_good,
+            "loss_good": self.loss_good,
+            "loss_bad": self.loss_bad,
+            "mean_loss": self.mean_loss,
+            "mean_burst": self.mean_burst,
+        }
+
+
 @dataclass(frozen=True)
 class LinkFault:
-    """What happens to each received message of one class: dropped with probability `loss`, else
-    delivered `delay_ms` + U(0, `jitter_ms`) after it arrived."""
+    """What happens to each received message of one class: dropped with probability `loss`
+    (Bernoulli) or by a `gilbert_elliott` chain (bursty; not both), else delivered `delay_ms` +
+    U(0, `jitter_ms`) after it arrived."""
 
     delay_ms: float = 0.0
     jitter_ms: float = 0.0
     loss: float = 0.0
+    gilbert_elliott: GilbertElliott | None = None
 
     def __post_init__(self) -> None:
         for name in ("delay_ms", "jitter_ms", "loss"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value:
-                raise ValueError(f"{name} must be a number, got {value!r}")
-            object.__setattr__(self, name, float(value))
+            object.__setattr__(self, name, _check_number(name, getattr(self, name)))
         if self.delay_ms < 0 or self.delay_ms == float("inf"):
             raise ValueError(f"delay_ms must be finite and >= 0, got {self.delay_ms!r}")
         if self.jitter_ms < 0 or self.jitter_ms == float("inf"):
             raise ValueError(f"jitter_ms must be finite and >= 0, got {self.jitter_ms!r}")
         if not 0.0 <= self.loss <= 1.0:
             raise ValueError(f"loss must be a probability in [0, 1], got {self.loss!r}")
+        ge = self.gilbert_elliott
+        if ge is not None and not isinstance(ge, GilbertElliott):
+            raise ValueError(f"gilbert_elliott must be a GilbertElliott, got {ge!r}")
+        if ge is not None and self.loss > 0:
+            raise ValueError("give either loss (Bernoulli) or gilbert_elliott (bursty loss), not both")
 
     @property
     def active(self) -> bool:
-        return self.loss > 0 or self.delays
+        return self.loss > 0 or self.gilbert_elliott is not None or self.delays
 
     @property
     def delays(self) -> bool:
         return self.delay_ms > 0 or self.jitter_ms > 0
 
+    def as_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"delay_ms": self.delay_ms, "jitter_ms": self.jitter_ms, "loss": self.loss}
+        if self.gilbert_elliott is not None:
+            out["gilbert_elliott"] = self.gilbert_elliott.as_dict()
+        return out
+
+    def describe(self) -> str:
+        text = f"delay {self.delay_ms:g} ms + U(0, {self.jitter_ms:g}) ms, "
+        ge = self.gilbert_elliott
+        if ge is None:
+            return text + f"loss {self.loss:g}"
+        return text + (
+            f"bursty loss (Gilbert-Elliott p_bad {ge.p_bad:.3g}, p_good {ge.p_good:.3g}, loss"
+            f" {ge.loss_good:g}/{ge.loss_bad:g}: mean {ge.mean_loss:.3g} in bursts of {ge.mean_burst:.3g})"
+        )
+
+
+# The fault of a class that only a partition touches: checked for the cut, then passed untouched.
+_NO_LINK_FAULT = LinkFault()
+
+_GROUP_SEPARATORS = re.compile(r"[|/]")
+
+
+def _parse_ids(text: str, what: str) -> frozenset[int]:
+    ids: set[int] = set()
+    for item in text.split(","):
+        item = item.strip()
+        m = re.fullmatch(r"(\d+)(?:-(\d+))?", item)
+        if m is None:
+            raise ValueError(f"{what}: {item!r} is not an agent id or a range like 0-3")
+        lo, hi = int(m.group(1)), int(m.group(2) if m.group(2) is not None else m.group(1))
+        if hi < lo:
+            raise ValueError(f"{what}: range {item!r} runs backwards")
+        ids.update(range(lo, hi + 1))
+    return frozenset(ids)
+
+
+def _ids_text(ids: Iterable[int]) -> str:
+    """Sorted ids with runs as ranges: {0, 1, 2, 5} -> '0-2,5'."""
+    out: list[str] = []
+    run: list[int] = []
+    for i in sorted(ids):
+        if run and i == run[-1] + 1:
+            run.append(i)
+            continue
+        if run:
+            out.append(str(run[0]) if len(run) == 1 else f"{run[0]}-{run[-1]}")
+        run = [i]
+    if run:
+        out.append(str(run[0]) if len(run) == 1 else f"{run[0]}-{run[-1]}")
+    return ",".join(out)
+
+
+@dataclass(frozen=True)
+class Partition:
+    """From sim time `start_s` for `duration_s`, agents on different sides hear nothing of each other.
+    The sides are `groups` plus one more: every agent listed in no group (so a single group is cut off
+    from the rest of the swarm). Written `GROUPS@START:DURATION`, the groups separated by `/` or `|`,
+    each a comma list of ids and ranges: `0-3/4-7@5:10`, `0,2/1,3@2:1`, `5@0:30` (5 alone)."""
+
+    groups: tuple[frozenset[int], ...]
+    start_s: float
+    duration_s: float
+
+    def __post_init__(self) -> None:
+        groups = tuple(frozenset(g) for g in self.groups)
+        if not groups or any(not g for g in groups):
+            raise ValueError("a partition needs at least one non-empty group of agents")
+        seen: set[int] = set()
+        for g in groups:
+            if any(isinstance(i, bool) or not isinstance(i, int) or i < 0 for i in g):
+                raise ValueError(f"agent ids must be non-negative ints, got {sorted(g, key=str)}")
+            twice = seen & g
+            if twice:
+                raise ValueError(f"agents {_ids_text(twice)} are in two groups of one partition")
+            seen |= g
+        object.__setattr__(self, "groups", tuple(sorted(groups, key=min)))
+        for name in ("start_s", "duration_s"):
+            object.__setattr__(self, name, _check_number(name, getattr(self, name)))
+        if not 0.0 <= self.start_s < math.inf:
+            raise ValueError(f"a partition's start must be finite sim seconds >= 0, got {self.start_s!r}")
+        if not 0.0 < self.duration_s < math.inf:
+            raise ValueError(f"a partition's duration must be finite seconds > 0, got {self.duration_s!r}")
+
+    @classmethod
+    def parse(cls, text: str) -> Partition:
+        text = str(text).strip()
+        groups_text, at, window = text.partition("@")
+        start, colon, duration = window.partition(":")
+        if not at or not colon or not groups_text.strip():
+            raise ValueError(
+                f"a partition is GROUPS@START:DURATION (e.g. 0-3/4-7@5:10: agents 0-3 and 4-7 hear nothing"
+                f" of each other from 5 s for 10 s), got {text!r}"
+            )
+        try:
+            start_s, duration_s = float(start), float(duration)
+        except ValueError:
+            raise ValueError(f"partition {text!r}: START and DURATION must be seconds") from None
+        groups = tuple(_parse_ids(g, f"partition {text!r}") for g in _GROUP_SEPARATORS.split(groups_text))
+        return cls(groups, start_s, duration_s)
+
+    @property
+    def end_s(self) -> float:
+        return self.start_s + self.duration_s
+
+    @property
+    def agents(self) -> frozenset[int]:
+        return frozenset().union(*self.groups)
+
+    def side(self, agent: int) -> int:
+        for k, g in enumerate(self.groups):
+            if agent in g:
+                return k
+        return len(self.groups)  # the rest of the swarm
+
+    def separates(self, a: int, b: int) -> bool:
+        return self.side(a) != self.side(b)
+
+    def covers(self, t: float) -> bool:
+        """Whether sim time t is inside the window [start, start + duration)."""
+        eps = 1e-9  # tick / rate lands on the bounds in floating point: 75 / 15 is 5.0 (or a hair off)
+        return self.start_s - eps <= t < self.end_s - eps
+
+    def to_text(self) -> str:
+        return "/".join(_ids_text(g) for g in self.groups) + f"@{self.start_s!r}:{self.duration_s!r}"
+
+    def describe(self) -> str:
+        sides = " | ".join(_ids_text(g) for g in self.groups)
+        return f"partition {sides} | the rest, from {self.start_s:g} s for {self.duration_s:g} s"
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "groups": [sorted(g) for g in self.groups],
+            "start_s": self.start_s,
+            "duration_s": self.duration_s,
+        }
+
 
 @dataclass(frozen=True)
 class FaultConfig:
-    """The faults of one process's subscriptions: a `LinkFault` per key class, and the run's seed.
+    """The faults of one process's subscriptions: a `LinkFault` per key class, timed `partitions`
+    between agents (which need `tick_hz`, the world's tick rate, to read a message's tick as sim time),
+    and the run's seed.
 
     `FaultConfig()` is off. `FaultConfig.uniform(delay_ms=50, loss=0.1)` puts the same fault on every
     class of `classes` (default all of FAULT_CLASSES).
@@ -72,6 +319,8 @@ class FaultConfig:
 
     per_class: Mapping[str, LinkFault] = field(default_factory=dict)
     seed: int = 0
+    partitions: tuple[Partition, ...] = ()
+    tick_hz: float | None = None
 
     def __post_init__(self) -> None:
         unknown = sorted(set(self.per_class) - set(FAULT_CLASSES))
@@ -87,6 +336,23 @@ class FaultConfig:
             c: self.per_class[c] for c in FAULT_CLASSES if c in self.per_class and self.per_class[c].active
         }
         object.__setattr__(self, "per_class", active)
+        partitions = tuple(self.partitions)
+        for p in partitions:
+            if not isinstance(p, Partition):
+                raise ValueError(f"partitions must be Partition objects, got {p!r}")
+        object.__setattr__(self, "partitions", partitions)
+        if not partitions:
+            object.__setattr__(self, "tick_hz", None)  # unused without partitions: off configs compare equal
+        elif self.tick_hz is None:
+            raise ValueError(
+                "partitions are timed by each message's tick: tick_hz (the world's tick rate, the"
+                " scenario's sensing rate_hz) is needed"
+            )
+        else:
+            hz = _check_number("tick_hz", self.tick_hz)
+            if not 0 < hz < math.inf:
+                raise ValueError(f"tick_hz must be a positive rate, got {self.tick_hz!r}")
+            object.__setattr__(self, "tick_hz", hz)
 
     @classmethod
     def uniform(
@@ -96,28 +362,52 @@ class FaultConfig:
         loss: float = 0.0,
         classes: Iterable[str] = FAULT_CLASSES,
         seed: int = 0,
+        gilbert_elliott: GilbertElliott | None = None,
+        partitions: Iterable[Partition] = (),
+        tick_hz: float | None = None,
     ) -> FaultConfig:
-        fault = LinkFault(delay_ms, jitter_ms, loss)
-        return cls({c: fault for c in parse_classes(classes)}, seed)
+        fault = LinkFault(delay_ms, jitter_ms, loss, gilbert_elliott)
+        return cls({c: fault for c in parse_classes(classes)}, seed, tuple(partitions), tick_hz)
 
     @property
     def active(self) -> bool:
-        return bool(self.per_class)
+        return bool(self.per_class) or bool(self.partitions)
 
     def for_kind(self, kind: str | None) -> LinkFault | None:
-        """The fault on messages of `kind`, None when they pass untouched."""
-        return self.per_class.get(kind) if kind is not None else None
+        """The fault on messages of `kind`, None when they pass untouched (a class only a partition
+        can cut gets a fault that does nothing else, so that the Bus gives it a gate)."""
+        if kind is None:
+            return None
+        fault = self.per_class.get(kind)
+        if fault is None and self.partitions and kind in PARTITION_CLASSES:
+            return _NO_LINK_FAULT
+        return fault
+
+    def cuts(self, receiver: int | None, kind: str, key: str, msg: Mapping[str, Any]) -> Partition | None:
+        """The partition that keeps this message of an agent's key from agent `receiver`, if any."""
+        if receiver is None or not self.partitions or kind not in PARTITION_CLASSES:
+            return None
+        try:
+            sender = keys.parse_agent_id(key)
+            t = int(msg["tick"]) / self.tick_hz  # type: ignore[operator]
+        except (keys.KeyFormatError, KeyError, TypeError, ValueError):
+            return None
+        for p in self.partitions:
+            if p.covers(t) and p.separates(sender, receiver):
+                return p
+        return None
 
     def as_dict(self) -> dict[str, Any]:
         """What result.json records (`measurements.faults`)."""
-        return {
+        out: dict[str, Any] = {
             "seed": self.seed,
             "applied_at": "receiver",
-            "classes": {
-                c: {"delay_ms": f.delay_ms, "jitter_ms": f.jitter_ms, "loss": f.loss}
-                for c, f in self.per_class.items()
-            },
+            "classes": {c: f.as_dict() for c, f in self.per_class.items()},
+            "partitions": [p.as_dict() for p in self.partitions],
         }
+        if self.partitions:
+            out["tick_hz"] = self.tick_hz
+        return out
 
     def describe(self) -> str:
         if not self.active:
@@ -125,10 +415,8 @@ class FaultConfig:
         groups: dict[LinkFault, list[str]] = {}
         for c, f in self.per_class.items():
             groups.setdefault(f, []).append(c)
-        parts = [
-            f"{'/'.join(cs)}: delay {f.delay_ms:g} ms + U(0, {f.jitter_ms:g}) ms, loss {f.loss:g}"
-            for f, cs in groups.items()
-        ]
+        parts = [f"{'/'.join(cs)}: {f.describe()}" for f, cs in groups.items()]
+        parts += [p.describe() for p in self.partitions]
         return "; ".join(parts) + f" (seed {self.seed}, at the receiver)"
 
     def to_argv(self) -> list[str]:
@@ -136,14 +424,21 @@ class FaultConfig:
         all its classes only, as on the command line."""
         if not self.active:
             return []
+        argv: list[str] = []
         faults = set(self.per_class.values())
-        if len(faults) != 1:
+        if len(faults) > 1:
             raise ValueError("to_argv needs one LinkFault for all faulted classes (the flags hold one)")
-        (f,) = faults
-        return [
-            "--delay-ms", repr(f.delay_ms), "--jitter-ms", repr(f.jitter_ms), "--loss", repr(f.loss),
-            "--fault-keys", ",".join(self.per_class), "--fault-seed", str(self.seed),
-        ]  # fmt: skip
+        if faults:
+            (f,) = faults
+            argv += ["--delay-ms", repr(f.delay_ms), "--jitter-ms", repr(f.jitter_ms), "--loss", repr(f.loss)]
+            if f.gilbert_elliott is not None:
+                argv += ["--gilbert-elliott", f.gilbert_elliott.to_text()]
+            argv += ["--fault-keys", ",".join(self.per_class)]
+        for p in self.partitions:
+            argv.append(f"--partition={p.to_text()}")
+        if self.partitions:
+            argv += ["--fault-tick-hz", repr(self.tick_hz)]
+        return argv + ["--fault-seed", str(self.seed)]
 
 
 def parse_classes(classes: Iterable[str] | str) -> tuple[str, ...]:
@@ -171,11 +466,45 @@ def add_fault_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
         "--loss", type=_probability, default=0.0, help="probability that a message is dropped, in [0, 1]"
     )
     g.add_argument(
+        "--loss-burst",
+        type=_burst,
+        default=None,
+        metavar="MESSAGES",
+        help="with --loss: drop in bursts of this many messages on average (Gilbert's model: a good state"
+        " that delivers, a bad one that drops, per key), at the same mean loss",
+    )
+    g.add_argument(
+        "--gilbert-elliott",
+        type=_gilbert_elliott,
+        default=None,
+        metavar="P_BAD,P_GOOD[,LOSS_GOOD,LOSS_BAD]",
+        help="bursty loss, the general Gilbert-Elliott chain per key: P(good->bad) and P(bad->good) per"
+        " message, and the loss in each state (default 0 and 1); instead of --loss",
+    )
+    g.add_argument(
         "--fault-keys",
         type=_classes,
         default=",".join(FAULT_CLASSES),
         metavar="CLASSES",
         help="the key classes the faults apply to, comma separated (default %(default)s)",
+    )
+    g.add_argument(
+        "--partition",
+        type=_partition,
+        action="append",
+        default=[],
+        metavar="GROUPS@START:DURATION",
+        help="from sim time START for DURATION seconds, agents of different groups hear nothing of each"
+        " other (layers, trajectories); groups separated by / (or |, quoted), each ids and ranges, agents"
+        " in no group one more side: 0-3/4-7@5:10, 2@1:3 (repeatable)",
+    )
+    g.add_argument(
+        "--fault-tick-hz",
+        type=_rate,
+        default=None,
+        metavar="HZ",
+        help="the world's tick rate, to time --partition by each message's tick (launch/swarm.py passes"
+        " the scenario's)",
     )
     g.add_argument(
         "--fault-seed",
@@ -218,13 +547,65 @@ def _classes(text: str) -> str:
     return text
 
 
-def faults_from_args(ns: argparse.Namespace, default_seed: int = 0) -> FaultConfig:
+def _burst(text: str) -> float:
+    value = _number(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"a mean burst is at least 1 message, got {text!r}")
+    return value
+
+
+def _rate(text: str) -> float:
+    value = _number(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"a tick rate must be > 0 Hz, got {text!r}")
+    return value
+
+
+def _gilbert_elliott(text: str) -> GilbertElliott:
+    try:
+        return GilbertElliott.parse(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"--gilbert-elliott: {err}") from None
+
+
+def _partition(text: str) -> Partition:
+    try:
+        return Partition.parse(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def faults_from_args(
+    ns: argparse.Namespace, default_seed: int = 0, default_tick_hz: float | None = None
+) -> FaultConfig:
     """The FaultConfig of a parser that went through `add_fault_args` (off if it did not);
-    `default_seed` stands where no --fault-seed was given."""
+    `default_seed` and `default_tick_hz` stand where --fault-seed and --fault-tick-hz were not given.
+    Raises ValueError for flags that do not go together (e.g. --loss-burst without --loss)."""
     if not hasattr(ns, "loss"):
         return FaultConfig()
     seed = default_seed if ns.fault_seed is None else ns.fault_seed
-    return FaultConfig.uniform(ns.delay_ms, ns.jitter_ms, ns.loss, parse_classes(ns.fault_keys), seed)
+    loss = ns.loss
+    ge: GilbertElliott | None = getattr(ns, "gilbert_elliott", None)
+    burst = getattr(ns, "loss_burst", None)
+    if ge is not None and (loss > 0 or burst is not None):
+        raise ValueError(
+            "--gilbert-elliott is a loss model of its own: give it without --loss and --loss-burst"
+        )
+    if burst is not None:
+        if not loss > 0:
+            raise ValueError("--loss-burst needs --loss (the mean loss of the bursty model)")
+        ge, loss = GilbertElliott.from_mean(loss, burst), 0.0
+    tick_hz = getattr(ns, "fault_tick_hz", None)
+    return FaultConfig.uniform(
+        ns.delay_ms,
+        ns.jitter_ms,
+        loss,
+        parse_classes(ns.fault_keys),
+        seed,
+        gilbert_elliott=ge,
+        partitions=getattr(ns, "partition", None) or (),
+        tick_hz=default_tick_hz if tick_hz is None else tick_hz,
+    )
 
 
 def _draws(seed: int, receiver: str, key: str, n: int) -> tuple[float, float]:
@@ -236,22 +617,43 @@ def _draws(seed: int, receiver: str, key: str, n: int) -> tuple[float, float]:
     )
 
 
+def _state_draw(seed: int, receiver: str, key: str, n: int) -> float:
+    """The uniform that steps a Gilbert-Elliott chain after the n-th message (its own hash, so that
+    Bernoulli runs keep their drop patterns)."""
+    digest = hashlib.blake2b(f"{seed}|{receiver}|{key}|{n}|ge".encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "little") / 2.0**64
+
+
+_AGENT_RECEIVER = re.compile(r"agent-(0|[1-9][0-9]*)")
+
+
+def receiver_agent(receiver: str) -> int | None:
+    """The agent id of a receiving process named as agents name their Bus ('agent-3' -> 3), else None
+    (the world, monitors: on no side of a partition)."""
+    m = _AGENT_RECEIVER.fullmatch(receiver)
+    return None if m is None else int(m.group(1))
+
+
 class FaultGate:
     """The faults of one subscription. `offer(kind, key, msg)` runs on the subscription's delivery
-    thread: it returns False for a dropped message, calls `deliver` at once for an untouched one, and
-    queues a delayed one for the gate's own timer thread (started on the first delayed message), which
-    delivers in time order, keeping each key's order (an ordered transport, as Zenoh over TCP)."""
+    thread: it returns False for a dropped message (lost, or cut by a partition), calls `deliver` at
+    once for an untouched one, and queues a delayed one for the gate's own timer thread (started on the
+    first delayed message), which delivers in time order, keeping each key's order (an ordered
+    transport, as Zenoh over TCP)."""
 
     def __init__(self, config: FaultConfig, receiver: str, deliver: Deliver, name: str = "faults") -> None:
         self.config, self.receiver, self._deliver, self._name = config, receiver, deliver, name
+        self._receiver_agent = receiver_agent(receiver)
         self._seen: dict[str, int] = {}  # messages offered per key (the n of the draws)
+        self._bad: dict[str, bool] = {}  # Gilbert-Elliott: whether each key's chain is in the bad state
         self._last_due: dict[str, float] = {}  # each key's latest delivery time: keeps its order
         self._heap: list[tuple[float, int, str, dict[str, Any]]] = []
         self._order = 0
         self._cond = threading.Condition()
         self._thread: threading.Thread | None = None
         self._closed = False
-        self.dropped = 0
+        self.dropped = 0  # lost and cut together (the Bus's fault_dropped)
+        self.partitioned = 0  # of which cut by a partition
         self.delayed = 0
 
     def offer(self, kind: str, key: str, msg: dict[str, Any]) -> bool:
@@ -259,10 +661,25 @@ class FaultGate:
         if fault is None:
             self._deliver(key, msg)
             return True
+        if self.config.partitions and self.config.cuts(self._receiver_agent, kind, key, msg) is not None:
+            self.dropped += 1
+            self.partitioned += 1
+            return False
+        if not fault.active:
+            self._deliver(key, msg)
+            return True
         n = self._seen.get(key, 0)
         self._seen[key] = n + 1
         u_loss, u_jitter = _draws(self.config.seed, self.receiver, key, n)
-        if u_loss < fault.loss:
+        ge = fault.gilbert_elliott
+        if ge is None:
+            lost = u_loss < fault.loss
+        else:
+            bad = self._bad.get(key, False)
+            lost = u_loss < (ge.loss_bad if bad else ge.loss_good)
+            u_state = _state_draw(self.config.seed, self.receiver, key, n)
+            self._bad[key] = u_state >= ge.p_good if bad else u_state < ge.p_bad
+        if lost:
             self.dropped += 1
             return False
         if not fault.delays:

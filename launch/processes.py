@@ -149,6 +149,7 @@ class Child:
     killed_on_purpose: bool = False
     forked_pid: int | None = None
     server: ForkServer | None = None  # the fork server that forked it
+    paused: bool = False  # SIGSTOPped by ProcessGroup.pause, not resumed yet
 
     @property
     def pid(self) -> int:
@@ -233,9 +234,25 @@ class ProcessGroup:
         signal_group(child.pid, signal.SIGKILL)
         child.wait()
 
+    def pause(self, name: str) -> None:
+        """SIGSTOP one child's whole process group (fault injection: a hung process); `resume` undoes it."""
+        child = self.children[name]
+        child.paused = True
+        signal_group(child.pid, signal.SIGSTOP)
+
+    def resume(self, name: str) -> None:
+        """SIGCONT a child's group stopped by `pause`."""
+        child = self.children[name]
+        signal_group(child.pid, signal.SIGCONT)
+        child.paused = False
+
     def stop_all(self, grace_s: float = 3.0) -> None:
         """SIGTERM every live child's group, wait up to grace_s, then SIGKILL what is left; the fork
-        server last (it has no children left by then, so it exits as its stdin closes)."""
+        server last (it has no children left by then, so it exits as its stdin closes). A paused child
+        is resumed first: a stopped process would hold its SIGTERM until the SIGKILL."""
+        for child in self.children.values():
+            if child.paused:
+                self.resume(child.name)
         others = [c for name, c in self.children.items() if name != ZYGOTE_NAME or self.fork_server is None]
         live = [c for c in others if c.alive()]
         for child in live:

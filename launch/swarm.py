@@ -2,9 +2,15 @@
 
 Starts a Zenoh router on loopback, the world process and one OS process per drone (each in its own
 process group), prints the router endpoint and the run's monitor config (attach your own subscribers
-to swarm/** with `--config RUN/monitor.json5`) and a live progress line, injects the faults asked for
-(--kill ID@SECONDS), and writes one result file. On exit or Ctrl-C every child is stopped: SIGTERM,
-then SIGKILL after a grace period.
+to swarm/** with `--config RUN/monitor.json5`) and a live progress line, injects the faults asked for,
+and writes one result file. On exit or Ctrl-C every child is stopped: SIGTERM, then SIGKILL after a
+grace period.
+
+Faults: network ones (--delay-ms, --jitter-ms, --loss, --loss-burst, --gilbert-elliott, --partition) are
+applied by every receiving process (comms/faults.py); process ones are signals from here, at sim times:
+--kill ID@S (SIGKILL), --stop ID@S:DUR (SIGSTOP, then SIGCONT DUR wall seconds later), --kill-world S,
+--kill-random FRACTION[@FROM:TO] (seeded agents and times). Each injected fault is listed in the result
+file (`faults`) and, with the world's own events, in one time-ordered `timeline`.
 
 Secured by default (comms/security.py): credentials minted for the run, every process a Zenoh client
 of the router, and the router's ACL lets agent K publish only its own keys, the world only its own,
@@ -21,13 +27,17 @@ if __package__ in (None, ""):  # run as a file: make the project importable with
 
 import argparse
 import json
+import math
 import os
+import random
 import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from collections import Counter
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from agent.corridor import CorridorConfig
 from agent.planners import PLANNERS
@@ -48,7 +58,7 @@ from comms.security import (
 from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions
 from launch.processes import ProcessGroup
 from world.scenarios import ScenarioError, expand, load_scenario
-from world.sim import write_result
+from world.sim import RESULT_SCHEMA_VERSION, write_result
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIO = ROOT / "scenarios" / "default.yaml"
@@ -65,6 +75,13 @@ FORKABLE_PLANNERS = ("direct", "learned", "expert")  # launch/zygote.py knows wh
 RECORDING_NAME = "run.mcap"  # in the run folder; format: comms/recording.py
 # Seconds to wait, after the world exits, for its result message to reach the recorder.
 RESULT_WAIT_S = 2.0
+# After --kill-world: every agent exits by itself within this bound (agent/node.py: its watch of the
+# world's token stops it). Measured on the shared 2-core machine: comms/README.md "Faults".
+WORLD_LOSS_EXIT_BOUND_S = 2.0
+# How long the launcher waits for them (and so measures) before stopping the stragglers itself.
+WORLD_LOSS_EXIT_WAIT_S = 10.0
+# --kill-random's default window of sim times: most drones of the shipped scenarios are still flying.
+KILL_RANDOM_WINDOW_S = (1.0, 5.0)
 
 
 @dataclass(frozen=True)
@@ -81,9 +98,87 @@ class KillSpec:
             raise argparse.ArgumentTypeError(
                 f"--kill expects ID@SECONDS (e.g. 2@3.0), got {text!r}"
             ) from None
-        if spec.agent < 0 or spec.at_s < 0:
+        if spec.agent < 0 or not 0 <= spec.at_s < math.inf:
             raise argparse.ArgumentTypeError(f"--kill needs a non-negative id and time, got {text!r}")
         return spec
+
+
+@dataclass(frozen=True)
+class StopSpec:
+    """SIGSTOP `agent` at sim time `at_s`, SIGCONT it `duration_s` wall seconds later (a hung process
+    is a wall-clock fault: in sim time the world may wait for it, and sim time then stands still)."""
+
+    agent: int
+    at_s: float
+    duration_s: float
+
+    @classmethod
+    def parse(cls, text: str) -> StopSpec:
+        try:
+            agent, window = text.split("@")
+            at, duration = window.split(":")
+            spec = cls(int(agent), float(at), float(duration))
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"--stop expects ID@SECONDS:DURATION (e.g. 2@3.0:3: SIGSTOP agent 2 at sim time 3 s, SIGCONT"
+                f" it 3 s later), got {text!r}"
+            ) from None
+        if spec.agent < 0 or not 0 <= spec.at_s < math.inf or not 0 < spec.duration_s < math.inf:
+            raise argparse.ArgumentTypeError(
+                f"--stop needs a non-negative id and time and a positive duration, got {text!r}"
+            )
+        return spec
+
+
+@dataclass(frozen=True)
+class KillRandomSpec:
+    """SIGKILL round(fraction * n) agents, drawn with the fault seed, each at a time drawn uniformly in
+    [from_s, to_s] sim seconds."""
+
+    fraction: float
+    from_s: float = KILL_RANDOM_WINDOW_S[0]
+    to_s: float = KILL_RANDOM_WINDOW_S[1]
+
+    @classmethod
+    def parse(cls, text: str) -> KillRandomSpec:
+        fraction, at, window = text.partition("@")
+        try:
+            if at:
+                lo, hi = window.split(":")
+                spec = cls(float(fraction), float(lo), float(hi))
+            else:
+                spec = cls(float(fraction))
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"--kill-random expects FRACTION or FRACTION@FROM:TO (e.g. 0.25@1:4: a quarter of the"
+                f" agents, each at a sim time in [1, 4] s), got {text!r}"
+            ) from None
+        if not 0 < spec.fraction <= 1:
+            raise argparse.ArgumentTypeError(f"--kill-random: FRACTION must be in (0, 1], got {text!r}")
+        if not 0 <= spec.from_s <= spec.to_s < math.inf:
+            raise argparse.ArgumentTypeError(
+                f"--kill-random: the window FROM:TO must be sim seconds with 0 <= FROM <= TO, got {text!r}"
+            )
+        return spec
+
+    def draw(self, n: int, seed: int) -> list[KillSpec]:
+        """The kills, the same for the same (n, seed): agents in id order."""
+        count = math.floor(self.fraction * n + 0.5)
+        if count < 1:
+            raise ValueError(f"--kill-random {self.fraction:g} of {n} agents kills no agent")
+        rng = random.Random(f"kill-random|{seed}")  # a str seed: the same on every platform and run
+        agents = sorted(rng.sample(range(n), count))
+        return [KillSpec(a, round(rng.uniform(self.from_s, self.to_s), 3)) for a in agents]
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected sim seconds, got {text!r}") from None
+    if not 0 <= value < math.inf:
+        raise argparse.ArgumentTypeError(f"expected sim seconds >= 0, got {text!r}")
+    return value
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -155,6 +250,30 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         metavar="ID@SECONDS",
         help="SIGKILL that agent at that sim time (repeatable)",
     )
+    parser.add_argument(
+        "--stop",
+        type=StopSpec.parse,
+        action="append",
+        default=[],
+        metavar="ID@SECONDS:DURATION",
+        help="SIGSTOP that agent at that sim time and SIGCONT it DURATION wall seconds later (repeatable)",
+    )
+    parser.add_argument(
+        "--kill-world",
+        type=_seconds,
+        default=None,
+        metavar="SECONDS",
+        help=f"SIGKILL the world at that sim time; every agent then exits by itself (within"
+        f" {WORLD_LOSS_EXIT_BOUND_S:g} s, measured and recorded) and result.json holds what the launcher saw",
+    )
+    parser.add_argument(
+        "--kill-random",
+        type=KillRandomSpec.parse,
+        default=None,
+        metavar="FRACTION[@FROM:TO]",
+        help="SIGKILL that fraction of the agents (rounded), drawn with the fault seed, each at a seeded"
+        f" sim time in [FROM, TO] (default {KILL_RANDOM_WINDOW_S[0]:g}:{KILL_RANDOM_WINDOW_S[1]:g})",
+    )
     parser.add_argument("--grace", type=float, default=3.0, help="seconds between SIGTERM and SIGKILL")
     parser.add_argument("--quiet", action="store_true", help="no live progress line")
     parser.add_argument(
@@ -182,17 +301,24 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 class Progress:
-    """Follows swarm/world/** to print a live line and to know the sim time for --kill."""
+    """Follows swarm/world/** to print a live line, to know the sim time for the faults, and to keep
+    what the world said (its events, its last clock and poses) should it die before its result."""
 
     def __init__(self, bus: Bus) -> None:
         self.clock = bus.mailbox("clock", keys.WORLD_CLOCK)
         self.poses = bus.mailbox("poses", keys.WORLD_POSES)
         self.result_seen = threading.Event()
+        self.events: list[dict] = []  # the world's events as they were published
         bus.subscribe("result", keys.WORLD_RESULT, lambda key, msg: self.result_seen.set())
+        bus.subscribe("event", keys.WORLD_EVENTS, lambda key, msg: self.events.append(dict(msg)))
 
     def sim_time(self) -> float | None:
         msg = self.clock.get(keys.WORLD_CLOCK)
         return None if msg is None else float(msg["t"])
+
+    def tick(self) -> int | None:
+        msg = self.clock.get(keys.WORLD_CLOCK)
+        return None if msg is None else int(msg["tick"])
 
     def line(self) -> str:
         clock, poses = self.clock.get(keys.WORLD_CLOCK), self.poses.get(keys.WORLD_POSES)
@@ -246,15 +372,25 @@ def main(argv: list[str] | None = None) -> int:
         print(f"swarm: {err}", file=sys.stderr)
         return 2
     n = expanded.n_agents
-    faults = faults_from_args(args, default_seed=expanded.seed)
+    try:
+        # Partitions are timed by message ticks: the world ticks at the scenario's sensing rate.
+        faults = faults_from_args(args, default_seed=expanded.seed, default_tick_hz=scenario.sensing.rate_hz)
+        args.all_kills = list(args.kill)
+        if args.kill_random is not None:
+            args.all_kills += args.kill_random.draw(n, faults.seed)
+    except ValueError as err:
+        print(f"swarm: {err}", file=sys.stderr)
+        return 2
     if args.tick_deadline is not None and not args.tick_deadline > 0:
         print(f"swarm: --tick-deadline must be positive seconds, got {args.tick_deadline}", file=sys.stderr)
         return 2
-    for spec in args.kill:
-        if spec.agent >= n:
-            print(
-                f"swarm: --kill {spec.agent}@{spec.at_s}: there are only agents 0..{n - 1}", file=sys.stderr
-            )
+    for flag, ids in (
+        *(("--kill", (spec.agent,)) for spec in args.kill),
+        *(("--stop", (spec.agent,)) for spec in args.stop),
+        *(("--partition", p.agents) for p in faults.partitions),
+    ):
+        if max(ids) >= n:
+            print(f"swarm: {flag} names agent {max(ids)}: there are only agents 0..{n - 1}", file=sys.stderr)
             return 2
     if args.planner is not None and args.planner not in PLANNERS:
         print(
@@ -302,6 +438,7 @@ def main(argv: list[str] | None = None) -> int:
     aborted = False
     recorder: Recorder | None = None
     recording: dict | None = None
+    outcome = Outcome()
     previous = {
         sig: signal.signal(sig, lambda *_: interrupted.set()) for sig in (signal.SIGINT, signal.SIGTERM)
     }
@@ -327,6 +464,11 @@ def main(argv: list[str] | None = None) -> int:
                 f"{'sim time' if args.sim_time else 'real time'}; run folder {run_dir}"
             )
             print(f"swarm: faults: {faults.describe()}")
+            if args.kill_random is not None:
+                drawn = ", ".join(f"{k.agent} at {k.at_s:g} s" for k in args.all_kills[len(args.kill) :])
+                print(
+                    f"swarm: --kill-random {args.kill_random.fraction:g}: agents {drawn} (seed {faults.seed})"
+                )
             launcher_opts = session_options(router.endpoint, security, LAUNCHER_USER)
             # Subscribed before any other process starts, so the recording misses nothing.
             recorder = (
@@ -392,10 +534,12 @@ def main(argv: list[str] | None = None) -> int:
                     group.spawn(f"agent-{i}", [sys.executable, "-m", "agent", *agent_argv], env)
             try:
                 with Bus(launcher_opts, name="launcher") as bus:
-                    aborted = supervise(bus, group, world, args, interrupted)
+                    outcome = supervise(bus, group, world, args, interrupted)
+                    aborted = outcome.aborted
             finally:
                 if recorder is not None:
-                    recording = close_recorder(recorder, wait=not (aborted or interrupted.is_set()))
+                    ended_early = aborted or interrupted.is_set() or outcome.world_killed is not None
+                    recording = close_recorder(recorder, wait=not ended_early)
     finally:
         if recorder is not None and recording is None:  # a start-up failure: still finish the file
             recorder.close()
@@ -403,7 +547,15 @@ def main(argv: list[str] | None = None) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return finish(
-        run_dir, group, interrupted.is_set(), aborted, recording, secured=security is not None, faults=faults
+        run_dir,
+        group,
+        interrupted.is_set(),
+        aborted,
+        recording,
+        secured=security is not None,
+        faults=faults,
+        outcome=outcome,
+        partial=lambda: partial_result(scenario, expanded, args, outcome),
     )
 
 
@@ -441,8 +593,14 @@ def run_metadata(args: argparse.Namespace, scenario: object, expanded: object) -
         "planner": args.planner,
         "mode": "sim_time" if args.sim_time else "real_time",
         "radius": float(scenario.limits.radius),  # type: ignore[attr-defined]
-        "kills": [{"agent": k.agent, "at_s": k.at_s} for k in args.kill],
-        "faults": faults_from_args(args, default_seed=expanded.seed).as_dict(),  # type: ignore[attr-defined]
+        "kills": [{"agent": k.agent, "at_s": k.at_s} for k in args.all_kills],
+        "stops": [{"agent": s.agent, "at_s": s.at_s, "duration_s": s.duration_s} for s in args.stop],
+        "kill_world_s": args.kill_world,
+        "faults": faults_from_args(
+            args,
+            default_seed=expanded.seed,  # type: ignore[attr-defined]
+            default_tick_hz=scenario.sensing.rate_hz,  # type: ignore[attr-defined]
+        ).as_dict(),
         "argv": sys.argv[1:],
     }
 
@@ -485,13 +643,65 @@ def use_fork_server(args: argparse.Namespace) -> bool:
     return not args.no_fork_server and args.planner in FORKABLE_PLANNERS
 
 
+@dataclass
+class Outcome:
+    """What supervise() saw: whether the run was aborted, the faults it injected (in order), and, if it
+    killed the world, that fault's entry and what the world had said until then."""
+
+    aborted: bool = False
+    faults: list[dict[str, Any]] = field(default_factory=list)
+    world_killed: dict[str, Any] | None = None
+    world_events: list[dict] = field(default_factory=list)
+    last_clock: dict | None = None
+    last_poses: dict | None = None
+
+
+@dataclass(frozen=True)
+class _Action:
+    at_s: float
+    kind: str  # "kill" | "stop" | "kill_world"
+    agent: int | None = None
+    duration_s: float = 0.0
+    detail: str = ""
+
+
+def _schedule(args: argparse.Namespace) -> list[_Action]:
+    random_kills = set(args.all_kills[len(args.kill) :])
+    actions = [
+        _Action(k.at_s, "kill", k.agent, detail="--kill-random" if k in random_kills else "--kill")
+        for k in args.all_kills
+    ]
+    actions += [_Action(s.at_s, "stop", s.agent, s.duration_s, "--stop") for s in args.stop]
+    if args.kill_world is not None:
+        actions.append(_Action(args.kill_world, "kill_world", detail="--kill-world"))
+    return sorted(actions, key=lambda a: a.at_s)  # stable: the order given breaks ties
+
+
 def supervise(
     bus: Bus, group: ProcessGroup, world, args: argparse.Namespace, interrupted: threading.Event
-) -> bool:
-    """Follow the run until the world exits or Ctrl-C; True if it was aborted (an agent failed to start)."""
+) -> Outcome:
+    """Follow the run until the world exits or Ctrl-C, injecting the process faults on the way."""
     progress = Progress(bus)
-    pending_kills = sorted(args.kill, key=lambda s: s.at_s)
+    outcome = Outcome()
+    pending = _schedule(args)
+    resumes: list[tuple[float, int]] = []  # (time.monotonic() due, agent) of each pending SIGCONT
     last_print = 0.0
+
+    def record(kind: str, agent: int | None, **detail: Any) -> dict[str, Any]:
+        # Process faults carry the wall clock (time.time()) too: what agents' stats are measured against.
+        entry = {"kind": kind, "t": progress.sim_time(), "tick": progress.tick(), "agent": agent, **detail}
+        entry["wall"] = time.time()
+        outcome.faults.append(entry)
+        who = "the world" if agent is None else f"agent {agent}"
+        print(f"\nswarm: fault {kind} {who} at sim t={entry['t']:.2f}s ({detail.get('detail', '')})")
+        return entry
+
+    def resume_due(now: float) -> None:
+        for due, agent in [r for r in resumes if r[0] <= now]:
+            resumes.remove((due, agent))
+            group.resume(f"agent-{agent}")
+            record("cont", agent, detail="--stop: SIGCONT")
+
     while world.alive() and not interrupted.is_set():
         t = progress.sim_time()
         if t is None:
@@ -506,11 +716,24 @@ def supervise(
                     file=sys.stderr,
                 )
                 print("\n".join("  " + line for line in tail), file=sys.stderr)
-                return True
-        while pending_kills and t is not None and t >= pending_kills[0].at_s:
-            spec = pending_kills.pop(0)
-            name = f"agent-{spec.agent}"
-            if group.children[name].alive():
+                outcome.aborted = True
+                return outcome
+        resume_due(time.monotonic())
+        while pending and t is not None and t >= pending[0].at_s:
+            action = pending.pop(0)
+            if action.kind == "kill_world":
+                outcome.world_killed = record("kill_world", None, at_s=action.at_s, detail=action.detail)
+                outcome.last_clock = progress.clock.get(keys.WORLD_CLOCK)
+                outcome.last_poses = progress.poses.get(keys.WORLD_POSES)
+                group.kill("world")
+                outcome.world_killed["agents_exit_s"] = _wait_for_agents_to_exit(group, resume_due)
+                outcome.world_killed["bound_s"] = WORLD_LOSS_EXIT_BOUND_S
+                outcome.world_events = list(progress.events)
+                return outcome
+            name = f"agent-{action.agent}"
+            if not group.children[name].alive():
+                continue
+            if action.kind == "kill":
                 # Tell the world first, so it records a kill rather than a loss.
                 bus.publish(
                     "event",
@@ -519,23 +742,138 @@ def supervise(
                         "tick": -1,
                         "t": t,
                         "kind": "killed",
-                        "agent": spec.agent,
+                        "agent": action.agent,
                         "partner": "",
-                        "detail": "launch/swarm.py --kill",
+                        "detail": f"launch/swarm.py {action.detail}",
                     },
                 )
+                record("kill", action.agent, at_s=action.at_s, detail=f"{action.detail}: SIGKILL")
                 group.kill(name)
-                print(
-                    f"\nswarm: killed agent {spec.agent} (pid {group.children[name].pid}) at sim t={t:.2f}s"
+            elif action.kind == "stop":
+                record(
+                    "stop",
+                    action.agent,
+                    at_s=action.at_s,
+                    duration_s=action.duration_s,
+                    detail=f"--stop: SIGSTOP for {action.duration_s:g} s",
                 )
+                group.pause(name)
+                resumes.append((time.monotonic() + action.duration_s, action.agent))
         now = time.monotonic()
         if not args.quiet and now - last_print > 0.5:
             print("\r" + progress.line(), end="", flush=True)
             last_print = now
         time.sleep(0.02)
+    # The run ended with agents still stopped: resume them, so that they stop cleanly.
+    for _, agent in resumes:
+        group.resume(f"agent-{agent}")
+        record("cont", agent, detail="--stop: SIGCONT (the run ended first)")
     if not args.quiet:
         print("\r" + progress.line())
-    return False
+    return outcome
+
+
+def _wait_for_agents_to_exit(group: ProcessGroup, resume_due: Any) -> dict[str, float | None]:
+    """After the world's SIGKILL: wall seconds until each live agent exited by itself (None: not within
+    WORLD_LOSS_EXIT_WAIT_S; stop_all then stops it). Paused agents are resumed when due."""
+    killed_at = time.monotonic()
+    live = {c.name: c for c in group.children.values() if c.name.startswith("agent-") and c.alive()}
+    exits: dict[str, float | None] = dict.fromkeys(live)
+    while live and time.monotonic() - killed_at < WORLD_LOSS_EXIT_WAIT_S:
+        now = time.monotonic()
+        resume_due(now)
+        for name in [n for n, c in live.items() if not c.alive()]:
+            exits[name] = round(now - killed_at, 4)
+            del live[name]
+        time.sleep(0.005)
+    slowest = max((v for v in exits.values() if v is not None), default=0.0)
+    late = sorted(n for n, v in exits.items() if v is None or v > WORLD_LOSS_EXIT_BOUND_S)
+    print(
+        f"swarm: the world is dead: {len(exits) - len(live)}/{len(exits)} agents exited by themselves,"
+        f" slowest after {slowest:.2f} s (bound {WORLD_LOSS_EXIT_BOUND_S:g} s)"
+        + (f"; late or still running: {', '.join(late)}" if late else "")
+    )
+    return {name.removeprefix("agent-"): v for name, v in exits.items()}
+
+
+def partial_result(scenario: Any, expanded: Any, args: argparse.Namespace, outcome: Outcome) -> dict:
+    """The result of a run whose world was killed (--kill-world): what the launcher saw of
+    swarm/world/** until then (the last poses' statuses, the events), in the result file's shape."""
+    n = expanded.n_agents
+    poses, clock, events = outcome.last_poses, outcome.last_clock, outcome.world_events
+    statuses = [str(x) for x in poses["statuses"]] if poses is not None else ["flying"] * n
+    reached_t = {e["agent"]: e["t"] for e in events if e["kind"] == "reached"}
+    killed = {
+        e["agent"]: {"reason": e["kind"], "t": e["t"]} for e in events if e["kind"] in ("killed", "lost")
+    }
+    collisions: dict[int, list[dict]] = {}
+    for e in events:
+        if e["kind"] == "collision":
+            collisions.setdefault(e["agent"], []).append(
+                {"t": e["t"], "with": e["partner"], "detail": e["detail"]}
+            )
+    agents = [
+        {
+            "id": i,
+            "status": statuses[i],
+            "reached": statuses[i] == "reached",
+            "travel_time_s": reached_t.get(i),
+            "collided": bool(collisions.get(i)),
+            "collisions": collisions.get(i, []),
+            "killed": killed.get(i),
+        }
+        for i in range(n)
+    ]
+    reached = [a["travel_time_s"] for a in agents if a["reached"] and a["travel_time_s"] is not None]
+    return {
+        "schema_version": RESULT_SCHEMA_VERSION,
+        "scenario": scenario.name,
+        "seed": expanded.seed,
+        "planner": args.planner,
+        "dynamics": scenario.dynamics,
+        "n_agents": n,
+        "success": False,
+        "t_end": float(clock["t"]) if clock is not None else 0.0,
+        "ticks": int(clock["tick"]) if clock is not None else 0,
+        "timeout_s": scenario.timeout_s,
+        "status_counts": dict(Counter(statuses)),
+        "mean_travel_time_s": sum(reached) / len(reached) if reached else None,
+        "agents": agents,
+        "mode": "sim_time" if args.sim_time else "real_time",
+        "answers": {},
+        "completed": False,
+        "partial": "the world was killed (--kill-world): what the launcher saw of swarm/world/** until then",
+        "events": [dict(e) for e in events],
+        "measurements": {},
+    }
+
+
+def partition_faults(faults: FaultConfig, t_end: float) -> list[dict[str, Any]]:
+    """Each partition that took effect before the run ended, and its end if that came too: at their
+    scheduled times, since receivers apply them by the tick each message claims."""
+    out: list[dict[str, Any]] = []
+    hz = faults.tick_hz or 1.0
+    for p in faults.partitions:
+        common = {
+            "agent": None,
+            "groups": [sorted(g) for g in p.groups],
+            "detail": f"--partition {p.to_text()}",
+        }
+        if p.start_s <= t_end + 1e-9:
+            tick = math.ceil(p.start_s * hz - 1e-9)
+            out.append(
+                {"kind": "partition", "t": p.start_s, "tick": tick, **common, "duration_s": p.duration_s}
+            )
+        if p.end_s <= t_end + 1e-9:
+            out.append({"kind": "heal", "t": p.end_s, "tick": math.ceil(p.end_s * hz - 1e-9), **common})
+    return out
+
+
+def timeline(world_events: list[dict], faults: list[dict]) -> list[dict]:
+    """The run's one history: the faults injected and the world's events, by sim time (a fault
+    before the world's events of the same time: cause before effect)."""
+    tagged = [{"source": "faults", **f} for f in faults] + [{"source": "world", **e} for e in world_events]
+    return sorted(tagged, key=lambda e: math.inf if e.get("t") is None else e["t"])
 
 
 def finish(
@@ -546,11 +884,19 @@ def finish(
     recording: dict | None = None,
     secured: bool = False,
     faults: FaultConfig | None = None,
+    outcome: Outcome | None = None,
+    partial: Any = None,
 ) -> int:
-    """Merge the world's result with the processes and the agents' own stats into result.json.
-    Exit code: 0 for a run that went to its end, 1 if aborted or the world failed, 130 on Ctrl-C
-    (whatever result the world wrote is kept in every case)."""
+    """Merge the world's result with the processes, the agents' own stats and the faults injected into
+    result.json. Exit code: 0 for a run that went to its end (or to the world's kill, when asked), 1
+    if aborted or the world failed, 130 on Ctrl-C (whatever result the world wrote is kept in every
+    case)."""
+    faults = faults or FaultConfig()
+    outcome = outcome or Outcome()
     world_result = run_dir / "world_result.json"
+    world_killed = outcome.world_killed is not None and not world_result.exists()
+    if world_killed and partial is not None:
+        write_result(world_result, partial())
     if not world_result.exists():
         reason = "interrupted" if interrupted else f"the world exited with {group.exit_codes().get('world')}"
         print(f"swarm: no result ({reason}); logs in {run_dir / 'logs'}", file=sys.stderr)
@@ -572,10 +918,20 @@ def finish(
     if recording is not None:
         result["measurements"]["recording"] = recording
     # The faults asked for (comms/faults.py); what they did is in each process's messages counters.
-    result["measurements"]["faults"] = (faults or FaultConfig()).as_dict()
+    result["measurements"]["faults"] = faults.as_dict()
+    # The faults injected (process faults as they happened, partitions as scheduled), and with the
+    # world's events the run's one timeline.
+    injected = sorted(
+        outcome.faults + partition_faults(faults, result["t_end"]),
+        key=lambda f: math.inf if f.get("t") is None else f["t"],
+    )
+    result["faults"] = injected
+    result["timeline"] = timeline(result.get("events", []), injected)
     write_result(run_dir / "result.json", result)
     world_result.unlink()
     print_summary(result, run_dir / "result.json")
+    if world_killed:
+        print("swarm: the world was killed on purpose (--kill-world): partial result written")
     if aborted or interrupted:
         print(
             f"swarm: the run was {'aborted' if aborted else 'interrupted'} before its end; "

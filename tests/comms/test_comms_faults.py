@@ -13,7 +13,15 @@ import pytest
 from comms_testutil import settle, wait_until
 
 from comms import keys
-from comms.faults import FaultConfig, FaultGate, LinkFault, add_fault_args, faults_from_args
+from comms.faults import (
+    FaultConfig,
+    FaultGate,
+    GilbertElliott,
+    LinkFault,
+    Partition,
+    add_fault_args,
+    faults_from_args,
+)
 from comms.session import ZenohOptions, add_zenoh_args
 
 
@@ -190,3 +198,175 @@ def test_flags_round_trip_through_zenoh_options() -> None:
     assert ZenohOptions.from_args(parser.parse_args([])).faults == FaultConfig()  # off by default
     assert ZenohOptions().to_argv() == ZenohOptions.from_args(parser.parse_args([])).to_argv()
     assert faults_from_args(parser.parse_args(["--loss", "0.2"]), default_seed=5).seed == 5
+
+
+# --- Gilbert-Elliott (bursty) loss ----------------------------------------------------------------
+
+
+def _losses(config: FaultConfig, receiver: str = "agent-1", key: str = "swarm/2/layer1", n: int = 20000):
+    gate = FaultGate(config, receiver, lambda k, m: None)
+    return [not gate.offer("layer", key, layer_msg(i)) for i in range(n)]
+
+
+def _mean_burst(lost: list[bool]) -> float:
+    bursts, run = [], 0
+    for x in lost:
+        if x:
+            run += 1
+        elif run:
+            bursts.append(run)
+            run = 0
+    return sum(bursts) / len(bursts)
+
+
+def test_gilbert_elliott_keeps_the_mean_loss_in_longer_bursts() -> None:
+    ge = GilbertElliott.from_mean(0.1, 5.0)
+    assert ge.mean_loss == pytest.approx(0.1) and ge.mean_burst == pytest.approx(5.0)
+    bursty = _losses(FaultConfig.uniform(gilbert_elliott=ge, classes=["layer"], seed=3))
+    bernoulli = _losses(FaultConfig.uniform(loss=0.1, classes=["layer"], seed=3))
+    assert sum(bursty) / len(bursty) == pytest.approx(0.1, abs=0.02)
+    assert sum(bernoulli) / len(bernoulli) == pytest.approx(0.1, abs=0.01)
+    assert _mean_burst(bursty) == pytest.approx(5.0, rel=0.2)
+    assert _mean_burst(bernoulli) < 1.3  # 1 / (1 - 0.1) for independent drops
+
+
+def test_gilbert_elliott_is_seeded_per_key_and_receiver() -> None:
+    config = FaultConfig.uniform(gilbert_elliott=GilbertElliott(0.05, 0.3), classes=["layer"], seed=1)
+    first = _losses(config, n=2000)
+    assert first == _losses(config, n=2000)
+    assert first != _losses(config, receiver="agent-2", n=2000)
+    assert first != _losses(config, key="swarm/3/layer1", n=2000)
+    assert first != _losses(FaultConfig.uniform(gilbert_elliott=GilbertElliott(0.05, 0.3), seed=2), n=2000)
+
+
+def test_general_gilbert_elliott_loses_in_both_states() -> None:
+    ge = GilbertElliott(0.1, 0.1, loss_good=0.2, loss_bad=0.6)  # half the time in each state
+    lost = _losses(FaultConfig.uniform(gilbert_elliott=ge, classes=["layer"]))
+    assert ge.mean_loss == pytest.approx(0.4)
+    assert sum(lost) / len(lost) == pytest.approx(0.4, abs=0.03)
+
+
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda: GilbertElliott(0.0, 0.5), "p_bad and p_good must be > 0"),
+        (lambda: GilbertElliott(0.1, 1.5), "p_good"),
+        (lambda: GilbertElliott(0.1, 0.5, loss_bad=2.0), "loss_bad"),
+        (lambda: GilbertElliott.from_mean(0.8, 1.0), "impossible"),
+        (lambda: GilbertElliott.from_mean(0.1, 0.5), "burst length must be >= 1"),
+        (lambda: LinkFault(loss=0.1, gilbert_elliott=GilbertElliott(0.1, 0.5)), "not both"),
+    ],
+)
+def test_bad_gilbert_elliott_values_are_refused(make: Any, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+# --- partitions -----------------------------------------------------------------------------------
+
+
+def test_partition_syntax_and_sides() -> None:
+    p = Partition.parse("0-3|4-7@5:10")
+    assert p == Partition.parse("4-7/0-3@5.0:10") and p.groups == (
+        frozenset(range(4)),
+        frozenset(range(4, 8)),
+    )
+    assert p.separates(0, 4) and not p.separates(1, 3) and p.separates(7, 9)  # 9: the rest, a side too
+    assert not p.separates(8, 9)
+    assert p.covers(5.0) and p.covers(14.99) and not p.covers(15.0) and not p.covers(4.99)
+    assert Partition.parse(p.to_text()) == p
+    alone = Partition.parse("2,5@0:1")
+    assert alone.separates(2, 0) and not alone.separates(2, 5)
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("0-3|4-7", "GROUPS@START:DURATION"),
+        ("0-3|4-7@5", "GROUPS@START:DURATION"),
+        ("0-3|x@5:10", "'x' is not an agent id"),
+        ("3-1@0:1", "runs backwards"),
+        ("0-3|3-5@0:1", "agents 3 are in two groups"),
+        ("0-3@-1:1", "start"),
+        ("0-3@1:0", "duration"),
+        ("0-3@a:1", "must be seconds"),
+    ],
+)
+def test_bad_partitions_are_refused_naming_the_problem(text: str, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        Partition.parse(text)
+
+
+def test_a_partition_cuts_agent_messages_across_sides_inside_its_window_only() -> None:
+    hz = 10.0
+    config = FaultConfig(partitions=(Partition.parse("0-1/2-3@1:2"),), tick_hz=hz)  # ticks 10..29
+    got: list[tuple[str, int]] = []
+    to_agent_0 = FaultGate(config, "agent-0", lambda k, m: got.append((k, m["tick"])))
+    for tick in range(40):
+        for key, kind in ((keys.layer(2, 1), "layer"), (keys.layer(1, 1), "layer"), (keys.traj(3), "traj")):
+            to_agent_0.offer(kind, key, {"tick": tick})
+    from_2 = sorted(t for k, t in got if k == keys.layer(2, 1))
+    assert from_2 == [*range(10), *range(30, 40)]  # cut from 1 s (tick 10) to 3 s (tick 30)
+    assert len([t for k, t in got if k == keys.layer(1, 1)]) == 40  # same side: untouched
+    assert len([t for k, t in got if k == keys.traj(3)]) == 20
+    assert to_agent_0.partitioned == to_agent_0.dropped == 40
+    # The world and monitors are on no side; scans come from the world.
+    at_world = FaultGate(config, "world", lambda k, m: got.append((k, m["tick"])))
+    assert all(at_world.offer("traj", keys.traj(2), {"tick": t}) for t in range(40))
+    assert config.for_kind("scan") is None and config.for_kind("layer") is not None
+
+
+def test_a_partition_needs_the_tick_rate_and_rides_the_flags() -> None:
+    with pytest.raises(ValueError, match="tick_hz"):
+        FaultConfig(partitions=(Partition.parse("0@0:1"),))
+    parser = add_zenoh_args(argparse.ArgumentParser())
+    ns = parser.parse_args(["--partition", "0-3|4-7@5:10", "--partition", "1@0:2", "--loss", "0.1",
+                            "--loss-burst", "4"])  # fmt: skip
+    config = faults_from_args(ns, default_seed=4, default_tick_hz=15.0)
+    assert len(config.partitions) == 2 and config.tick_hz == 15.0 and config.seed == 4
+    assert config.per_class["layer"].gilbert_elliott == GilbertElliott.from_mean(0.1, 4)
+    again = ZenohOptions.from_args(parser.parse_args(ZenohOptions(faults=config).to_argv()))
+    assert again.faults == config
+    assert "partition 0-3 | 4-7" in config.describe() and "bursts of 4" in config.describe()
+    assert config.as_dict()["partitions"][0] == {"groups": [[0, 1, 2, 3], [4, 5, 6, 7]],
+                                                 "start_s": 5.0, "duration_s": 10.0}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (["--loss-burst", "4"], "--loss-burst needs --loss"),
+        (["--gilbert-elliott", "0.1,0.5", "--loss", "0.1"], "without --loss"),
+        (["--loss", "0.9", "--loss-burst", "1"], "impossible"),
+    ],
+)
+def test_flags_that_do_not_go_together_are_refused(argv: list[str], match: str) -> None:
+    ns = add_fault_args(argparse.ArgumentParser()).parse_args(argv)
+    with pytest.raises(ValueError, match=match):
+        faults_from_args(ns)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["--partition", "0-3"], ["--gilbert-elliott", "0.1"], ["--loss-burst", "0.5"], ["--fault-tick-hz", "0"]],
+)
+def test_bad_new_flags_exit_with_a_usage_error(argv: list[str]) -> None:
+    with pytest.raises(SystemExit) as info:
+        add_fault_args(argparse.ArgumentParser()).parse_args(argv)
+    assert info.value.code == 2
+
+
+def test_a_partition_only_config_cuts_over_a_real_router(make_bus: Any) -> None:
+    config = FaultConfig(partitions=(Partition.parse("0@0:1000"),), tick_hz=15.0)  # 0 alone
+    sender = make_bus("agent-1")
+    same_side = make_bus("agent-2", faults=config)  # with the rest, as 1 is
+    other_side = make_bus("agent-0", faults=config)
+    heard: dict[str, list[int]] = {"agent-0": [], "agent-2": []}
+    for bus in (same_side, other_side):
+        bus.subscribe("layer", keys.ALL_LAYERS, lambda k, m, n=bus.name: heard[n].append(m["tick"]))
+    settle()
+    for t in range(10):
+        sender.publish("layer", keys.layer(1, 1), layer_msg(t))
+    assert wait_until(lambda: len(heard["agent-2"]) == 10, 3.0)
+    settle(0.2)
+    assert heard["agent-0"] == [] and other_side.stats.fault_dropped == 10
