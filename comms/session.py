@@ -14,7 +14,7 @@ import argparse
 import atexit
 import json
 import logging
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -229,6 +229,11 @@ class Router:
 
     `listen` defaults to port 0: the OS picks a free port and the real locator is read back from the
     router's admin space, so concurrent runs never fight over a port.
+
+    `connect` (several hosts, launch/host.py): the run's router, which this router joins (one router per
+    host; Zenoh routes key expressions and liveliness tokens between connected routers). Opening fails
+    (ConnectionError) when that router cannot be reached or refuses this router's credentials
+    (`settings` with `transport/auth/usrpwd/{user,password}`) within `connect_timeout_s`.
     """
 
     def __init__(
@@ -237,11 +242,19 @@ class Router:
         lease_ms: int = DEFAULT_LEASE_MS,
         config_path: str | None = None,
         settings: Mapping[str, Any] | None = None,
+        connect: Sequence[str] | None = None,
+        connect_timeout_s: float = 10.0,
     ) -> None:
         """`settings`: further config keys (`"a/b/c": value`), e.g. `RunSecurity.router_settings()`."""
         conf = _base_config(config_path)
         _insert(conf, "mode", "router")
         _insert(conf, "listen/endpoints", [listen])
+        if connect:
+            _insert(conf, "connect/endpoints", list(connect))
+            # A router's default is to retry in the background for ever: a host launcher must know at
+            # once that it is not part of the run (wrong endpoint, dead run, refused credentials).
+            _insert(conf, "connect/exit_on_failure", True)
+            _insert(conf, "connect/timeout_ms", int(connect_timeout_s * 1000))
         _insert(conf, "transport/link/tx/lease", lease_ms)
         # Routers wait `scouting/delay` (500 ms) on open for scouting replies; with multicast off
         # there are none to wait for.
@@ -251,7 +264,19 @@ class Router:
         _insert(conf, "adminspace/permissions", {"read": True, "write": False})
         for key, value in (settings or {}).items():
             _insert(conf, key, value)
-        self.session: zenoh.Session = zenoh.open(conf)
+        try:
+            self.session: zenoh.Session = zenoh.open(conf)
+        except zenoh.ZError as err:
+            if not connect:
+                raise
+            user = (settings or {}).get("transport/auth/usrpwd/user")
+            who = f"as user {user!r}" if user else "without credentials"
+            raise ConnectionError(
+                f"this host's router cannot join the run's router at {', '.join(connect)} {who} within"
+                f" {connect_timeout_s:g} s: is the run still going, is its router listening on an address"
+                " this host reaches, and is this the run's host file? (A secured run's router refuses"
+                f" unknown users and wrong passwords.) (zenoh: {str(err).split(' at ')[0]})"
+            ) from None
         try:
             self.endpoint: str = self._bound_endpoint(listen)
         except BaseException:
@@ -272,6 +297,16 @@ class Router:
                     return loc
             raise RuntimeError(f"router listening on {listen!r} reports no {proto} locator: {locators}")
         raise RuntimeError("the router did not answer its admin-space query for its locators")
+
+    @property
+    def zid(self) -> str:
+        """This router's Zenoh id (lower-case hex): what a host router's ACL names the run's router by."""
+        return str(self.session.zid())
+
+    def connected_routers(self) -> list[str]:
+        """The zids of the routers this one has a link to now (a host's router: the run's, while the
+        link between them lives)."""
+        return [str(z) for z in self.session.info.routers_zid()]
 
     def options(self, **overrides: Any) -> ZenohOptions:
         """ZenohOptions for a session of this run (connected to this router)."""

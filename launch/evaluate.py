@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from agent.corridor import CorridorConfig, add_corridor_args, corridor_from_args
 from agent.expert.config import GUIDANCE_SCOPES, ExpertConfig
@@ -163,18 +164,39 @@ def _fly_seed(job: tuple) -> dict[str, Any]:
     return row
 
 
-def _print_seed(row: dict[str, Any]) -> None:
+def progress_bar(total: int, desc: str, unit: str, quiet: bool = False) -> tqdm:
+    """A progress bar on stderr, off when `quiet` and whenever stderr is not a terminal (a log file, CI,
+    a pipe), so that logs keep exactly the per-mission lines they had."""
+    return tqdm(
+        total=total,
+        desc=desc,
+        unit=unit,
+        file=sys.stderr,
+        disable=True if quiet else None,
+        dynamic_ncols=True,
+    )
+
+
+def progress_line(bar: tqdm, line: str) -> None:
+    """A line on stderr: above the bar when it shows (a plain print would tear it), else printed."""
+    if bar.disable:
+        print(line, file=sys.stderr, flush=True)
+    else:
+        bar.write(line, file=sys.stderr)
+
+
+def _print_seed(row: dict[str, Any], bar: tqdm) -> None:
     times = [t for t in row["travel_times_s"] if t is not None]
-    print(
+    progress_line(
+        bar,
         f"seed {row['seed']}: {'SUCCESS' if row['success'] else 'FAIL'}"
         f" reached {row['reached']}/{row['n_agents']}"
         f" collisions {row['collisions']} {row['collision_kinds']} breaches {row['breaches']}"
         f" travel {np.mean(times) if times else float('nan'):.2f} s"
         f" replan p50 {row['replan_ms_p50']:.1f} p99 {row['replan_ms_p99']:.1f} ms"
         f" statuses {row['plan_statuses']} wall {row['wall_s']:.0f} s",
-        file=sys.stderr,
-        flush=True,
     )
+    bar.update()
 
 
 def evaluate(
@@ -214,18 +236,19 @@ def evaluate(
     make(0)  # fail here, not mid-sweep
     jobs = [(scenario, n_agents, seed, make, out_dir) for seed in seeds]
     rows = []
-    if workers > 1 and len(seeds) > 1:
-        # Spawned, not forked: a fork of a process whose torch has started its thread pools can hang.
-        with multiprocessing.get_context("spawn").Pool(min(workers, len(seeds))) as pool:
-            for row in pool.imap(_fly_seed, jobs):
-                rows.append(row)
+    with progress_bar(len(jobs), f"{scenario.name} {planner}", "seed", quiet) as bar:
+        if workers > 1 and len(seeds) > 1:
+            # Spawned, not forked: a fork of a process whose torch has started its thread pools can hang.
+            with multiprocessing.get_context("spawn").Pool(min(workers, len(seeds))) as pool:
+                for row in pool.imap(_fly_seed, jobs):
+                    rows.append(row)
+                    if not quiet:
+                        _print_seed(row, bar)
+        else:
+            for job in jobs:
+                rows.append(_fly_seed(job))
                 if not quiet:
-                    _print_seed(row)
-    else:
-        for job in jobs:
-            rows.append(_fly_seed(job))
-            if not quiet:
-                _print_seed(rows[-1])
+                    _print_seed(rows[-1], bar)
     reached_times = [t for r in rows for t in r["travel_times_s"] if t is not None]
     summary = {
         "missions": len(rows),

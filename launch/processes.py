@@ -227,6 +227,13 @@ class ProcessGroup:
         self.children[name] = child
         return child
 
+    def spawn_agent(self, name: str, agent_argv: list[str], env: dict[str, str] | None = None) -> Child:
+        """An agent (`python -m agent *agent_argv`): forked by the fork server when one was started, else
+        a fresh interpreter."""
+        if self.fork_server is not None:
+            return self.spawn_forked(name, agent_argv)
+        return self.spawn(name, [sys.executable, "-m", "agent", *agent_argv], env)
+
     def kill(self, name: str) -> None:
         """SIGKILL one child's whole process group, on purpose (fault injection), and wait for it."""
         child = self.children[name]
@@ -274,6 +281,33 @@ class ProcessGroup:
 
     def exit_codes(self) -> dict[str, int | None]:
         return {name: child.exit_code for name, child in self.children.items()}
+
+
+def parse_ids(text: str) -> tuple[int, ...]:
+    """Agent ids as a command line gives them: `8-15`, `3`, `0,2,5-7` (sorted, no repeats).
+    ValueError naming what is wrong."""
+    ids: set[int] = set()
+    for part in str(text).split(","):
+        lo, dash, hi = part.strip().partition("-")
+        try:
+            first, last = int(lo), int(hi if dash else lo)
+        except ValueError:
+            raise ValueError(f"agent ids must look like 8-15, 3 or 0,2,5-7, got {text!r}") from None
+        if first < 0 or last < first:
+            raise ValueError(f"agent range {part.strip()!r} in {text!r} must be non-negative and ascending")
+        ids.update(range(first, last + 1))
+    return tuple(sorted(ids))
+
+
+def format_ids(ids: tuple[int, ...] | list[int]) -> str:
+    """The inverse of parse_ids, with ranges: (8, 9, 10, 12) -> '8-10,12'."""
+    out: list[str] = []
+    for k in sorted(ids):
+        if out and k == int(out[-1].rsplit("-", 1)[-1]) + 1:
+            out[-1] = f"{out[-1].split('-')[0]}-{k}"
+        else:
+            out.append(str(k))
+    return ",".join(out)
 
 
 def pid_gone(pid: int) -> bool:

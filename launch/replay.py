@@ -5,6 +5,11 @@ subscriber (a monitor, a viewer: `python launch/monitor.py --connect ENDPOINT`),
 recorded message on its key with its recorded bytes, in order, with the recorded timing divided by
 --speed. Monitors see it as a live run. Recordings come from `launch/swarm.py --record`
 (format: comms/recording.py; the player: comms/replay.py).
+
+`--viz [--save out.rrd]` shows the recording in Rerun instead (the optional extra: pip install -e .[viz]):
+its messages go straight into launch/viz.py's viewer code, with no router and no pacing (Rerun's
+timeline plays the run); `--speed`, `--pace` and the Zenoh flags then do not apply. To watch a paced
+replay live, run this without --viz and `python launch/viz.py --connect ENDPOINT` beside it.
 """
 
 from __future__ import annotations
@@ -20,10 +25,12 @@ import json
 import signal
 import sys
 import threading
+import time
 
 from comms.recording import RecordingError
 from comms.replay import PACES, Player
 from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions, add_zenoh_args
+from launch.viz import VizUnavailable, add_viewer_args, close_stream, make_viz, view_recording
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -54,12 +61,77 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         action="store_true",
         help="play a recording its recorder did not finish (a crash)",
     )
+    parser.add_argument(
+        "--viz",
+        action="store_true",
+        help="show the recording in Rerun (launch/viz.py) instead of publishing it: --spawn and/or --save",
+    )
+    parser.add_argument(
+        "--until",
+        type=float,
+        default=None,
+        metavar="SIM_S",
+        help="with --viz: draw the run up to this sim time only (e.g. a moment to look at)",
+    )
     add_zenoh_args(parser)  # without --connect: our own router, listening on the first --listen
-    return parser.parse_args(argv)
+    add_viewer_args(parser)
+    args = parser.parse_args(argv)
+    viewer_flags = [
+        f for f, v in (("--save", args.save), ("--spawn", args.spawn), ("--viewer", args.viewer)) if v
+    ]
+    viewer_flags += [
+        f
+        for f, v in (
+            ("--scenario", args.scenario),
+            ("--comm-radius", args.comm_radius),
+            ("--radius", args.radius),
+            ("--saliency", args.saliency),
+            ("--until", args.until),
+        )
+        if v is not None
+    ] + (["--no-scans"] if args.no_scans else [])
+    if viewer_flags and not args.viz:
+        parser.error(f"{', '.join(viewer_flags)}: only with --viz")
+    return args
+
+
+def view(args: argparse.Namespace) -> int:
+    """--viz: the recording into the 3D viewer (launch/viz.py), straight from the file."""
+    from comms.recording import read_recording
+
+    try:
+        info = read_recording(
+            args.recording, kinds=frozenset(), allow_truncated=args.allow_truncated
+        ).run_info()
+        rec, viz = make_viz(args, info)
+    except (RecordingError, VizUnavailable, ValueError, FileNotFoundError) as e:
+        print(f"replay: {e}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())  # finish the .rrd rather than die mid-write
+    start = time.monotonic()
+    try:
+        n = view_recording(
+            args.recording, viz, allow_truncated=args.allow_truncated, stop=stop, until_s=args.until
+        )
+    except RecordingError as e:
+        print(f"replay: {e}", file=sys.stderr)
+        return 2
+    finally:
+        close_stream(rec)
+    print(
+        f"replay: drew {n} messages {dict(sorted(viz.counts.items()))} in {time.monotonic() - start:.1f} s"
+        + (f"; wrote {args.save}" if args.save else ""),
+        flush=True,
+    )
+    return 130 if stop.is_set() else 0
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if args.viz:
+        return view(args)
     if not args.speed > 0:
         print(f"replay: --speed must be > 0, got {args.speed}", file=sys.stderr)
         return 2

@@ -31,7 +31,13 @@ from agent.corridor import CorridorConfig, corridor_from_args
 from agent.expert.config import ExpertConfig
 from agent.planners import PLANNERS
 from agent.planners.base import DroneConfig
-from launch.evaluate import ExpertThroughProjection, _planner_for, collision_kinds
+from launch.evaluate import (
+    ExpertThroughProjection,
+    _planner_for,
+    collision_kinds,
+    progress_bar,
+    progress_line,
+)
 from launch.inprocess import run_inprocess
 from world.scenarios import ExpandedScenario, Scenario, ScenarioError, expand, load_scenario
 
@@ -769,6 +775,7 @@ def run_study(
 
     log = MissionLog(csv_path)
     start = time.perf_counter()
+    bar = progress_bar(len(jobs), f"study {protocol.name}", "mission", quiet)
     try:
         if workers > 1 and jobs:
             # Spawned, not forked, as evaluate.py: a fork of a process whose torch has started its
@@ -776,13 +783,14 @@ def run_study(
             with multiprocessing.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
                 for i, row in enumerate(pool.imap_unordered(_fly_mission, jobs), 1):
                     log.write(row)
-                    _progress(row, i, len(jobs), start, quiet)
+                    _progress(row, i, len(jobs), start, quiet, bar)
         else:
             for i, job in enumerate(jobs, 1):
                 row = _fly_mission(job)
                 log.write(row)
-                _progress(row, i, len(jobs), start, quiet)
+                _progress(row, i, len(jobs), start, quiet, bar)
     finally:
+        bar.close()
         log.close()
 
     rows = read_rows(csv_path)
@@ -808,18 +816,18 @@ def run_study(
     }
 
 
-def _progress(row: dict[str, Any], i: int, total: int, start: float, quiet: bool) -> None:
+def _progress(row: dict[str, Any], i: int, total: int, start: float, quiet: bool, bar: Any) -> None:
     if quiet:
         return
     elapsed = time.perf_counter() - start
-    print(
+    progress_line(
+        bar,
         f"[{i}/{total}] {row['scenario']} {row['planner']} N={row['n_agents']} density={row['density']}"
         f" seed {row['seed']}: {'SUCCESS' if row['success'] else 'FAIL'} reached {row['reached']}"
         f"/{row['n_agents']} collisions {row['collisions']} wall {row['wall_s']:.0f} s"
         f" (elapsed {elapsed:.0f} s, about {elapsed / i * (total - i):.0f} s left)",
-        file=sys.stderr,
-        flush=True,
     )
+    bar.update()
 
 
 # Flags of single-scenario evaluate.py that mean nothing to a protocol run (the protocol sets them).

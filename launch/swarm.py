@@ -15,6 +15,11 @@ file (`faults`) and, with the world's own events, in one time-ordered `timeline`
 Secured by default (comms/security.py): credentials minted for the run, every process a Zenoh client
 of the router, and the router's ACL lets agent K publish only its own keys, the world only its own,
 monitors nothing. --insecure turns that off (peers, no authentication) for experiments.
+
+Several hosts: --remote-agents [NAME=]IDS (repeatable) leaves those agents to another machine. The
+launcher writes RUN/hosts/NAME.json (the one file that host needs: its credentials and the run's agent
+settings), prints the launch/host.py command to run there, and waits up to --remote-timeout seconds for
+their presence before tick 0. Kills of remote agents are carried out by their host's launcher.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ import math
 import os
 import random
 import signal
+import socket
 import sys
 import threading
 import time
@@ -47,16 +53,20 @@ from comms.bus import Bus
 from comms.faults import FaultConfig, add_fault_args, faults_from_args
 from comms.recorder import Recorder
 from comms.security import (
+    HOSTS_DIR,
     LAUNCHER_USER,
     MONITOR_CONFIG_NAME,
     WORLD_USER,
+    HostCredentials,
     RunSecurity,
     SecurityError,
     agent_user,
+    check_host_name,
+    host_user,
     write_client_config,
 )
 from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions
-from launch.processes import ProcessGroup
+from launch.processes import ProcessGroup, format_ids, parse_ids
 from world.scenarios import ScenarioError, expand, load_scenario
 from world.sim import RESULT_SCHEMA_VERSION, write_result
 
@@ -82,6 +92,10 @@ WORLD_LOSS_EXIT_BOUND_S = 2.0
 WORLD_LOSS_EXIT_WAIT_S = 10.0
 # --kill-random's default window of sim times: most drones of the shipped scenarios are still flying.
 KILL_RANDOM_WINDOW_S = (1.0, 5.0)
+# Wall seconds the launcher waits for remote agents' presence before it gives up (--remote-timeout):
+# long enough to copy a host file and start launch/host.py by hand.
+REMOTE_TIMEOUT_S = 120.0
+LOCAL_HOST = "local"  # the launcher's own host, in result.json's `hosts`
 
 
 @dataclass(frozen=True)
@@ -169,6 +183,47 @@ class KillRandomSpec:
         rng = random.Random(f"kill-random|{seed}")  # a str seed: the same on every platform and run
         agents = sorted(rng.sample(range(n), count))
         return [KillSpec(a, round(rng.uniform(self.from_s, self.to_s), 3)) for a in agents]
+
+
+@dataclass(frozen=True)
+class RemoteSpec:
+    """--remote-agents [NAME=]IDS: agents that run on another host, behind its own router."""
+
+    name: str | None
+    agents: tuple[int, ...]
+
+    @classmethod
+    def parse(cls, text: str) -> RemoteSpec:
+        name, eq, ids = text.rpartition("=")
+        try:
+            spec = cls(check_host_name(name) if eq else None, parse_ids(ids))
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(
+                f"--remote-agents expects [NAME=]IDS (e.g. 8-15 or gpu1=8-15): {err}"
+            ) from None
+        if spec.name == LOCAL_HOST:
+            raise argparse.ArgumentTypeError(f"--remote-agents: {LOCAL_HOST!r} names this host")
+        return spec
+
+
+def remote_hosts(specs: list[RemoteSpec], n: int) -> dict[str, tuple[int, ...]]:
+    """Host name -> agent ids (unnamed hosts are remote-1, remote-2, ...); ValueError naming the clash."""
+    hosts: dict[str, tuple[int, ...]] = {}
+    owner: dict[int, str] = {}
+    for k, spec in enumerate(specs, start=1):
+        name = spec.name or f"remote-{k}"
+        if name in hosts:
+            raise ValueError(f"--remote-agents names host {name!r} twice")
+        for agent in spec.agents:
+            if agent >= n:
+                raise ValueError(f"--remote-agents names agent {agent}: there are only agents 0..{n - 1}")
+            if agent in owner:
+                raise ValueError(
+                    f"--remote-agents gives agent {agent} to two hosts: {owner[agent]!r} and {name!r}"
+                )
+            owner[agent] = name
+        hosts[name] = spec.agents
+    return hosts
 
 
 def _seconds(text: str) -> float:
@@ -273,6 +328,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         metavar="FRACTION[@FROM:TO]",
         help="SIGKILL that fraction of the agents (rounded), drawn with the fault seed, each at a seeded"
         f" sim time in [FROM, TO] (default {KILL_RANDOM_WINDOW_S[0]:g}:{KILL_RANDOM_WINDOW_S[1]:g})",
+    )
+    parser.add_argument(
+        "--remote-agents",
+        type=RemoteSpec.parse,
+        action="append",
+        default=[],
+        metavar="[NAME=]IDS",
+        help="these agents (e.g. 8-15) run on another host: python launch/host.py there, with the host"
+        " file this run writes (RUN/hosts/NAME.json); repeatable, one per host. The router must listen"
+        " where that host reaches it (--listen tcp/0.0.0.0:7447)",
+    )
+    parser.add_argument(
+        "--remote-timeout",
+        type=float,
+        default=REMOTE_TIMEOUT_S,
+        metavar="S",
+        help="wall seconds to wait for the remote agents' presence before tick 0 (default %(default)s)",
     )
     parser.add_argument("--grace", type=float, default=3.0, help="seconds between SIGTERM and SIGKILL")
     parser.add_argument("--quiet", action="store_true", help="no live progress line")
@@ -381,6 +453,23 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"swarm: {err}", file=sys.stderr)
         return 2
+    try:
+        args.remote = remote_hosts(args.remote_agents, n)
+    except ValueError as err:
+        print(f"swarm: {err}", file=sys.stderr)
+        return 2
+    remote_ids = {k for ids in args.remote.values() for k in ids}
+    stopped_remote = sorted({spec.agent for spec in args.stop} & remote_ids)
+    if stopped_remote:
+        # A stop is a signal held for a while; the hosts carry out kills only (swarm/launch/kills).
+        print(
+            f"swarm: --stop names remote agent {stopped_remote[0]}: --stop reaches this host's agents only",
+            file=sys.stderr,
+        )
+        return 2
+    if args.remote and not args.remote_timeout > 0:
+        print(f"swarm: --remote-timeout must be positive seconds, got {args.remote_timeout}", file=sys.stderr)
+        return 2
     if args.tick_deadline is not None and not args.tick_deadline > 0:
         print(f"swarm: --tick-deadline must be positive seconds, got {args.tick_deadline}", file=sys.stderr)
         return 2
@@ -429,7 +518,7 @@ def main(argv: list[str] | None = None) -> int:
 
     run_dir = run_dir_for(args.out, scenario.name)
     try:
-        security = None if args.insecure else RunSecurity.mint(run_dir, n)
+        security = None if args.insecure else RunSecurity.mint(run_dir, n, args.remote)
     except SecurityError as err:
         print(f"swarm: {err}", file=sys.stderr)
         return 1
@@ -439,6 +528,7 @@ def main(argv: list[str] | None = None) -> int:
     recorder: Recorder | None = None
     recording: dict | None = None
     outcome = Outcome()
+    host_files: dict[str, Path] = {}  # remote host -> its host file (--remote-agents)
     previous = {
         sig: signal.signal(sig, lambda *_: interrupted.set()) for sig in (signal.SIGINT, signal.SIGTERM)
     }
@@ -464,6 +554,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{'sim time' if args.sim_time else 'real time'}; run folder {run_dir}"
             )
             print(f"swarm: faults: {faults.describe()}")
+            host_files = write_host_files(run_dir, router, security, args, scenario, expanded, faults)
             if args.kill_random is not None:
                 drawn = ", ".join(f"{k.agent} at {k.at_s:g} s" for k in args.all_kills[len(args.kill) :])
                 print(
@@ -498,6 +589,10 @@ def main(argv: list[str] | None = None) -> int:
                 world_argv += ["--timeout", str(args.timeout)]
             if args.tick_deadline is not None:
                 world_argv += ["--tick-deadline", str(args.tick_deadline)]
+            if args.remote:
+                # The launcher gives up on remote hosts first, with an error naming them: the world
+                # must not start without them before that.
+                world_argv += ["--startup-timeout", str(args.remote_timeout + 60.0)]
             env = dict(
                 os.environ,
                 PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
@@ -507,6 +602,8 @@ def main(argv: list[str] | None = None) -> int:
                 group.start_fork_server(planner=args.planner, grace_s=args.grace, env=env)
             world = group.spawn("world", world_argv, env)
             for i in range(n):
+                if i in remote_ids:
+                    continue  # its host's launcher starts it (launch/host.py)
                 agent_argv = [
                     "--id",
                     str(i),
@@ -519,22 +616,17 @@ def main(argv: list[str] | None = None) -> int:
                 ]
                 if args.checkpoint:
                     agent_argv += ["--checkpoint", args.checkpoint]
-                if args.budget_s is not None:
-                    agent_argv += ["--budget-s", str(args.budget_s)]
-                if args.corridor is not None:
-                    agent_argv += ["--corridor", str(args.corridor)]
-                    agent_argv += ["--corridor-share", str(args.corridor_share)]
-                if args.goal_source is not None:
-                    agent_argv += ["--goal-source", args.goal_source]
-                if args.sim_time:
-                    agent_argv.append("--sim-time")
+                agent_argv += agent_flags(args)
                 if group.fork_server is not None:
                     group.spawn_forked(f"agent-{i}", agent_argv)
                 else:
                     group.spawn(f"agent-{i}", [sys.executable, "-m", "agent", *agent_argv], env)
             try:
                 with Bus(launcher_opts, name="launcher") as bus:
-                    outcome = supervise(bus, group, world, args, interrupted)
+                    if args.remote and not wait_for_remote(bus, world, args, host_files, interrupted):
+                        outcome.aborted = True
+                    else:
+                        outcome = supervise(bus, group, world, args, interrupted)
                     aborted = outcome.aborted
             finally:
                 if recorder is not None:
@@ -556,7 +648,126 @@ def main(argv: list[str] | None = None) -> int:
         faults=faults,
         outcome=outcome,
         partial=lambda: partial_result(scenario, expanded, args, outcome),
+        hosts=hosts_entry(args, n, host_files),
     )
+
+
+def agent_flags(args: argparse.Namespace) -> list[str]:
+    """The planner flags every agent of the run gets (beside its id, scenario, session, planner, stats
+    file and checkpoint), here and in the host files of remote hosts."""
+    flags: list[str] = []
+    if args.budget_s is not None:
+        flags += ["--budget-s", str(args.budget_s)]
+    if args.corridor is not None:
+        flags += ["--corridor", str(args.corridor)]
+        flags += ["--corridor-share", str(args.corridor_share)]
+    if args.goal_source is not None:
+        flags += ["--goal-source", args.goal_source]
+    if args.sim_time:
+        flags.append("--sim-time")
+    return flags
+
+
+def write_host_files(
+    run_dir: Path,
+    router: Router,
+    security: RunSecurity | None,
+    args: argparse.Namespace,
+    scenario: Any,
+    expanded: Any,
+    faults: FaultConfig,
+) -> dict[str, Path]:
+    """RUN/hosts/<name>.json per remote host (0600): all that host needs (comms/security.py
+    HostCredentials), and the command to run there, printed."""
+    files: dict[str, Path] = {}
+    if not args.remote:
+        return files
+    run = {
+        "scenario_name": scenario.name,
+        "scenario_file": Path(args.scenario).name,
+        "scenario_yaml": Path(args.scenario).read_text(),
+        "seed": expanded.seed,
+        "n_agents": expanded.n_agents,
+        "planner": args.planner,
+        "checkpoint": args.checkpoint,
+        "agent_flags": agent_flags(args),
+        "fault_argv": faults.to_argv(),
+        "sim_time": bool(args.sim_time),
+    }
+    if router.endpoint.split("/", 1)[-1].startswith(("127.", "localhost", "[::1]")):
+        print(
+            f"swarm: the router listens on loopback ({router.endpoint}): only hosts on this machine reach"
+            " it (--listen tcp/0.0.0.0:7447 for other machines)"
+        )
+    for name, ids in args.remote.items():
+        if security is not None:
+            creds = security.host_credentials(name, router.endpoint, router.zid, run)
+        else:
+            creds = HostCredentials(name, ids, router.endpoint, router.zid, None, {}, run)
+        path = creds.write(run_dir / HOSTS_DIR / f"{name}.json")
+        files[name] = path
+        print(
+            f"swarm: remote host {name!r}: agents {format_ids(ids)}: copy {path} there and run"
+            f" python launch/host.py --connect {router.endpoint} --agents {format_ids(ids)}"
+            f" --credentials {path.name}"
+        )
+    return files
+
+
+def wait_for_remote(
+    bus: Bus, world: Any, args: argparse.Namespace, host_files: dict[str, Path], interrupted: threading.Event
+) -> bool:
+    """Until every remote agent's presence is seen (True), or --remote-timeout, the world's death or
+    Ctrl-C (False, with an error naming the hosts still missing)."""
+    bus.watch_presence(keys.ALL_PRESENCE)
+    deadline = time.monotonic() + args.remote_timeout
+    missing: dict[str, set[int]] = {}
+    last_print = 0.0
+    while not interrupted.is_set() and world.alive():
+        present = keys.agent_ids(bus.alive())
+        missing = {h: set(ids) - present for h, ids in args.remote.items() if set(ids) - present}
+        if not missing:
+            where = ", ".join(f"{h}: {format_ids(ids)}" for h, ids in args.remote.items())
+            print(f"swarm: remote agents present ({where})")
+            return True
+        now = time.monotonic()
+        if now > deadline:
+            break
+        if not args.quiet and now - last_print > 5.0:
+            waited = now - deadline + args.remote_timeout
+            print(f"swarm: waiting for remote agents ({waited:.0f} s of {args.remote_timeout:g})")
+            last_print = now
+        time.sleep(0.05)
+    if interrupted.is_set():
+        return False
+    if not world.alive():
+        print(
+            f"swarm: the world exited with {world.exit_code} while waiting for the remote agents",
+            file=sys.stderr,
+        )
+        return False
+    for host, ids in missing.items():
+        print(
+            f"swarm: remote host {host!r}: agents {format_ids(sorted(ids))} not present after"
+            f" {args.remote_timeout:g} s: run python launch/host.py --connect ENDPOINT --agents"
+            f" {format_ids(args.remote[host])} --credentials {host_files[host].name} on that host"
+            f" (its host file: {host_files[host]})",
+            file=sys.stderr,
+        )
+    return False
+
+
+def hosts_entry(args: argparse.Namespace, n: int, host_files: dict[str, Path] | None = None) -> dict:
+    """result.json's `hosts`: which host ran which agents (the launcher's own host is 'local')."""
+    remote = getattr(args, "remote", {}) or {}
+    remote_ids = {k for ids in remote.values() for k in ids}
+    local = [k for k in range(n) if k not in remote_ids]
+    hosts = {LOCAL_HOST: {"hostname": socket.gethostname(), "agents": local}}
+    for name, ids in remote.items():
+        hosts[name] = {"agents": list(ids), "router_user": None if args.insecure else host_user(name)}
+        if host_files and name in host_files:
+            hosts[name]["host_file"] = str(host_files[name].relative_to(host_files[name].parents[1]))
+    return hosts
 
 
 def write_access(endpoint: str, run_dir: Path, security: RunSecurity | None) -> Path:
@@ -731,6 +942,26 @@ def supervise(
                 outcome.world_events = list(progress.events)
                 return outcome
             name = f"agent-{action.agent}"
+            host = next((h for h, ids in getattr(args, "remote", {}).items() if action.agent in ids), None)
+            if host is not None:
+                # Its host's launcher carries the kill out when it sees the notice (launch/host.py).
+                if keys.presence(action.agent) not in bus.alive():
+                    continue
+                bus.publish(
+                    "event",
+                    keys.LAUNCH_KILLS,
+                    {
+                        "tick": -1,
+                        "t": t,
+                        "kind": "killed",
+                        "agent": action.agent,
+                        "partner": "",
+                        "detail": f"launch/swarm.py {action.detail}",
+                    },
+                )
+                detail = f"{action.detail}: SIGKILL by host {host}"
+                record("kill", action.agent, at_s=action.at_s, host=host, detail=detail)
+                continue
             if not group.children[name].alive():
                 continue
             if action.kind == "kill":
@@ -886,6 +1117,7 @@ def finish(
     faults: FaultConfig | None = None,
     outcome: Outcome | None = None,
     partial: Any = None,
+    hosts: dict[str, dict] | None = None,
 ) -> int:
     """Merge the world's result with the processes, the agents' own stats and the faults injected into
     result.json. Exit code: 0 for a run that went to its end (or to the world's kill, when asked), 1
@@ -913,6 +1145,13 @@ def finish(
         for name, c in group.children.items()
     }
     result["measurements"]["agents"] = agent_stats
+    # Which host ran each agent (several hosts: launch/host.py); a remote agent's own stats stay on its
+    # host (its host_result.json).
+    if hosts is not None:
+        result["hosts"] = hosts
+        where = {k: name for name, h in hosts.items() for k in h["agents"]}
+        for agent in result.get("agents", []):
+            agent["host"] = where.get(agent["id"], LOCAL_HOST)
     # How the processes were connected (comms/security.py): secured runs are clients behind the ACL.
     result["zenoh"] = {"secured": secured, "mode": "client" if secured else "peer"}
     if recording is not None:

@@ -1,0 +1,386 @@
+"""Run some of a swarm's agents on this host: `python launch/host.py --connect ENDPOINT --agents 8-15
+--credentials FILE`.
+
+The other half of `launch/swarm.py --remote-agents 8-15`. This host gets a Zenoh router of its own that
+joins the run's router at ENDPOINT (logging in as the host's router user), and its agents are clients of
+that router with their own credentials, forked from the fork server as on the launcher's host
+(launch/zygote.py). FILE is the host file the run wrote (`RUN/hosts/NAME.json`, comms/security.py
+HostCredentials): the one file to copy here, holding this host's credentials and the run's settings for
+its agents (scenario, planner, sim time, faults).
+
+The launcher here carries out the run's kills of its agents (swarm/launch/kills), writes its own
+`host_result.json` (its agents' exit codes, the kills it carried out, each agent's own stats) in a run
+folder of its own, and exits when the run ends (its agents exit once the world's presence goes), when
+the link to the run's router is lost (then the run's world records these agents as lost), or on Ctrl-C.
+Exit code: 0 when the run ended (the world published its result), 1 when the world never came or went
+without a result (the link lost, or the world killed), 130 on Ctrl-C.
+"""
+
+from __future__ import annotations
+
+if __package__ in (None, ""):  # run as a file: make the project importable without installing it
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import argparse
+import json
+import os
+import queue
+import signal
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from comms import keys
+from comms.bus import Bus
+from comms.security import LAUNCHER_USER, HostCredentials, HostSecurity, SecurityError, agent_user
+from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions
+from launch.processes import ProcessGroup, format_ids, parse_ids
+
+ROOT = Path(__file__).resolve().parents[1]
+FORKABLE_PLANNERS = ("direct", "learned", "expert")  # what launch/zygote.py knows how to preload
+HOST_RESULT_NAME = "host_result.json"
+# Wall seconds to wait for the run's world to appear (the run's launcher starts it with its own agents).
+WORLD_WAIT_S = 120.0
+# After the world's presence went: how long the agents get to exit by themselves (they do within 2 s:
+# launch/swarm.py WORLD_LOSS_EXIT_BOUND_S) before the launcher stops them.
+AGENT_EXIT_WAIT_S = 10.0
+# The world publishes its result and then withdraws its token; they may reach this launcher's threads in
+# either order: how long a vanished world gets for its result to turn up before it counts as lost.
+RESULT_GRACE_S = 1.0
+ENDINGS = {
+    "run_ended": "the run ended (the world published its result)",
+    "world_lost": "the world's presence went without a result (the link to the run's router lost,"
+    " or the world killed)",
+    "link_lost": "the link to the run's router is lost",
+    "no_world": "the run's world never appeared",
+    "agents_gone": "every agent of this host has exited",
+    "interrupted": "interrupted",
+}
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="launch/host.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--connect",
+        default=None,
+        metavar="ENDPOINT",
+        help="the run's router, e.g. tcp/10.0.0.1:7447 (default: the host file's, as the launcher saw it)",
+    )
+    parser.add_argument(
+        "--agents", required=True, metavar="IDS", help="this host's agents, e.g. 8-15 (the host file's)"
+    )
+    parser.add_argument(
+        "--credentials",
+        required=True,
+        metavar="FILE",
+        help="the host file launch/swarm.py wrote for this host (RUN/hosts/NAME.json)",
+    )
+    parser.add_argument(
+        "--planner", default=None, help="direct | learned | expert (default: the run's planner)"
+    )
+    parser.add_argument(
+        "--checkpoint",
+        default=None,
+        help="the learned planner's model on this host (default: the run's path, if it exists here)",
+    )
+    parser.add_argument(
+        "--listen",
+        default=LOOPBACK_ANY_PORT,
+        help="where this host's router listens for its agents (default %(default)s: loopback only)",
+    )
+    parser.add_argument("--out", default=str(ROOT / "runs"), help="this host's run folder goes under it")
+    parser.add_argument(
+        "--world-wait",
+        type=float,
+        default=WORLD_WAIT_S,
+        metavar="S",
+        help="wall seconds to wait for the run's world (default %(default)s)",
+    )
+    parser.add_argument("--grace", type=float, default=3.0, help="seconds between SIGTERM and SIGKILL")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument(
+        "--no-fork-server",
+        action="store_true",
+        help="start each agent as a fresh interpreter, not forked from launch/zygote.py",
+    )
+    return parser.parse_args(argv)
+
+
+def host_run_dir(out: str, name: str) -> Path:
+    base = Path(out) / f"{time.strftime('%Y%m%d-%H%M%S')}-host-{name}"
+    path, k = base, 1
+    while path.exists():
+        path, k = Path(f"{base}-{k}"), k + 1
+    path.mkdir(parents=True)
+    return path
+
+
+class HostLauncher:
+    """This host's agents and what happened to them; `run()` follows them until the run ends."""
+
+    def __init__(
+        self,
+        args: argparse.Namespace,
+        creds: HostCredentials,
+        run_dir: Path,
+        router: Router,
+        security: HostSecurity | None,
+        planner: str,
+        checkpoint: str | None,
+    ) -> None:
+        self.args = args
+        self.creds = creds
+        self.run_dir = run_dir
+        self.router = router
+        self.security = security
+        self.planner = planner
+        self.checkpoint = checkpoint
+        self.group = ProcessGroup(run_dir / "logs")
+        self.kills: list[dict[str, Any]] = []  # kills carried out here, in order
+        self.kill_requests: queue.SimpleQueue[dict] = queue.SimpleQueue()
+        self.kill_wake = threading.Event()  # wakes the main loop at once when a kill notice comes
+        self.ending = "interrupted"
+        self.link_lost_at: float | None = None  # time.time() when the run's router was seen gone
+
+    def options(self, user: str) -> ZenohOptions:
+        """A client of this host's router: with `user`'s credentials file, or none (--insecure run)."""
+        if self.security is None:
+            return ZenohOptions(connect=[self.router.endpoint], mode="client")
+        path = str(self.security.config_path(user))
+        return ZenohOptions(connect=[self.router.endpoint], config_path=path, mode="client")
+
+    def start_agents(self, scenario_path: Path) -> None:
+        run = self.creds.run
+        env = dict(
+            os.environ,
+            PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
+        )
+        if not self.args.no_fork_server and self.planner in FORKABLE_PLANNERS:
+            self.group.start_fork_server(planner=self.planner, grace_s=self.args.grace, env=env)
+        for i in self.creds.agents:
+            agent_argv = [
+                "--id",
+                str(i),
+                "--scenario",
+                str(scenario_path),
+                *self.options(agent_user(i)).to_argv(),
+                *[str(a) for a in run.get("fault_argv", [])],  # the run's receive-side faults
+                "--planner",
+                self.planner,
+                "--stats-out",
+                str(self.run_dir / "agents" / f"{i}.json"),
+            ]
+            if self.checkpoint:
+                agent_argv += ["--checkpoint", self.checkpoint]
+            agent_argv += [str(a) for a in run.get("agent_flags", [])]
+            self.group.spawn_agent(f"agent-{i}", agent_argv, env)
+
+    def _on_kill(self, key: str, msg: dict) -> None:
+        if int(msg["agent"]) in self.creds.agents:
+            self.kill_requests.put(dict(msg))  # carried out by the main loop: handlers stay short
+            self.kill_wake.set()
+
+    def _carry_out_kills(self) -> None:
+        while True:
+            try:
+                msg = self.kill_requests.get_nowait()
+            except queue.Empty:
+                return
+            name = f"agent-{int(msg['agent'])}"
+            child = self.group.children.get(name)
+            if child is None or not child.alive():
+                continue
+            entry = {"agent": int(msg["agent"]), "t": msg["t"], "wall": time.time(), "detail": msg["detail"]}
+            self.group.kill(name)
+            entry["done_wall"] = time.time()
+            self.kills.append(entry)
+            print(f"host: killed {name} (the run's {msg['detail']}, sim t={msg['t']:.2f}s)")
+
+    def _agents(self) -> list[Any]:
+        return [c for n, c in self.group.children.items() if n.startswith("agent-")]
+
+    def run(self, interrupted: threading.Event) -> int:
+        """Follow the run: kills, the world's presence, the link to the run's router. Exit code: 0 when
+        the run ended, 1 when the world never came or the link was lost, 130 on Ctrl-C."""
+        with Bus(self.options(LAUNCHER_USER), name=f"host-{self.creds.name}") as bus:
+            result_seen = threading.Event()
+            bus.subscribe("event", keys.LAUNCH_KILLS, self._on_kill)
+            bus.subscribe("result", keys.WORLD_RESULT, lambda key, msg: result_seen.set())
+            bus.watch_presence(keys.ALL_PRESENCE)
+            upstream = self.creds.router_zid
+            started = time.monotonic()
+            world_seen = False
+            last_print = 0.0
+            while not interrupted.is_set():
+                self._carry_out_kills()
+                alive = bus.alive()
+                if keys.WORLD_PRESENCE in alive:
+                    if not world_seen and not self.args.quiet:
+                        print("host: the run's world is present")
+                    world_seen = True
+                elif world_seen:
+                    ended = result_seen.wait(RESULT_GRACE_S)
+                    lost = upstream and upstream not in self.router.connected_routers()
+                    self.ending = "run_ended" if ended else ("link_lost" if lost else "world_lost")
+                    self.link_lost_at = time.time() if lost and not ended else None
+                    break
+                elif time.monotonic() - started > self.args.world_wait:
+                    self.ending = "no_world"
+                    break
+                if upstream and upstream not in self.router.connected_routers():
+                    self.ending = "link_lost"
+                    self.link_lost_at = time.time()
+                    break
+                if not any(c.alive() for c in self._agents()):
+                    self.ending = "agents_gone"
+                    break
+                now = time.monotonic()
+                if not self.args.quiet and now - last_print > 5.0:
+                    live = sum(c.alive() for c in self._agents())
+                    print(f"host: {live}/{len(self.creds.agents)} agents running, {len(self.kills)} killed")
+                    last_print = now
+                self.kill_wake.wait(0.02)
+                self.kill_wake.clear()
+            self._carry_out_kills()
+        if self.ending in ("link_lost", "world_lost"):
+            print(
+                f"host: {ENDINGS[self.ending]} ({self.creds.endpoint}): the run's world records this"
+                " host's agents as lost; they exit as the world's presence goes",
+                file=sys.stderr,
+            )
+        elif self.ending == "no_world":
+            print(
+                f"host: no world within {self.args.world_wait:g} s: is the run at {self.creds.endpoint}"
+                " still waiting for this host?",
+                file=sys.stderr,
+            )
+        if self.ending in ("run_ended", "world_lost", "link_lost", "agents_gone"):
+            deadline = time.monotonic() + AGENT_EXIT_WAIT_S
+            while any(c.alive() for c in self._agents()) and time.monotonic() < deadline:
+                time.sleep(0.02)
+        return {"run_ended": 0, "agents_gone": 0, "interrupted": 130}.get(self.ending, 1)
+
+    def result(self) -> dict[str, Any]:
+        stats = {p.stem: json.loads(p.read_text()) for p in sorted((self.run_dir / "agents").glob("*.json"))}
+        return {
+            "host": self.creds.name,
+            "hostname": socket.gethostname(),
+            "agents": list(self.creds.agents),
+            "run_endpoint": self.creds.endpoint,
+            "router": self.router.endpoint,
+            "secured": self.security is not None,
+            "planner": self.planner,
+            "scenario": self.creds.run.get("scenario_name"),
+            "seed": self.creds.run.get("seed"),
+            "ending": self.ending,
+            "link_lost_wall": self.link_lost_at,
+            "kills": self.kills,
+            "processes": {
+                name: {"pid": c.pid, "exit_code": c.exit_code, "killed_on_purpose": c.killed_on_purpose}
+                for name, c in self.group.children.items()
+            },
+            "agents_stats": stats,
+        }
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        creds = HostCredentials.load(args.credentials)
+        agents = parse_ids(args.agents)
+    except (SecurityError, ValueError) as err:
+        print(f"host: {err}", file=sys.stderr)
+        return 2
+    if agents != creds.agents:
+        print(
+            f"host: --agents {format_ids(agents)} but the host file {args.credentials} is for host"
+            f" {creds.name!r} with agents {format_ids(creds.agents)}",
+            file=sys.stderr,
+        )
+        return 2
+    run = creds.run
+    planner = args.planner or run.get("planner")
+    if planner not in FORKABLE_PLANNERS:
+        print(
+            f"host: unknown planner {planner!r}; valid planners: {', '.join(FORKABLE_PLANNERS)}",
+            file=sys.stderr,
+        )
+        return 2
+    checkpoint = args.checkpoint or run.get("checkpoint")
+    if planner == "learned" and not (checkpoint and Path(checkpoint).is_file()):
+        print(
+            f"host: the learned planner needs its model on this host: --checkpoint PATH"
+            f" (the run's {run.get('checkpoint')!r} is not here)",
+            file=sys.stderr,
+        )
+        return 2
+    if planner != run.get("planner"):
+        print(
+            f"host: flying {planner!r} where the run flies {run.get('planner')!r}"
+            " (the world records the run's)"
+        )
+    if "scenario_yaml" not in run:
+        print(f"host: the host file {args.credentials} carries no scenario", file=sys.stderr)
+        return 2
+    creds.endpoint = args.connect or creds.endpoint
+    run_dir = host_run_dir(args.out, creds.name)
+    scenario_path = run_dir / str(run.get("scenario_file") or "scenario.yaml")
+    scenario_path.write_text(run["scenario_yaml"])  # the agents read limits and sensing from it
+    try:
+        security = HostSecurity.setup(run_dir, creds) if creds.secured else None
+    except SecurityError as err:
+        print(f"host: {err}", file=sys.stderr)
+        return 1
+    interrupted = threading.Event()
+    previous = {
+        sig: signal.signal(sig, lambda *_: interrupted.set()) for sig in (signal.SIGINT, signal.SIGTERM)
+    }
+    # An --insecure run's host router has no ACL: still no gossip (its agents are clients).
+    settings = security.router_settings() if security is not None else {"scouting/gossip/enabled": False}
+    launcher: HostLauncher | None = None
+    code = 1
+    try:
+        try:
+            router = Router(listen=args.listen, settings=settings, connect=[creds.endpoint])
+        except ConnectionError as err:
+            print(f"host: {err}", file=sys.stderr)
+            return 1
+        with router:
+            if security is not None:
+                security.write_client_configs(router.endpoint)
+            print(
+                f"host: {creds.name!r}: router at {router.endpoint} joined the run's router at"
+                f" {creds.endpoint}"
+                f" ({'secured' if security else '--insecure run'}); agents {format_ids(creds.agents)},"
+                f" planner {planner}; run folder {run_dir}"
+            )
+            launcher = HostLauncher(args, creds, run_dir, router, security, planner, checkpoint)
+            try:
+                launcher.start_agents(scenario_path)
+                code = launcher.run(interrupted)
+            finally:
+                launcher.group.stop_all(grace_s=args.grace)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if launcher is not None:
+        result = launcher.result()
+        (run_dir / HOST_RESULT_NAME).write_text(json.dumps(result, indent=2) + "\n")
+        killed = ", ".join(str(k["agent"]) for k in launcher.kills) or "none"
+        print(
+            f"host: {ENDINGS[launcher.ending]}; killed on the run's order: {killed};"
+            f" result {run_dir / HOST_RESULT_NAME}"
+        )
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
