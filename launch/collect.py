@@ -42,7 +42,7 @@ from agent.policy.files import write_json_atomically
 from agent.policy.safe_set import SafeSetLabeller, cloud_without_self, joint_cloud, sample_trajectories
 from agent.policy.training import end_point_angles
 from agent.projection import Projector
-from launch.evaluate import parse_seeds
+from launch.evaluate import parse_seeds, progress_bar
 from launch.inprocess import run_inprocess
 from world.scenarios import ScenarioError, expand, load_scenario
 from world.sim import World
@@ -296,8 +296,10 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []
     jobs = [(config, seed) for seed in seeds]
+    bar = progress_bar(len(jobs), "collect", "mission")
     with multiprocessing.get_context("fork").Pool(args.workers) if args.workers > 1 else _Serial() as pool:
         for row in pool.imap_unordered(_collect_one, jobs):
+            bar.update()
             rows.append(row)
             write_manifest(args.out, config, rows)  # after every mission: nothing lost on a stop
             state = "kept" if row["skipped"] else f"{row['wall_s']:.0f} s"
@@ -306,11 +308,15 @@ def main(argv: list[str] | None = None) -> int:
             if "takeovers" in row:
                 turn += f" take-overs {row['takeovers']}/{row['learner_ticks']}"
             verdict = "SUCCESS" if row["success"] else ("FAIL" if row.get("completed", True) else "CUT SHORT")
-            print(
+            line = (
                 f"collect: seed {row['seed']}: {verdict} reached {row['reached']}"
-                f" collisions {row['collisions']} samples {row['samples']}{turn} ({state})",
-                flush=True,
+                f" collisions {row['collisions']} samples {row['samples']}{turn} ({state})"
             )
+            if bar.disable:
+                print(line, flush=True)
+            else:
+                bar.write(line, file=sys.stdout)  # above the bar, which a plain print would tear
+    bar.close()
     total = sum(r["samples"] for r in rows)
     print(f"collect: {len(rows)} missions, {total} samples in {args.out}", flush=True)
     return 0

@@ -31,12 +31,14 @@ if __package__ in (None, ""):  # run as a file: make the project importable with
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import argparse
+import importlib.util
 import json
 import math
 import os
 import random
 import signal
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -67,6 +69,7 @@ from comms.security import (
 )
 from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions
 from launch.processes import ProcessGroup, format_ids, parse_ids
+from launch.viz import SUBSCRIBED_LINE
 from world.scenarios import ScenarioError, expand, load_scenario
 from world.sim import RESULT_SCHEMA_VERSION, write_result
 
@@ -74,6 +77,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIO = ROOT / "scenarios" / "default.yaml"
 # The shipped model (models/README.md): the learned planner flies it by default wherever the scenario's
 # limits are the ones it was trained for; elsewhere the default is the `direct` test planner.
+VIEWER_START_S = 30.0  # how long --viz waits for the viewer to subscribe before the world starts
 SHIPPED_MODEL = ROOT / "models" / "forest-d10-n8.pt"
 # The learned planner flies inside its scan corridor by default (models/README.md: the network alone
 # does not keep clear of trunks); `--corridor off` flies the paper's projection alone.
@@ -349,6 +353,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--grace", type=float, default=3.0, help="seconds between SIGTERM and SIGKILL")
     parser.add_argument("--quiet", action="store_true", help="no live progress line")
     parser.add_argument(
+        "--viz",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="FILE.rrd",
+        help="open the 3D view (launch/viz.py, the optional rerun-sdk extra: pip install -e .[viz]) on"
+        " the run: a native viewer, or with FILE.rrd a Rerun file to open later (headless machines)",
+    )
+    parser.add_argument(
         "--record",
         action=argparse.BooleanOptionalAction,
         default=False,
@@ -516,6 +529,10 @@ def main(argv: list[str] | None = None) -> int:
     elif args.planner == "direct":
         print("swarm: planner 'direct' (runtime test planner: flies straight at the goal, avoids nothing)")
 
+    if args.viz is not None and importlib.util.find_spec("rerun") is None:
+        print("swarm: --viz needs the optional viewer: pip install -e .[viz] (rerun-sdk)", file=sys.stderr)
+        return 2
+
     run_dir = run_dir_for(args.out, scenario.name)
     try:
         security = None if args.insecure else RunSecurity.mint(run_dir, n, args.remote)
@@ -527,6 +544,7 @@ def main(argv: list[str] | None = None) -> int:
     aborted = False
     recorder: Recorder | None = None
     recording: dict | None = None
+    viewer: subprocess.Popen | None = None
     outcome = Outcome()
     host_files: dict[str, Path] = {}  # remote host -> its host file (--remote-agents)
     previous = {
@@ -567,6 +585,8 @@ def main(argv: list[str] | None = None) -> int:
                 if args.record
                 else None
             )
+            # The viewer subscribes like any monitor, before the world starts, so it misses nothing.
+            viewer = start_viewer(args.viz, monitor_config, run_dir, args.scenario)
             common = ["--scenario", str(args.scenario)]
             world_argv = [
                 sys.executable,
@@ -636,6 +656,7 @@ def main(argv: list[str] | None = None) -> int:
         if recorder is not None and recording is None:  # a start-up failure: still finish the file
             recorder.close()
         group.stop_all(grace_s=args.grace)
+        stop_viewer(viewer, args.grace)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return finish(
@@ -650,6 +671,49 @@ def main(argv: list[str] | None = None) -> int:
         partial=lambda: partial_result(scenario, expanded, args, outcome),
         hosts=hosts_entry(args, n, host_files),
     )
+
+
+def start_viewer(
+    viz: str | None, monitor_config: Path, run_dir: Path, scenario: str
+) -> subprocess.Popen | None:
+    """launch/viz.py on the run with the monitor's subscribe-only credentials (a native viewer, or an
+    .rrd file); its log goes to RUN/logs/viz.log. It ends by itself when the world publishes its result."""
+    if viz is None:
+        return None
+    sink = ["--save", viz] if viz else ["--spawn"]
+    argv = [sys.executable, str(ROOT / "launch" / "viz.py"), "--config", str(monitor_config)]
+    argv += ["--scenario", str(scenario), *sink]
+    (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+    log_path = run_dir / "logs" / "viz.log"
+    with open(log_path, "ab") as log:
+        viewer = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
+    deadline = time.monotonic() + VIEWER_START_S
+    while viewer.poll() is None and time.monotonic() < deadline:
+        if SUBSCRIBED_LINE in log_path.read_text(errors="replace"):
+            break
+        time.sleep(0.1)
+    else:
+        # It died or is slow to start: the run goes on without waiting (the log says why).
+        print(f"swarm: the 3D view has not subscribed within {VIEWER_START_S:g} s; see {log_path}")
+    sink_name = f"file {viz}" if viz else "a native viewer"
+    print(f"swarm: 3D view: {sink_name} (log {log_path})")
+    return viewer
+
+
+def stop_viewer(viewer: subprocess.Popen | None, grace_s: float) -> None:
+    """Give the viewer time to write what it holds, then stop it; its failure never fails the run."""
+    if viewer is None:
+        return
+    try:
+        viewer.wait(timeout=max(grace_s, 5.0))
+    except subprocess.TimeoutExpired:
+        viewer.terminate()
+        try:
+            viewer.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            viewer.kill()
+    if viewer.returncode not in (0, None):
+        print(f"swarm: the 3D view exited with code {viewer.returncode} (see logs/viz.log)", file=sys.stderr)
 
 
 def agent_flags(args: argparse.Namespace) -> list[str]:

@@ -204,6 +204,8 @@ _SHAPE_NAMES = {
 def obstacle_batches(msg: Mapping[str, Any]) -> list[ObstacleBatch]:
     """An obstacles message split by shape and by motion (sizes per comms/messages.py's layout)."""
     shapes = np.asarray(msg["shapes"], dtype=np.int64).reshape(-1)
+    if shapes.size == 0:
+        return []  # a scene without obstacles (empty-crossing)
     centers = np.asarray(msg["centers"], dtype=np.float64).reshape(-1, 3)
     sizes = np.asarray(msg["sizes"], dtype=np.float64).reshape(-1, 3)
     axes = np.asarray(msg["axes"], dtype=np.float64).reshape(-1, 3)
@@ -682,6 +684,9 @@ class LiveStats:
     got_result: bool = False
 
 
+SUBSCRIBED_LINE = "viz: subscribed to the run's keys"
+
+
 def view_live(
     opts: Any,
     viz: SwarmViz,
@@ -718,6 +723,8 @@ def view_live(
             ("traj", keys.ALL_TRAJS),
         ):
             bus.subscribe(kind, key_expr, offer)
+        # swarm.py --viz waits for this line before it starts the world, so the view misses nothing.
+        print(SUBSCRIBED_LINE, flush=True)
         while not stop.is_set():
             if deadline is not None and time.monotonic() > deadline:
                 break

@@ -21,6 +21,7 @@ vertical gravity), which quadruples the data the network sees.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -28,6 +29,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from agent.policy.config import STATE_SIZE, PolicyConfig
 from agent.policy.dataset import MissionData
@@ -367,7 +369,17 @@ class Trainer:
         c = self.model.config
         limits = (np.asarray(c.v_max), np.asarray(c.a_max))
         turns = torch.Generator().manual_seed(self.config.seed * 7919 + epoch)
-        for start in range(0, len(order), self.config.batch_graphs):
+        # A bar on stderr while a person watches (off in logs and CI: tqdm's disable=None).
+        starts = tqdm(
+            range(0, len(order), self.config.batch_graphs),
+            desc=f"epoch {epoch + 1} {'train' if train else 'validation'}",
+            unit="batch",
+            file=sys.stderr,
+            disable=None,
+            leave=False,
+            dynamic_ncols=True,
+        )
+        for start in starts:
             batch = graphs.take(order[start : start + self.config.batch_graphs])
             if train and self.config.augment_yaw:
                 assert self.attitude is not None

@@ -180,6 +180,11 @@ def test_obstacles_split_by_shape_and_motion_with_the_messages_size_layout():
     assert batches["spheres", True].index.tolist() == [1]
 
 
+def test_a_scene_without_obstacles_gives_no_batches():
+    empty = {k: np.zeros((0, 3)) for k in ("centers", "sizes", "axes")}
+    assert viz.obstacle_batches({**empty, "shapes": np.zeros(0), "motion": np.zeros((0, 7))}) == []
+
+
 def test_saliency_colours_run_from_blue_to_yellow_and_clip():
     c = viz.saliency_colors(np.array([0.0, 0.5, 1.0, 7.0, np.nan]))
     assert c.shape == (5, 4) and c.dtype == np.uint8
@@ -291,3 +296,22 @@ def test_the_live_viewer_draws_what_the_bus_delivers(tmp_path):
     assert view.counts["scan"] == sum(1 for kind, _, _ in run_messages() if kind == "scan")
     rows = rrd_rows(out)
     assert rows["/world/drones/2/plan"] == TICKS and rows["/world/obstacles/moving/spheres"] == TICKS
+
+
+@needs_rerun
+@pytest.mark.slow
+def test_swarm_viz_draws_the_whole_run_into_a_file(tmp_path):
+    """swarm.py --viz FILE.rrd: the viewer subscribes before the world starts, so it draws every
+    tick of the run, then ends with the run."""
+    import subprocess
+
+    out = tmp_path / "view.rrd"
+    argv = [sys.executable, str(ROOT / "launch" / "swarm.py"), "--n", "4", "--sim-time", "--timeout", "5"]
+    argv += ["--scenario", str(ROOT / "scenarios" / "empty-crossing.yaml"), "--quiet"]
+    argv += ["--out", str(tmp_path / "runs"), "--viz", str(out)]
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "3D view exited" not in done.stderr and "has not subscribed" not in done.stdout
+    (run,) = (tmp_path / "runs").iterdir()
+    ticks = json.loads((run / "result.json").read_text())["ticks"]
+    assert rrd_rows(out)["/world/drones"] == ticks + 1  # the poses of ticks 0 .. ticks, none missed
