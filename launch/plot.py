@@ -26,7 +26,7 @@ if __package__ in (None, ""):  # run as a file: make the project importable with
 import argparse
 import json
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +59,8 @@ class RunData:
     starts: np.ndarray  # (N, 3)
     goals: np.ndarray  # (N, 3)
     collisions: list[dict[str, Any]]  # result.json's: agent, t, with ("agent:3" / "obstacle:12"), distance
+    # result.json's injected faults (swarm.py --stop, --partition, --kill-world, ...): kind, t, agent, detail
+    faults: list[dict[str, Any]] = field(default_factory=list)
 
 
 def find_recording(run: str | Path) -> Path:
@@ -115,10 +117,13 @@ def load_run(run: str | Path, radius: float | None = None, allow_truncated: bool
     events.sort(key=lambda e: e["t"])
     starts, goals = positions[0].copy(), positions[-1].copy()
     collisions: list[dict[str, Any]] = []
+    faults: list[dict[str, Any]] = []
     result_path = path.parent / "result.json"
     if result_path.is_file():
         try:
-            agents = json.loads(result_path.read_text())["agents"]
+            result = json.loads(result_path.read_text())
+            faults = [f for f in result.get("faults", []) if isinstance(f.get("t"), int | float)]
+            agents = result["agents"]
             starts = np.array([a["start"] for a in agents], dtype=float)
             goals = np.array([a["goal"] for a in agents], dtype=float)
             collisions = [dict(c, agent=a["id"]) for a in agents for c in a.get("collisions", [])]
@@ -140,6 +145,7 @@ def load_run(run: str | Path, radius: float | None = None, allow_truncated: bool
         starts=starts,
         goals=goals,
         collisions=collisions,
+        faults=faults,
     )
 
 
@@ -248,6 +254,29 @@ def _time_events(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def fault_spans(faults: list[dict[str, Any]], t_end: float) -> list[dict[str, Any]]:
+    """The injected faults other than kills (those are world events already) as shaded spans of sim
+    time: a stop until its cont, a partition until its heal, the world's kill to the end; a fault whose
+    end never came runs to `t_end`."""
+    spans: list[dict[str, Any]] = []
+    open_at: dict[tuple[str, Any], dict[str, Any]] = {}
+    ends = {"cont": "stop", "heal": "partition"}
+    for f in sorted(faults, key=lambda f: f["t"]):
+        kind = f.get("kind")
+        if kind in ("stop", "partition"):
+            key = (kind, f.get("agent") if kind == "stop" else f.get("detail"))
+            label = f"{kind} {f.get('agent', '')}".strip() if kind == "stop" else str(f.get("detail", kind))
+            open_at[key] = {"from": float(f["t"]), "to": t_end, "label": label}
+            spans.append(open_at[key])
+        elif kind in ends:
+            key = (ends[kind], f.get("agent") if kind == "cont" else f.get("detail"))
+            if key in open_at:
+                open_at.pop(key)["to"] = float(f["t"])
+        elif kind == "kill_world":
+            spans.append({"from": float(f["t"]), "to": t_end, "label": "world killed"})
+    return spans
+
+
 def plot_trajectories(data: RunData, out: Path) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -337,6 +366,19 @@ def plot_distances(data: RunData, out: Path) -> Path:
         ax_agent.set_yscale("log")
     else:
         ax_agent.set_ylim(bottom=0.0)
+    for span in fault_spans(data.faults, float(data.t[-1]) if len(data.t) else 0.0):
+        for ax in (ax_obs, ax_agent):
+            ax.axvspan(span["from"], span["to"], color="tab:purple", alpha=0.12, linewidth=0)
+        ax_obs.annotate(
+            span["label"],
+            (span["from"], 0.02),
+            xycoords=("data", "axes fraction"),
+            rotation=90,
+            va="bottom",
+            ha="left",
+            fontsize="x-small",
+            color="tab:purple",
+        )
     for e in _time_events(data.events):
         ax_obs.annotate(
             _event_label(e),
@@ -359,7 +401,10 @@ def plot_distances(data: RunData, out: Path) -> Path:
         keep = [(h, s) for h, s in zip(handles, names, strict=True) if n <= 12 or not s.startswith("drone")]
         if keep:
             ax.legend(*zip(*keep, strict=True), loc="upper right", fontsize="x-small", ncol=2)
-    fig.suptitle(f"{data.name}: distances per drone (d = {d:.2f} m); dashed/dotted lines: kills, collisions")
+    fig.suptitle(
+        f"{data.name}: distances per drone (d = {d:.2f} m); dashed/dotted lines: kills, collisions;"
+        " shaded: injected faults"
+    )
     path = out / "distances.png"
     fig.savefig(path, dpi=110)
     return path

@@ -161,3 +161,24 @@ def test_bad_input_names_what_is_wrong(tmp_path):
         [sys.executable, str(PLOT), str(tmp_path)], capture_output=True, text=True, timeout=60
     )
     assert plot.returncode == 2 and "holds no run.mcap" in plot.stderr and "--record" in plot.stderr
+
+
+def test_injected_faults_become_shaded_spans_until_their_end():
+    from launch.plot import fault_spans
+
+    faults = [
+        {"kind": "stop", "t": 1.0, "agent": 2, "detail": "--stop 2@1:3"},
+        {"kind": "partition", "t": 2.0, "agent": None, "detail": "--partition 0-1/2-3@2:1"},
+        {"kind": "kill", "t": 2.5, "agent": 1, "detail": "--kill 1@2.5"},  # a world event already
+        {"kind": "heal", "t": 3.0, "agent": None, "detail": "--partition 0-1/2-3@2:1"},
+        {"kind": "cont", "t": 4.0, "agent": 2, "detail": "--stop: SIGCONT"},
+        {"kind": "stop", "t": 5.0, "agent": 3, "detail": "--stop 3@5:9"},  # the run ended first
+        {"kind": "kill_world", "t": 6.0, "agent": None, "detail": "--kill-world 6"},
+    ]
+    spans = [(s["from"], s["to"], s["label"]) for s in fault_spans(faults, t_end=7.0)]
+    assert spans == [
+        (1.0, 4.0, "stop 2"),
+        (2.0, 3.0, "--partition 0-1/2-3@2:1"),
+        (5.0, 7.0, "stop 3"),
+        (6.0, 7.0, "world killed"),
+    ]
