@@ -26,10 +26,6 @@ LAUNCH = "launch"  # the launcher's chunk (fault injection), never an agent id e
 # Launcher -> world: an "event" (kind "killed") sent just before a fault injector kills an agent, so the
 # world records a kill rather than a loss when the agent's presence then vanishes.
 LAUNCH_KILLS = f"{PREFIX}/{LAUNCH}/kills"
-# The launcher announces the agents it kills on purpose (an "event" message), so the world records a
-# kill rather than a loss when the agent's presence vanishes.
-LAUNCH = "launch"  # the launcher's chunk: never an agent id
-LAUNCH_KILLS = f"{PREFIX}/{LAUNCH}/kills"
 
 # Wildcards. `*` is one whole chunk; `$*` matches inside a chunk (zenoh rejects `layer*`).
 # Agent wildcards also match the world's chunk ("swarm/world/alive" matches ALL_PRESENCE): use
