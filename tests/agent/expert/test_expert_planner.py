@@ -4,6 +4,7 @@ to publish (ExpertPlan's world-frame trajectory)."""
 import dataclasses
 
 import numpy as np
+import pytest
 from expert_test_helpers import DRONE, obstacles_msg, scan_at
 
 from agent.expert.config import ExpertConfig
@@ -113,14 +114,15 @@ def test_previous_plan_refit_keeps_the_initial_conditions():
 
 
 def test_the_scan_scope_heads_where_the_learners_scan_guide_points():
-    """guidance_scope "scan": the expert's target is the ScanGuide's local goal on its own scan (the
-    learned planner's goal feature), so it is the one expert that reads the LiDAR."""
+    """guidance_scope "scan": the expert's target is the ScanGuide's aim on its own scan (the learned
+    planner's goal feature), so it is the one expert that reads the LiDAR."""
     rng = np.random.default_rng(0)
     wall = np.stack([np.full(600, 2.0), rng.uniform(-1.1, 1.9, 600), rng.uniform(-3, 3, 600)], axis=1)
     position, goal = np.array([0.0, 0.0, 1.0]), np.array([15.0, 0.0, 1.0])
     scan = dataclasses.replace(scan_at(position, goal), points=wall.astype(np.float32))
     planner = ExpertPlanner(DRONE, expert_config=ExpertConfig(guidance_scope="scan"))
     assert planner.reads_scan and not ExpertPlanner(DRONE).reads_scan
-    expected = ScanGuide(DRONE.sensing_range)(wall, goal - position)
+    expected = ScanGuide(DRONE.sensing_range).aim(wall, goal - position)
     np.testing.assert_allclose(planner._target(scan, None), position + expected)
+    assert np.linalg.norm(expected) == pytest.approx(DRONE.sensing_range)  # at the full reach
     assert expected[1] < -0.5  # round the wall's nearer end
