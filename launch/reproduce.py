@@ -36,7 +36,7 @@ _TRAIN_KEYS = {
     "data", "out", "epochs", "qp_after", "batch", "lr", "lr_schedule", "seed", "collision_weight",
     "dmon_weight", "init", "eval_seeds", "eval_every", "eval_workers", "threads", "point_encoder",
     "dmon_init_scale", "q_residual", "q_scale", "kaiming",
-    "no_acceleration_input", "eval_corridor", "eval_corridor_share", "goal_source", "q_base",
+    "no_acceleration_input", "eval_corridor", "eval_corridor_share", "goal_source", "q_base", "q_goal_fade_m",
 }  # fmt: skip
 _PATH_KEYS = {"out", "dagger", "init", "data"}  # relative to the work folder
 

@@ -199,6 +199,12 @@ def main(argv: list[str] | None = None) -> int:
         default="velocity",
         help="with --q-residual: deviate from flying on at the current velocity or from the ramp to the goal",
     )
+    parser.add_argument(
+        "--q-goal-fade-m",
+        type=float,
+        default=0.0,
+        help="with --q-base goal: the branch's authority fades to zero within this distance of the goal",
+    )
     parser.add_argument("--q-scale", type=float, default=1.0, help="metres per unit of the branch's output")
     parser.add_argument(
         "--no-acceleration-input",
@@ -313,6 +319,7 @@ def main(argv: list[str] | None = None) -> int:
         point_encoder=args.point_encoder,
         q_residual=args.q_residual,
         q_base=args.q_base,
+        q_goal_fade_m=args.q_goal_fade_m,
         q_scale=args.q_scale,
         use_acceleration=not args.no_acceleration_input,
         goal_source=args.goal_source,

@@ -102,6 +102,11 @@ class PolicyConfig:
     # aim as the goal feature, an untrained branch flies like `direct` along the guide (12/20
     # forest-d10-n8 test missions in the corridor) and training learns the expert's corrections.
     q_base: str = "velocity"
+    # With q_base "goal": within this many metres of the goal the branch's authority fades linearly to
+    # zero, so the plan ends on the goal itself (0: no fade). Measured on the sixth session's round-0
+    # model: of four drones examined that timed out, two hovered 0.4-0.7 m from their goal for the
+    # last 20 s (the tolerance is 0.3 m) with the residual holding them off it.
+    q_goal_fade_m: float = 0.0
     # False: the network does not read the drone's acceleration nor its attitude (a function of the
     # acceleration in the kinematic setting); they are zeroed at its input. In the expert's data they
     # carry the expert's manoeuvre already under way, which lets a cloned policy copy it instead of
@@ -149,6 +154,9 @@ class PolicyConfig:
             raise ConfigError(
                 f"PolicyConfig.point_encoder {self.point_encoder!r} is not one of {', '.join(POINT_ENCODERS)}"
             )
+        if not (math.isfinite(self.q_goal_fade_m) and self.q_goal_fade_m >= 0):
+            raise ConfigError(f"PolicyConfig.q_goal_fade_m must be >= 0 metres, got {self.q_goal_fade_m!r}")
+        set_(self, "q_goal_fade_m", float(self.q_goal_fade_m))
         if self.q_base not in Q_BASES:
             raise ConfigError(f"PolicyConfig.q_base {self.q_base!r} is not one of {', '.join(Q_BASES)}")
         if self.goal_source not in GOAL_SOURCES:

@@ -169,6 +169,8 @@ class PolicyNet(nn.Module):
         q = raw * c.q_scale if c.q_scale != 1.0 else raw
         if c.q_residual and c.q_base == "goal":
             goal = state[..., 0:3] * c.R  # m, the goal feature is the goal (or aim) on the R-sphere / R
+            if c.q_goal_fade_m > 0:  # the branch fades out near the goal (PolicyConfig.q_goal_fade_m)
+                q = q * (goal.norm(dim=-1, keepdim=True) / c.q_goal_fade_m).clamp(max=1.0)
             q = q + (goal.unsqueeze(-1) * self.ramp).flatten(-2)
         elif c.q_residual:
             velocity = state[..., 3:6] * self.v_max  # m/s

@@ -219,6 +219,19 @@ def test_goal_based_residual_starts_from_the_direct_planners_ramp() -> None:
         BASE.replace(q_base="straight")
 
 
+def test_the_goal_based_residual_fades_out_near_the_goal() -> None:
+    cfg = BASE.replace(q_residual=True, q_base="goal", q_scale=2.0, q_goal_fade_m=1.0)
+    net = _net(cfg)
+    raw = torch.ones(1, 1, 30)
+    for distance, authority in ((0.25, 0.25), (0.5, 0.5), (3.0, 1.0)):
+        state = torch.zeros(1, 1, 13)
+        state[..., 0] = distance / cfg.R
+        with_branch = net.output_q(raw, state) - net.output_q(torch.zeros_like(raw), state)
+        torch.testing.assert_close(with_branch, torch.full_like(raw, 2.0 * authority))
+    with pytest.raises(ValueError, match="q_goal_fade_m"):
+        BASE.replace(q_goal_fade_m=-1.0)
+
+
 def test_kaiming_init_wakes_up_the_scan_features() -> None:
     from agent.policy.model import kaiming_init_
 
