@@ -5,7 +5,8 @@
 # The sixth session's pipeline: the expert follows the learner's own scan guide (ScanGuide.aim, the
 # guide's direction at the full reach), so its labels agree with the network's goal feature (median
 # 5 degrees off it); the network's output is a residual on `direct`'s ramp to that feature; the
-# learner flies inside its scan corridor (0.3 m, share 0.5) in the checks and in DAgger.
+# learner flies inside its scan corridor (0.3 m, share 0.5) in the checks; near its goal the residual
+# fades out.
 name: forest-d10-n8
 scenario: scenarios/forest-d10-n8.yaml
 work: data/recipes/forest-d10-n8-guided
@@ -34,36 +35,27 @@ stages:
       eval_corridor: 0.3
       eval_corridor_share: 0.5
       threads: 2
-  # DAgger round 1: the round-0 learner flies inside its corridor; the expert (the same scan guide)
-  # labels every state it reaches, stuck ones included, and takes over within 0.2 m; missions cut at
-  # 30 s (450 ticks).
-  - collect:
-      seeds: 420-425
-      out: d1
-      dagger: g0.pt
-      round: 1
-      takeover_margin: 0.2
-      corridor: 0.3
-      corridor_share: 0.5
-      guidance: scan
-      workers: 2
-      max_ticks: 450
+  # Fine-tuning with the residual faded within 1 m of the goal (PolicyConfig.q_goal_fade_m): round 0's
+  # drones hovered just short of their goals. The best model so far (test seeds 0-19: 12/20 missions,
+  # 148/160 drones, no collision). A DAgger round on round 0 (6 missions cut at 30 s, 3 epochs) was
+  # tried before the fade and did not help (3/20, 121/160): docs/NOTES.md, issue 9, sixth session.
   - train:
-      data: [g0, d1]
+      data: [g0]
       init: g0.pt
-      out: d1.pt
-      epochs: 3
-      qp_after: 3
+      out: g0f.pt
+      epochs: 2
+      qp_after: 2
       lr: 0.0003
       lr_schedule: cosine
       point_encoder: pointnet_maxpool
       q_residual: true
       q_base: goal
+      q_goal_fade_m: 1.0
       q_scale: 2.0
       no_acceleration_input: true
       goal_source: scan_guide
       eval_seeds: 200-203
-      eval_every: 1
+      eval_every: 2
       eval_workers: 2
       eval_corridor: 0.3
       eval_corridor_share: 0.5
