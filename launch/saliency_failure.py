@@ -1,10 +1,12 @@
 """`python launch/saliency_failure.py --checkpoint PT --seed S [--out FILE.png]`: look at one failure of
 a learned planner with PointBackProp (the paper's Algorithm 1, agent/policy/saliency.py).
 
-Flies the seed in process (launch/inprocess.py), takes the first drone that collides, and at the
-tick before its collision draws, from above and from the side: its scan with each point's saliency as
-opacity, the obstacle it then hit, the trajectory it committed and the direction of its goal. Prints
-how much of the saliency fell on that obstacle's returns against their share of the scan.
+Flies the seed in process (launch/inprocess.py; `--corridor` as in evaluate.py), takes the first drone
+that collides, and at the tick before its collision draws, from above and from the side: its scan with
+each point's saliency as opacity, the obstacle it then hit, the trajectory it committed and the
+direction of its goal. With no collision it takes the first drone that timed out, at its last tick,
+and the obstacle nearest to it then. Prints how much of the saliency fell on that obstacle's returns
+against their share of the scan.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from agent.corridor import add_corridor_args, corridor_from_args
 from agent.planners.base import DroneConfig
 from agent.planners.learned import LearnedPlanner
 from agent.policy.saliency import point_saliency
@@ -40,14 +43,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", default=str(ROOT / "scenarios" / "forest-d10-n8.yaml"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("saliency-failure.png"))
+    add_corridor_args(parser)
     args = parser.parse_args(argv)
+    corridor = corridor_from_args(args)
     scenario = load_scenario(args.scenario)
     expanded = expand(scenario, seed=args.seed)
     drone = DroneConfig.from_scenario(scenario)
     planners: list[LearnedPlanner] = []
 
     def make(i: int) -> LearnedPlanner:
-        planners.append(LearnedPlanner(drone, args.checkpoint, warm_start=False))
+        planners.append(LearnedPlanner(drone, args.checkpoint, warm_start=False, corridor=corridor))
         return planners[-1]
 
     history: dict[int, list[dict[str, Any]]] = {}
@@ -62,34 +67,43 @@ def main(argv: list[str] | None = None) -> int:
     result = run_inprocess(expanded, make, on_tick=on_tick)
     hits = [(c["t"], a["id"], c) for a in result["agents"] for c in a["collisions"]]
     hits = [h for h in hits if h[2]["with"].startswith("obstacle:")]
-    if not hits:
-        print(f"saliency_failure: seed {args.seed}: no drone hit an obstacle", file=sys.stderr)
-        return 1
-    t_hit, agent, hit = min(hits, key=lambda h: h[0])
-    k = int(hit["with"].split(":")[1])
-    record = [r for r in history[agent] if r["tick"] < hit["tick"]][-1]
+    geometry = ObstacleGeometry.from_obstacles(expanded.obstacles)
+    if hits:
+        t_hit, agent, hit = min(hits, key=lambda h: h[0])
+        k = int(hit["with"].split(":")[1])
+        record = [r for r in history[agent] if r["tick"] < hit["tick"]][-1]
+        what = f"hit obstacle {k} at t = {t_hit:.2f} s"
+    else:
+        stuck = [a["id"] for a in result["agents"] if a["status"] == "timed_out"]
+        if not stuck:
+            print(f"saliency_failure: seed {args.seed}: no drone collided or timed out", file=sys.stderr)
+            return 1
+        agent = stuck[0]
+        record = history[agent][-1]
+        k = int(np.argmin(geometry.distances(record["scan"].position[None], record["centers"])[0]))
+        t_hit = float(record["scan"].t)
+        what = f"timed out; its last tick at t = {t_hit:.2f} s, obstacle {k} the nearest"
     scan = record["scan"]
     model = planners[agent].policy.model
     points = torch.as_tensor(np.asarray(scan.points, np.float32) / model.config.R)
     with torch.no_grad():
         saliency = point_saliency(model, points).numpy()
-    geometry = ObstacleGeometry.from_obstacles(expanded.obstacles)
     on_hit = geometry.distances(scan.position + scan.points, record["centers"])[:, k] < 0.05
     top = saliency >= np.quantile(saliency, 0.8)
     share = float(on_hit.mean())
     share_top = float(on_hit[top].mean())
     mass = float(saliency[on_hit].sum() / max(saliency.sum(), 1e-12))
     print(
-        f"saliency_failure: seed {args.seed}, drone {agent} hit obstacle {k} at t = {t_hit:.2f} s;"
+        f"saliency_failure: seed {args.seed}, drone {agent} {what};"
         f" its returns are {100 * share:.0f} % of the scan, {100 * share_top:.0f} % of the most salient"
         f" fifth, {100 * mass:.0f} % of the saliency"
     )
-    _draw(args.out, scan, saliency, on_hit, record, expanded.obstacles[k], drone, agent, k, t_hit)
+    _draw(args.out, scan, saliency, on_hit, record, expanded.obstacles[k], drone, agent, k, what)
     print(f"saliency_failure: {args.out}")
     return 0
 
 
-def _draw(path, scan, saliency, on_hit, record, obstacle, drone, agent, k, t_hit) -> None:
+def _draw(path, scan, saliency, on_hit, record, obstacle, drone, agent, k, what) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -116,7 +130,7 @@ def _draw(path, scan, saliency, on_hit, record, obstacle, drone, agent, k, t_hit
         ax.grid(alpha=0.3)
         if n == 0:
             ax.legend(fontsize=7, loc="lower left")
-    fig.suptitle(f"drone {agent}, tick {record['tick']} (hit obstacle {k} at t = {t_hit:.2f} s)")
+    fig.suptitle(f"drone {agent}, tick {record['tick']} ({what})")
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
