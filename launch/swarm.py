@@ -716,6 +716,23 @@ def stop_viewer(viewer: subprocess.Popen | None, grace_s: float) -> None:
         print(f"swarm: the 3D view exited with code {viewer.returncode} (see logs/viz.log)", file=sys.stderr)
 
 
+def announce_kill(bus: Bus, t: float, agent: int, detail: str) -> None:
+    """The kill notice on swarm/launch/kills: the world records a kill rather than a loss, and a remote
+    agent's host (launch/host.py) carries the kill out."""
+    bus.publish(
+        "event",
+        keys.LAUNCH_KILLS,
+        {
+            "tick": -1,
+            "t": t,
+            "kind": "killed",
+            "agent": agent,
+            "partner": "",
+            "detail": f"launch/swarm.py {detail}",
+        },
+    )
+
+
 def agent_flags(args: argparse.Namespace) -> list[str]:
     """The planner flags every agent of the run gets (beside its id, scenario, session, planner, stats
     file and checkpoint), here and in the host files of remote hosts."""
@@ -1011,18 +1028,7 @@ def supervise(
                 # Its host's launcher carries the kill out when it sees the notice (launch/host.py).
                 if keys.presence(action.agent) not in bus.alive():
                     continue
-                bus.publish(
-                    "event",
-                    keys.LAUNCH_KILLS,
-                    {
-                        "tick": -1,
-                        "t": t,
-                        "kind": "killed",
-                        "agent": action.agent,
-                        "partner": "",
-                        "detail": f"launch/swarm.py {action.detail}",
-                    },
-                )
+                announce_kill(bus, t, action.agent, action.detail)
                 detail = f"{action.detail}: SIGKILL by host {host}"
                 record("kill", action.agent, at_s=action.at_s, host=host, detail=detail)
                 continue
@@ -1030,18 +1036,7 @@ def supervise(
                 continue
             if action.kind == "kill":
                 # Tell the world first, so it records a kill rather than a loss.
-                bus.publish(
-                    "event",
-                    keys.LAUNCH_KILLS,
-                    {
-                        "tick": -1,
-                        "t": t,
-                        "kind": "killed",
-                        "agent": action.agent,
-                        "partner": "",
-                        "detail": f"launch/swarm.py {action.detail}",
-                    },
-                )
+                announce_kill(bus, t, action.agent, action.detail)
                 record("kill", action.agent, at_s=action.at_s, detail=f"{action.detail}: SIGKILL")
                 group.kill(name)
             elif action.kind == "stop":
