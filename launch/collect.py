@@ -42,7 +42,7 @@ from agent.policy.files import write_json_atomically
 from agent.policy.safe_set import SafeSetLabeller, cloud_without_self, joint_cloud, sample_trajectories
 from agent.policy.training import end_point_angles
 from agent.projection import Projector
-from launch.evaluate import parse_seeds, progress_bar
+from launch.evaluate import parse_seeds, progress_bar, progress_line
 from launch.inprocess import run_inprocess
 from world.scenarios import ScenarioError, expand, load_scenario
 from world.sim import World
@@ -308,14 +308,12 @@ def main(argv: list[str] | None = None) -> int:
             if "takeovers" in row:
                 turn += f" take-overs {row['takeovers']}/{row['learner_ticks']}"
             verdict = "SUCCESS" if row["success"] else ("FAIL" if row.get("completed", True) else "CUT SHORT")
-            line = (
+            progress_line(
+                bar,
                 f"collect: seed {row['seed']}: {verdict} reached {row['reached']}"
-                f" collisions {row['collisions']} samples {row['samples']}{turn} ({state})"
+                f" collisions {row['collisions']} samples {row['samples']}{turn} ({state})",
+                file=sys.stdout,  # each finished mission's line stays on stdout
             )
-            if bar.disable:
-                print(line, flush=True)
-            else:
-                bar.write(line, file=sys.stdout)  # above the bar, which a plain print would tear
     bar.close()
     total = sum(r["samples"] for r in rows)
     print(f"collect: {len(rows)} missions, {total} samples in {args.out}", flush=True)

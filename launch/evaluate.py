@@ -26,7 +26,7 @@ import multiprocessing
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 from tqdm import tqdm
@@ -177,12 +177,14 @@ def progress_bar(total: int, desc: str, unit: str, quiet: bool = False) -> tqdm:
     )
 
 
-def progress_line(bar: tqdm, line: str) -> None:
-    """A line on stderr: above the bar when it shows (a plain print would tear it), else printed."""
+def progress_line(bar: tqdm, line: str, file: TextIO | None = None) -> None:
+    """A line on `file` (stderr unless given): above the bar when it shows (a plain print would tear
+    it), else printed."""
+    file = sys.stderr if file is None else file  # looked up per call: tests swap sys.stderr
     if bar.disable:
-        print(line, file=sys.stderr, flush=True)
+        print(line, file=file, flush=True)
     else:
-        bar.write(line, file=sys.stderr)
+        bar.write(line, file=file)
 
 
 def _print_seed(row: dict[str, Any], bar: tqdm) -> None:
