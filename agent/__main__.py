@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import atexit
 import logging
+import os
 import sys
+import traceback
 from pathlib import Path
+from typing import NoReturn
 
 from agent.corridor import add_corridor_args, corridor_from_args
 from agent.node import NodeConfig, run_agent
@@ -67,5 +71,31 @@ def main(argv: list[str] | None = None) -> int:
     return run_agent(node_config, planner, ZenohOptions.from_args(args))
 
 
+def main_then_exit(argv: list[str] | None = None) -> NoReturn:
+    """main(), then leave without interpreter finalization. Finalization races the native threads
+    (Zenoh's, torch's): a thread that wakes into it is unwound and aborts the process ("FATAL:
+    exception not rethrown", exit -6), and the launcher's SIGTERM can land after the handlers are
+    gone (exit -15). The bus is closed and the stats written by the time main returns."""
+    code = 1
+    try:
+        try:
+            code = main(argv)
+        except SystemExit as exc:  # argparse's errors (2), sys.exit() anywhere
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+            if isinstance(exc.code, str):
+                print(exc.code, file=sys.stderr)
+        atexit._run_exitfuncs()  # what interpreter exit would run (Bus.close for a forgotten bus)
+    except BaseException:
+        traceback.print_exc()
+        code = 1
+    finally:
+        try:
+            logging.shutdown()
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            os._exit(code if isinstance(code, int) else 1)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    main_then_exit()

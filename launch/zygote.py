@@ -153,7 +153,6 @@ class Zygote:
         self.reply({"name": name, "pid": pid})
 
     def _run_child(self, name: str, argv: list[str], log: str, grouped_w: int) -> None:
-        code = 1
         try:
             os.setsid()  # own session and process group, as Popen(start_new_session=True)
             _set_comm(name)
@@ -174,24 +173,11 @@ class Zygote:
             import agent.__main__ as agent_main
 
             sys.argv = [agent_main.__file__, *argv]
-            try:
-                code = agent_main.main(argv)
-            except SystemExit as exc:  # argparse's errors (2), sys.exit() anywhere
-                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-                if isinstance(exc.code, str):
-                    print(exc.code, file=sys.stderr)
-            import atexit
-
-            atexit._run_exitfuncs()  # what interpreter exit would run (Bus.close for a forgotten bus)
         except BaseException:
             traceback.print_exc()
-            code = 1
-        finally:
-            try:
-                sys.stdout.flush()
-                sys.stderr.flush()
-            finally:
-                os._exit(code if isinstance(code, int) else 1)
+            sys.stderr.flush()
+            os._exit(1)
+        agent_main.main_then_exit(argv)  # the same exit as a plain `python -m agent`
 
     # --- the loop ----------------------------------------------------------------------------------
 

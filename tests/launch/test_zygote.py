@@ -232,6 +232,6 @@ def test_no_fork_server_starts_agents_as_plain_processes(tmp_path, scenario):
     )
     assert proc.returncode == 0, proc.stderr + proc.stdout
     assert "zygote" not in result["processes"]
-    assert all(result["processes"][f"agent-{k}"]["exit_code"] == 0 for k in range(4))
+    assert all(result["processes"][f"agent-{k}"]["exit_code"] == 0 for k in range(4)), result["processes"]
     assert all(stats["plans"] > 0 for stats in result["measurements"]["agents"].values())
     assert not processes_mentioning(str(tmp_path))
