@@ -16,6 +16,7 @@ straight distance to the goal. Guidance only: keeping clear is the corridor's an
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from dataclasses import dataclass
 from functools import lru_cache
@@ -26,8 +27,12 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 # What a planner's goal points at: "straight" (the goal projected onto the R-sphere, the paper's goal
-# feature) or "scan_guide" (ScanGuide below, one per drone).
-GOAL_SOURCES = ("straight", "scan_guide")
+# feature), "scan_guide" (ScanGuide below, one per drone) or "scan_memory" (the same guide over the
+# returns of the last MEMORY_CALLS ticks too, ScanGuideConfig.memory_calls).
+GOAL_SOURCES = ("straight", "scan_guide", "scan_memory")
+# 3 s at 15 Hz. Measured with `direct` aimed along the guide in the scan corridor (0.3 m, share 0.5),
+# forest-d10-n8 test seeds 0-19: memoryless 12/20 missions, 148/160 drones; 45 ticks 19/20, 158/160.
+MEMORY_CALLS = 45
 
 
 @dataclass(frozen=True)
@@ -47,7 +52,13 @@ class ScanGuideConfig:
     improved on its best by stuck_progress_m for stuck_calls ticks (4 s at 15 Hz) is in a pocket
     larger than what the grid sees; the guide then blocks the cells within block_radius_m of the
     route it was on (the line to its target) for the rest of the flight, as the expert's guide blocks
-    a route it is stuck on (agent/planners/expert.py); max_blocked routes are remembered."""
+    a route it is stuck on (agent/planners/expert.py); max_blocked routes are remembered.
+    memory_calls, memory_voxel_m, memory_hits: the point memory (0 calls: none). The grid also
+    blocks the cells near returns of the last memory_calls ticks that are out of this tick's sight
+    (behind a trunk, or passed): voxels of memory_voxel_m hit in at least memory_hits ticks, so a
+    drone flying through leaves no trail, while a trunk or a trefoil's swept region is kept. Why:
+    a memoryless grid forgets a trunk the moment another one hides it, and the route it picks
+    swings with each tick's occlusions."""
 
     clearance_m: float = 0.6
     resolution_m: float = 0.5
@@ -56,17 +67,22 @@ class ScanGuideConfig:
     stuck_progress_m: float = 0.5
     block_radius_m: float = 1.0
     max_blocked: int = 16
+    memory_calls: int = 0
+    memory_voxel_m: float = 0.2
+    memory_hits: int = 3
 
     def __post_init__(self) -> None:
-        for name in ("clearance_m", "resolution_m"):
+        for name in ("clearance_m", "resolution_m", "memory_voxel_m"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"ScanGuideConfig.{name} must be positive metres, got {value}")
+        if int(self.memory_calls) < 0:
+            raise ValueError(f"ScanGuideConfig.memory_calls must be >= 0, got {self.memory_calls}")
         for name in ("keep_route", "stuck_progress_m", "block_radius_m"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"ScanGuideConfig.{name} must be >= 0, got {value}")
-        for name in ("stuck_calls", "max_blocked"):
+        for name in ("stuck_calls", "max_blocked", "memory_hits"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"ScanGuideConfig.{name} must be >= 1, got {getattr(self, name)}")
 
@@ -127,6 +143,7 @@ class ScanGuide:
             self._best, self._since = distance, 0
         prefer = None if self._exit_from_goal is None else self._exit_from_goal + goal
         blocked = np.vstack([np.zeros((0, 3)), *self._blocked]) + goal
+        points = self._remember(points, goal)
         target, exit_cell = _guide(points, goal, self.sensing_range, c, prefer, blocked)
         self._exit_from_goal = None if exit_cell is None else exit_cell - goal
         self._target_from_goal = target - goal
@@ -146,13 +163,53 @@ class ScanGuide:
             return target
         return target * (min(self.sensing_range, float(np.linalg.norm(goal))) / length)
 
+    def _remember(self, points: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """This tick's returns plus the remembered voxels' centres within the grid's reach (ego
+        frame). Voxels are keyed in the goal's frame (world axes, origin at the goal), which stays
+        fixed while the drone moves."""
+        c = self.config
+        pts = np.asarray(points, float).reshape(-1, 3)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        if c.memory_calls <= 0:
+            return pts
+        self._tick += 1
+        keys = np.unique(np.floor((pts - goal) / c.memory_voxel_m).astype(np.int64), axis=0)
+        for key in map(tuple, keys):
+            hits, _ = self._voxels.get(key, (0, 0))
+            self._voxels[key] = (hits + 1, self._tick)
+        oldest = self._tick - c.memory_calls
+        self._voxels = {k: v for k, v in self._voxels.items() if v[1] > oldest}
+        seen_now = set(map(tuple, keys))
+        kept = [k for k, (hits, _) in self._voxels.items() if hits >= c.memory_hits and k not in seen_now]
+        if not kept:
+            return pts
+        remembered = (np.array(kept, float) + 0.5) * c.memory_voxel_m + goal
+        reach = self.sensing_range + 2 * c.resolution_m + c.clearance_m
+        remembered = remembered[np.all(np.abs(remembered) <= reach, axis=1)]
+        return np.vstack([pts, remembered])
+
     def reset(self) -> None:
         """Forget everything (a new flight)."""
+        self._voxels: dict[tuple[int, int, int], tuple[int, int]] = {}  # key -> (ticks hit, last tick hit)
+        self._tick = 0
         self._exit_from_goal: np.ndarray | None = None
         self._target_from_goal: np.ndarray | None = None
         self._blocked: list[np.ndarray] = []  # per blocked route, (k, 3) points minus the goal
         self._best, self._since = np.inf, 0
         self.blocks = 0  # routes blocked so far (a diagnostic)
+
+
+def guide_for(goal_source: str, sensing_range: float, clearance_m: float | None = None) -> ScanGuide | None:
+    """The guide a goal source names (None for "straight"); clearance_m: the path's standoff
+    (default ScanGuideConfig's). ValueError for an unknown source."""
+    if goal_source not in GOAL_SOURCES:
+        raise ValueError(f"goal_source must be one of {', '.join(GOAL_SOURCES)}, got {goal_source!r}")
+    if goal_source == "straight":
+        return None
+    config = ScanGuideConfig(memory_calls=MEMORY_CALLS if goal_source == "scan_memory" else 0)
+    if clearance_m is not None:
+        config = dataclasses.replace(config, clearance_m=clearance_m)
+    return ScanGuide(sensing_range, config)
 
 
 def scan_local_goal(

@@ -3,8 +3,9 @@
 A recipe (YAML, validated on load) names a scenario, a work folder and a list of stages, each a call of
 launch/collect.py (expert data or a DAgger round) or launch/train.py with the options written in the
 file. Stages run in order; every stage is resumable (collection skips missions already written,
-training continues from its `.resume.pt`), and a finished stage leaves `<work>/<stage>.done`, so
-running the same command again after an interruption carries on where it stopped. The last stage's
+training continues from its `.resume.pt`), and a finished stage leaves `<work>/<stage>.done` with the
+options it ran with, so running the same command again after an interruption carries on where it
+stopped, and a recipe edited since is refused instead of mixing old outputs with new options. The last stage's
 checkpoint is copied to the recipe's `output`.
 """
 
@@ -17,6 +18,7 @@ if __package__ in (None, ""):  # run as a file: make the project importable with
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import argparse
+import json
 import shutil
 import sys
 import time
@@ -104,7 +106,18 @@ def main(argv: list[str] | None = None) -> int:
         done = work / f"stage-{i}-{kind}.done"
         if kind == "train":
             last_checkpoint = work / options["out"]
+        signature = json.dumps({kind: options}, sort_keys=True)
         if done.exists():
+            recorded = done.read_text().splitlines()[1:2]
+            if recorded and recorded[0] != signature:
+                # Its outputs were made by other options: resuming or reusing them would mix the two.
+                print(
+                    f"reproduce: stage {i} ran with other options than the recipe's now\n"
+                    f"  then: {recorded[0]}\n  now:  {signature}\n"
+                    f"run the changed recipe in a new `work` folder (or delete {work})",
+                    file=sys.stderr,
+                )
+                return 2
             print(f"reproduce: stage {i} ({kind} -> {options['out']}) already done", flush=True)
             continue
         command = stage_argv(kind, options, work, str(ROOT / recipe["scenario"]))
@@ -114,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         if code != 0:
             print(f"reproduce: stage {i} failed (exit {code}); run the same command again to resume")
             return code
-        done.write_text(f"{time.perf_counter() - start:.0f} s\n")
+        done.write_text(f"{time.perf_counter() - start:.0f} s\n{signature}\n")
     if last_checkpoint is None:
         print("reproduce: the recipe has no train stage, so no model", file=sys.stderr)
         return 2

@@ -520,10 +520,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.planner == "learned":
         corridor = "off" if args.corridor is None else f"{args.corridor} m, share {args.corridor_share}"
         print(f"swarm: planner 'learned', model {args.checkpoint}, scan corridor {corridor}")
-    if args.planner == "direct" and args.goal_source == "scan_guide":
+    if args.planner == "direct" and args.goal_source in ("scan_guide", "scan_memory"):
         corridor = "off" if args.corridor is None else f"{args.corridor} m, share {args.corridor_share}"
         print(
-            "swarm: planner 'direct' along the scan guide (geometric, not the paper's),"
+            f"swarm: planner 'direct' along the scan guide ({args.goal_source}; geometric, not the paper's),"
             f" scan corridor {corridor}"
         )
     elif args.planner == "direct":

@@ -48,6 +48,7 @@ class ExpertConfig:
     # function of what the learner senses (issue 9; it kept the expert at 10/10 on forest-d10-n8).
     # "scan": agent/scan_guide.py on the drone's own scan, exactly the learner's goal feature
     # (PolicyConfig.goal_source "scan_guide"); the expert then needs the LiDAR (collect.py scans).
+    # "scan_memory": the same with the guide's point memory (goal_source "scan_memory").
     guidance_scope: str = "global"
     sensed_extra_m: float = 0.5
     sensed_padding_m: float = 2.0
@@ -79,7 +80,9 @@ class ExpertConfig:
             )
 
 
-GUIDANCE_SCOPES = ("global", "sensed", "scan")
+GUIDANCE_SCOPES = ("global", "sensed", "scan", "scan_memory")
+# The scopes that follow the learner's scan guide, and the goal source each one equals.
+SCAN_SCOPES = {"scan": "scan_guide", "scan_memory": "scan_memory"}
 
 
 def default_config() -> ExpertConfig:

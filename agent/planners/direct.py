@@ -12,7 +12,7 @@ import numpy as np
 from agent.corridor import CorridorConfig, scan_corridor
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput, local_goal
 from agent.projection import Projector
-from agent.scan_guide import GOAL_SOURCES, ScanGuide, ScanGuideConfig
+from agent.scan_guide import ScanGuideConfig, guide_for
 from agent.trajectory import N_CONTROL_POINTS, q_from_control_points
 
 
@@ -27,16 +27,15 @@ class DirectPlanner:
         corridor: CorridorConfig | None = None,
         goal_source: str = "straight",
     ) -> None:
-        if goal_source not in GOAL_SOURCES:
-            raise ValueError(f"goal_source must be one of {', '.join(GOAL_SOURCES)}, got {goal_source!r}")
-        # "scan_guide": aim at agent/scan_guide.py's local goal around the scan's returns instead,
+        # "scan_guide" / "scan_memory": aim at agent/scan_guide.py's local goal around the scan's
+        # returns (and, for scan_memory, the remembered ones) instead,
         # with the standoff the corridor will enforce (a guide through a gap the corridor refuses
         # parks the drone in front of it).
         self.goal_source = goal_source
         standoff = (
             ScanGuideConfig().clearance_m if corridor is None else corridor.clearance_m / corridor.share
         )
-        self.guide = ScanGuide(config.sensing_range, ScanGuideConfig(clearance_m=standoff))
+        self.guide = guide_for(goal_source, config.sensing_range, clearance_m=standoff)
         self.config = config
         # With the scan corridor (agent/corridor.py) this is the geometric baseline the learned
         # planner is measured against: the straight line, kept inside the scan's free region.
@@ -45,7 +44,7 @@ class DirectPlanner:
 
     def infer(self, scan: ScanInput, neighbours: Mapping[int, np.ndarray]) -> Inference:
         goal_rel = scan.goal - scan.position
-        if self.goal_source == "scan_guide":
+        if self.guide is not None:
             # The corridor keeps the ramp to the full reach clear (ScanGuide.aim says why it is long).
             target = self.guide.aim(scan.points, goal_rel)
         else:

@@ -17,13 +17,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agent.expert.config import ExpertConfig
+from agent.expert.config import SCAN_SCOPES, ExpertConfig
 from agent.expert.core import SEPARATION_TOL, Expert, Replan, Trajectory
 from agent.expert.guidance import Guidance, select_obstacles, static_within
 from agent.expert.search import pinned_points
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput
 from agent.projection import Projector
-from agent.scan_guide import ScanGuide
+from agent.scan_guide import guide_for
 from agent.trajectory import N_CONTROL_POINTS, BSpline, control_points_from_q, q_from_control_points
 from comms.messages import PlanStatus
 
@@ -64,17 +64,18 @@ class ExpertPlanner:
         self._guided_by: tuple[int, ...] | None = None  # "sensed" scope: the obstacles the guide holds
         self.guidance_builds = 0
         self._anchor: tuple[float, np.ndarray] | None = None  # (t, position) of the stuck detector
-        # "scan" scope: the learner's own guide on the drone's scan, so the labels head where the
-        # learned planner's goal feature points (PolicyConfig.goal_source "scan_guide").
-        self._scan_guide = ScanGuide(config.sensing_range)
+        # "scan" / "scan_memory" scope: the learner's own guide on the drone's scan, so the labels
+        # head where the learned planner's goal feature points (PolicyConfig.goal_source).
+        scope = self.expert.config.guidance_scope
+        self._scan_guide = guide_for(SCAN_SCOPES.get(scope, "scan_guide"), config.sensing_range)
         self.stuck_events = 0
         self._basis = _basis_matrix(config.spline, np.linspace(0.0, config.horizon, 21))
 
     @property
     def reads_scan(self) -> bool:
-        """Does it need the LiDAR's points (the "scan" guidance scope)? Else they go unread."""
+        """Does it need the LiDAR's points (a scan guidance scope)? Else they go unread."""
         c = self.expert.config
-        return c.guidance and c.guidance_scope == "scan"
+        return c.guidance and c.guidance_scope in SCAN_SCOPES
 
     # --- what the drone receives -------------------------------------------------------------
 
@@ -192,7 +193,7 @@ class ExpertPlanner:
         a grid of the static obstacles within R (+ a little) of the drone, rebuilt when that set
         changes (so it forgets routes it blocked: nearly memoryless, like the learner)."""
         c = self.expert.config
-        if c.guidance and c.guidance_scope == "scan":
+        if c.guidance and c.guidance_scope in SCAN_SCOPES:
             return scan.position + self._scan_guide.aim(scan.points, scan.goal - scan.position)
         if not c.guidance or obstacles is None:
             return scan.goal

@@ -34,7 +34,7 @@ import torch
 from numpy.typing import ArrayLike
 
 from agent.policy.config import STATE_SIZE, PolicyConfig
-from agent.scan_guide import ScanGuide
+from agent.scan_guide import guide_for
 
 
 @dataclass(frozen=True)
@@ -170,9 +170,9 @@ def goal_targets(scans: Sequence[np.ndarray], goals_rel: np.ndarray, config: Pol
     direction at the full reach, ScanGuide.aim),
     the guide carrying its memory from one sample to the next as the runtime's does."""
     goals_rel = np.asarray(goals_rel, float).reshape(-1, 3)
-    if config.goal_source == "straight":
+    guide = guide_for(config.goal_source, config.R)
+    if guide is None:
         return goals_rel.copy()
-    guide = ScanGuide(config.R)
     return np.array([guide.aim(points, goal) for points, goal in zip(scans, goals_rel, strict=True)]).reshape(
         -1, 3
     )

@@ -23,7 +23,7 @@ from agent.policy.checkpoint import load_checkpoint
 from agent.policy.config import PolicyConfig
 from agent.policy.features import build_observation
 from agent.policy.model import PolicyNet
-from agent.scan_guide import ScanGuide
+from agent.scan_guide import guide_for
 
 log = logging.getLogger(__name__)
 
@@ -96,7 +96,7 @@ class LearnedPolicy:
         if goal_source is not None:
             self.config = self.config.replace(goal_source=goal_source)
         # The goal feature's guide (features.goal_targets is its training-side twin), one per drone.
-        self.guide = ScanGuide(self.config.R) if self.config.goal_source == "scan_guide" else None
+        self.guide = guide_for(self.config.goal_source, self.config.R)
 
     @property
     def message_shape(self) -> tuple[int, int]:

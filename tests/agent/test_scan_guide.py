@@ -10,7 +10,7 @@ from agent.policy.config import ConfigError, PolicyConfig
 from agent.policy.features import goal_targets
 from agent.policy.model import PolicyNet
 from agent.policy.runtime import LearnedPolicy
-from agent.scan_guide import ScanGuide, ScanGuideConfig, scan_local_goal
+from agent.scan_guide import MEMORY_CALLS, ScanGuide, ScanGuideConfig, guide_for, scan_local_goal
 
 R = 4.0
 
@@ -93,6 +93,10 @@ def test_bad_config_is_refused():
         ScanGuideConfig(resolution_m=0.0)
     with pytest.raises(ValueError, match="keep_route"):
         ScanGuideConfig(keep_route=-1.0)
+    with pytest.raises(ValueError, match="memory_calls"):
+        ScanGuideConfig(memory_calls=-1)
+    with pytest.raises(ValueError, match="memory_hits"):
+        ScanGuideConfig(memory_hits=0)
     with pytest.raises(ConfigError, match="goal_source"):
         PolicyConfig(goal_source="teleport")
 
@@ -129,20 +133,58 @@ def test_a_drone_that_makes_no_headway_gets_its_route_blocked():
     np.testing.assert_allclose(guide(points, goal), first[0])
 
 
-def test_training_and_runtime_show_the_same_guided_goal():
+def heading_deg(target):
+    return float(np.degrees(np.arctan2(np.hypot(target[1], target[2]), target[0])))
+
+
+def test_the_point_memory_keeps_a_hidden_wall_where_it_was_seen():
+    """A wall in the way seen for memory_hits ticks, then out of sight (the scan empty) while the
+    drone moves 0.5 m towards it: with the memory the guide still goes round it, in the world
+    frame; memoryless it heads straight at it; after memory_calls ticks unseen it is forgotten."""
+    goal = np.array([15.0, 0.0, 0.0])
+    points = wall((2.0, 0.3), 1.5)
+    config = ScanGuideConfig(memory_calls=20, memory_hits=3)
+    guide = ScanGuide(R, config)
+    for _ in range(3):
+        seen = guide(points, goal)
+    assert heading_deg(seen) > 20.0
+    moved = np.array([0.5, 0.0, 0.0])
+    hidden = guide(np.zeros((0, 3)), goal - moved)
+    assert heading_deg(hidden) > 20.0 and np.sign(hidden[1]) == np.sign(seen[1])
+    assert clearance_along(points - moved, hidden) >= config.clearance_m - config.memory_voxel_m
+    np.testing.assert_allclose(ScanGuide(R)(np.zeros((0, 3)), goal - moved), local_goal(goal - moved, R))
+    for _ in range(config.memory_calls):
+        last = guide(np.zeros((0, 3)), goal - moved)
+    np.testing.assert_allclose(last, local_goal(goal - moved, R))
+
+
+def test_a_return_seen_in_fewer_ticks_than_memory_hits_leaves_no_trail():
+    """What flies through (another drone) is seen at a place for a tick or two: not remembered."""
+    goal = np.array([15.0, 0.0, 0.0])
+    guide = ScanGuide(R, ScanGuideConfig(memory_calls=20, memory_hits=3))
+    for _ in range(2):
+        guide(wall((2.0, 0.3), 1.5), goal)
+    np.testing.assert_allclose(guide(np.zeros((0, 3)), goal), local_goal(goal, R))
+
+
+@pytest.mark.parametrize("source", ["scan_guide", "scan_memory"])
+def test_training_and_runtime_show_the_same_guided_goal(source):
     """features.goal_targets (training, over a drone's samples in order) and LearnedPolicy (one
-    guide per drone, tick by tick) must give the network the same goal feature."""
+    guide per drone, tick by tick) must give the network the same goal feature, memory included:
+    the wall is in the first four scans only."""
     config = PolicyConfig(
         n_points=800,
-        goal_source="scan_guide",
+        goal_source=source,
         pointnet_widths=(8, 16),
         tnet_widths=(8,),
         traj_widths=(16, 30),
         collision_widths=(16,),
         point_encoder="pointnet_maxpool",
     )
-    scans = [wall((2.0, y), 1.5, seed=k) for k, y in enumerate((0.3, 0.1, -0.1, -0.3))]
-    goals = np.array([[15.0 - k, 0.0, 0.0] for k in range(4)])
+    scans = [wall((2.0, y), 1.5, seed=k) for k, y in enumerate((0.3, 0.1, -0.1, -0.3))] + [
+        np.zeros((0, 3))
+    ] * 2
+    goals = np.array([[15.0 - 0.1 * k, 0.0, 0.0] for k in range(6)])
     trained = goal_targets(scans, goals, config)
     policy = LearnedPolicy.from_model(PolicyNet(config), tune_allocator=False)
     flown = [
@@ -150,5 +192,19 @@ def test_training_and_runtime_show_the_same_guided_goal():
         for p, g in zip(scans, goals, strict=True)
     ]
     np.testing.assert_allclose(np.array(flown), trained)
-    assert np.all(trained[:, 1] < 0)  # kept the first side throughout
+    assert np.all(trained[:4, 1] < 0)  # kept the first side throughout
+    hidden = [heading_deg(t) for t in trained[4:]]
+    if source == "scan_memory":
+        assert min(hidden) > 20.0  # still round the remembered walls
+    else:
+        np.testing.assert_allclose(trained[4:], [local_goal(g, R) for g in goals[4:]])
     np.testing.assert_allclose(goal_targets(scans, goals, config.replace(goal_source="straight")), goals)
+
+
+def test_each_goal_source_names_its_guide():
+    assert guide_for("straight", R) is None
+    assert guide_for("scan_guide", R).config.memory_calls == 0
+    memory = guide_for("scan_memory", R, clearance_m=0.5)
+    assert memory.config.memory_calls == MEMORY_CALLS and memory.config.clearance_m == 0.5
+    with pytest.raises(ValueError, match="goal_source"):
+        guide_for("teleport", R)

@@ -3,6 +3,7 @@ lines of launch/collect.py and launch/train.py."""
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -48,3 +49,22 @@ def test_bad_recipes_are_refused_naming_the_field(tmp_path, capsys, text, messag
     with pytest.raises(RecipeError, match=re.escape(message)):
         load_recipe(path)
     assert main([str(path)]) == 2 and message in capsys.readouterr().err
+
+
+def test_a_finished_stage_is_skipped_only_while_the_recipe_still_says_the_same(tmp_path, capsys):
+    work, output = tmp_path / "work", tmp_path / "out" / "m.pt"
+    stage = {"out": "m.pt", "epochs": 3}
+    recipe = tmp_path / "r.yaml"
+    recipe.write_text(
+        f"name: x\nscenario: scenarios/forest-d10-n8.yaml\nwork: {work}\noutput: {output}\n"
+        "stages: [{train: {out: m.pt, epochs: 3}}]\n"
+    )
+    work.mkdir()
+    (work / "m.pt").write_bytes(b"weights")
+    done = work / "stage-0-train.done"
+    done.write_text(f"12 s\n{json.dumps({'train': {**stage, 'epochs': 2}}, sort_keys=True)}\n")
+    assert main([str(recipe)]) == 2
+    assert "other options" in capsys.readouterr().err and not output.exists()
+    done.write_text(f"12 s\n{json.dumps({'train': stage}, sort_keys=True)}\n")
+    assert main([str(recipe)]) == 0
+    assert "already done" in capsys.readouterr().out and output.read_bytes() == b"weights"
