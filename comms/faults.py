@@ -14,7 +14,9 @@ keeps one two-state chain per key, stepped by a third hashed draw per message. A
 the tick each message claims (tick / tick_hz, in sim seconds), not by the wall clock, so in sim time it
 cuts the same messages run after run.
 
-Process faults (SIGKILL, SIGSTOP/SIGCONT, the world's death) are the launcher's (launch/swarm.py).
+Process faults (SIGKILL, SIGSTOP/SIGCONT, the world's death) are the launcher's (launch/swarm.py); their
+specs (`KillSpec`, `StopSpec`, `KillRandomSpec`) are here, beside the network ones, so that a scenario
+file's `faults:` block (`FaultPlan`, read by world/scenarios.py) is parsed by the same code as the flags.
 """
 
 from __future__ import annotations
@@ -23,10 +25,11 @@ import argparse
 import hashlib
 import heapq
 import math
+import random
 import re
 import threading
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Collection, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -606,6 +609,370 @@ def faults_from_args(
         partitions=getattr(ns, "partition", None) or (),
         tick_hz=default_tick_hz if tick_hz is None else tick_hz,
     )
+
+
+# --- process faults (the launcher injects them: launch/swarm.py) ----------------------------------
+
+
+class FaultSpecError(argparse.ArgumentTypeError, ValueError):
+    """A fault written wrong. argparse prints it as a usage error after the flag's name; elsewhere (a
+    scenario's `faults:` block) it is a ValueError like the network faults' own."""
+
+
+# --kill-random's default window of sim times: most drones of the shipped scenarios are still flying.
+KILL_RANDOM_WINDOW_S = (1.0, 5.0)
+
+
+def sim_seconds(text: str) -> float:
+    """A sim time in seconds, >= 0 and finite (--kill-world, faults.kill_world)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise FaultSpecError(f"expected sim seconds, got {text!r}") from None
+    if not 0 <= value < math.inf:
+        raise FaultSpecError(f"expected sim seconds >= 0, got {text!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class KillSpec:
+    """SIGKILL `agent` at sim time `at_s`. Written ID@SECONDS."""
+
+    agent: int
+    at_s: float  # sim time
+
+    @classmethod
+    def parse(cls, text: str) -> KillSpec:
+        try:
+            agent, at = str(text).split("@")
+            spec = cls(int(agent), float(at))
+        except ValueError:
+            raise FaultSpecError(f"expected ID@SECONDS (e.g. 2@3.0), got {text!r}") from None
+        if spec.agent < 0 or not 0 <= spec.at_s < math.inf:
+            raise FaultSpecError(f"a kill needs a non-negative id and time, got {text!r}")
+        return spec
+
+    def to_text(self) -> str:
+        return f"{self.agent}@{self.at_s!r}"
+
+
+@dataclass(frozen=True)
+class StopSpec:
+    """SIGSTOP `agent` at sim time `at_s`, SIGCONT it `duration_s` wall seconds later (a hung process
+    is a wall-clock fault: in sim time the world may wait for it, and sim time then stands still).
+    Written ID@SECONDS:DURATION."""
+
+    agent: int
+    at_s: float
+    duration_s: float
+
+    @classmethod
+    def parse(cls, text: str) -> StopSpec:
+        try:
+            agent, window = str(text).split("@")
+            at, duration = window.split(":")
+            spec = cls(int(agent), float(at), float(duration))
+        except ValueError:
+            raise FaultSpecError(
+                f"expected ID@SECONDS:DURATION (e.g. 2@3.0:3: SIGSTOP agent 2 at sim time 3 s, SIGCONT it"
+                f" 3 s later), got {text!r}"
+            ) from None
+        if spec.agent < 0 or not 0 <= spec.at_s < math.inf or not 0 < spec.duration_s < math.inf:
+            raise FaultSpecError(
+                f"a stop needs a non-negative id and time and a positive duration, got {text!r}"
+            )
+        return spec
+
+    def to_text(self) -> str:
+        return f"{self.agent}@{self.at_s!r}:{self.duration_s!r}"
+
+
+@dataclass(frozen=True)
+class KillRandomSpec:
+    """SIGKILL round(fraction * n) agents, drawn with the fault seed, each at a time drawn uniformly in
+    [from_s, to_s] sim seconds. Written FRACTION or FRACTION@FROM:TO."""
+
+    fraction: float
+    from_s: float = KILL_RANDOM_WINDOW_S[0]
+    to_s: float = KILL_RANDOM_WINDOW_S[1]
+
+    @classmethod
+    def parse(cls, text: str) -> KillRandomSpec:
+        fraction, at, window = str(text).partition("@")
+        try:
+            if at:
+                lo, hi = window.split(":")
+                spec = cls(float(fraction), float(lo), float(hi))
+            else:
+                spec = cls(float(fraction))
+        except ValueError:
+            raise FaultSpecError(
+                f"expected FRACTION or FRACTION@FROM:TO (e.g. 0.25@1:4: a quarter of the agents, each at a"
+                f" sim time in [1, 4] s), got {text!r}"
+            ) from None
+        if not 0 < spec.fraction <= 1:
+            raise FaultSpecError(f"FRACTION must be in (0, 1], got {text!r}")
+        if not 0 <= spec.from_s <= spec.to_s < math.inf:
+            raise FaultSpecError(f"the window FROM:TO must be sim seconds with 0 <= FROM <= TO, got {text!r}")
+        return spec
+
+    def draw(self, n: int, seed: int) -> list[KillSpec]:
+        """The kills, the same for the same (n, seed): agents in id order."""
+        count = math.floor(self.fraction * n + 0.5)
+        if count < 1:
+            raise ValueError(f"{self.fraction:g} of {n} agents kills no agent")
+        rng = random.Random(f"kill-random|{seed}")  # a str seed: the same on every platform and run
+        agents = sorted(rng.sample(range(n), count))
+        return [KillSpec(a, round(rng.uniform(self.from_s, self.to_s), 3)) for a in agents]
+
+    def to_text(self) -> str:
+        return f"{self.fraction!r}@{self.from_s!r}:{self.to_s!r}"
+
+
+# --- a run's faults written down: a scenario's `faults:` block, or the flags ----------------------
+
+# Each key of a scenario's `faults:` block, with the argparse dest and the flag of launch/swarm.py it
+# stands for: one vocabulary, so that an experiment run from flags can be written down as it was.
+FAULT_FILE_KEYS: dict[str, tuple[str, str]] = {
+    "delay_ms": ("delay_ms", "--delay-ms"),
+    "jitter_ms": ("jitter_ms", "--jitter-ms"),
+    "loss": ("loss", "--loss"),
+    "loss_burst": ("loss_burst", "--loss-burst"),
+    "gilbert_elliott": ("gilbert_elliott", "--gilbert-elliott"),
+    "keys": ("fault_keys", "--fault-keys"),
+    "seed": ("fault_seed", "--fault-seed"),
+    "partitions": ("partition", "--partition"),
+    "kill": ("kill", "--kill"),
+    "stop": ("stop", "--stop"),
+    "kill_world": ("kill_world", "--kill-world"),
+    "kill_random": ("kill_random", "--kill-random"),
+}
+# One fault, the loss model: a flag of these replaces the file's three together (mixing a file's
+# Gilbert-Elliott chain with a flag's Bernoulli loss would be no model at all).
+LOSS_MODEL_KEYS = ("loss", "loss_burst", "gilbert_elliott")
+# Lists of faults: the flags' entries are added to the file's.
+FAULT_LIST_KEYS = ("partitions", "kill", "stop")
+ORIGIN_SCENARIO, ORIGIN_FLAG = "scenario", "flag"  # where a fault came from (result.json `origin`)
+
+
+class FaultFieldError(ValueError):
+    """A bad key of a `faults:` block: `key` (e.g. 'kill[1]') and what is wrong with it (`detail`)."""
+
+    def __init__(self, key: str, detail: str) -> None:
+        super().__init__(f"{key}: {detail}")
+        self.key = key
+        self.detail = detail
+
+
+def _file_value(key: str, parse: Callable[[], Any]) -> Any:
+    """parse() with its error named by the block's key (the flags' parsers raise argparse's errors)."""
+    try:
+        return parse()
+    except (ValueError, OverflowError, argparse.ArgumentTypeError) as err:
+        raise FaultFieldError(key, str(err)) from None
+
+
+def _file_number(key: str, raw: Any, flag_type: Callable[[str], float]) -> float:
+    """A number of the block, checked by the flag's own type function (the same bounds and messages)."""
+    if isinstance(raw, bool) or not isinstance(raw, (int, float)):
+        raise FaultFieldError(key, f"expected a number, got {type(raw).__name__} {raw!r}")
+    return _file_value(key, lambda: flag_type(repr(float(raw))))
+
+
+def _file_texts(key: str, raw: Any, what: str) -> list[str]:
+    if not isinstance(raw, (list, tuple)):
+        raise FaultFieldError(key, f"expected a list of {what} strings, got {type(raw).__name__} {raw!r}")
+    for k, item in enumerate(raw):
+        if not isinstance(item, str):
+            raise FaultFieldError(
+                f"{key}[{k}]", f"expected a string {what}, got {type(item).__name__} {item!r}"
+            )
+    return list(raw)
+
+
+def _file_keys(raw: Any) -> tuple[str, ...]:
+    """faults.keys: what --fault-keys takes (a comma list), or a YAML list of class names."""
+    if isinstance(raw, str):
+        items = raw.split(",")
+    elif isinstance(raw, (list, tuple)) and all(isinstance(c, str) for c in raw):
+        items = list(raw)
+    else:
+        raise FaultFieldError(
+            "keys", f"expected a list of key classes ({', '.join(FAULT_CLASSES)}), got {raw!r}"
+        )
+    classes = _file_value("keys", lambda: parse_classes(items))
+    if not classes:
+        raise FaultFieldError("keys", f"expected at least one of {', '.join(FAULT_CLASSES)}")
+    return classes
+
+
+@dataclass(frozen=True)
+class FaultPlan:
+    """A run's faults as written down, in the flags' vocabulary (FAULT_FILE_KEYS): a scenario file's
+    `faults:` block (`from_mapping`) or the flags given on a command line (`from_args`). None, or an
+    empty tuple, is 'not given': the launcher merges a file's plan with the flags' (`merge_fault_plans`)
+    and builds the network part (`network_config`); the process faults are its own to inject."""
+
+    delay_ms: float | None = None
+    jitter_ms: float | None = None
+    loss: float | None = None
+    loss_burst: float | None = None
+    gilbert_elliott: GilbertElliott | None = None
+    keys: tuple[str, ...] | None = None
+    seed: int | None = None
+    partitions: tuple[Partition, ...] = ()
+    kill: tuple[KillSpec, ...] = ()
+    stop: tuple[StopSpec, ...] = ()
+    kill_world: float | None = None
+    kill_random: KillRandomSpec | None = None
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> FaultPlan:
+        """A `faults:` block (plain data, as YAML gives it) checked by the flags' parsers and the
+        network faults' own validation; FaultFieldError names the bad key."""
+        if not isinstance(data, Mapping):
+            raise FaultFieldError("", f"expected a mapping of faults, got {type(data).__name__} {data!r}")
+        unknown = sorted(str(k) for k in data if k not in FAULT_FILE_KEYS)
+        if unknown:
+            raise FaultFieldError(
+                unknown[0], f"unknown key; expected one of: {', '.join(sorted(FAULT_FILE_KEYS))}"
+            )
+        values: dict[str, Any] = {}
+        for key, raw in data.items():
+            if key in ("delay_ms", "jitter_ms"):
+                values[key] = _file_number(key, raw, _milliseconds)
+            elif key == "loss":
+                values[key] = _file_number(key, raw, _probability)
+            elif key == "loss_burst":
+                values[key] = _file_number(key, raw, _burst)
+            elif key == "kill_world":
+                values[key] = _file_number(key, raw, sim_seconds)
+            elif key == "gilbert_elliott":
+                if not isinstance(raw, str):
+                    raise FaultFieldError(key, f"expected 'P_BAD,P_GOOD[,LOSS_GOOD,LOSS_BAD]', got {raw!r}")
+                values[key] = _file_value(key, lambda raw=raw: GilbertElliott.parse(raw))
+            elif key == "keys":
+                values[key] = _file_keys(raw)
+            elif key == "seed":
+                if isinstance(raw, bool) or not isinstance(raw, int):
+                    raise FaultFieldError(key, f"expected an integer, got {type(raw).__name__} {raw!r}")
+                values[key] = raw
+            elif key == "kill_random":
+                if isinstance(raw, bool) or not isinstance(raw, (str, int, float)):
+                    raise FaultFieldError(key, f"expected FRACTION or 'FRACTION@FROM:TO', got {raw!r}")
+                values[key] = _file_value(key, lambda raw=raw: KillRandomSpec.parse(str(raw)))
+            else:  # the lists, one text per fault as its flag takes it
+                what, parse = {
+                    "partitions": ("GROUPS@START:DURATION", Partition.parse),
+                    "kill": ("ID@SECONDS", KillSpec.parse),
+                    "stop": ("ID@SECONDS:DURATION", StopSpec.parse),
+                }[key]
+                texts = _file_texts(key, raw, what)
+                values[key] = tuple(
+                    _file_value(f"{key}[{k}]", lambda t=t, parse=parse: parse(t)) for k, t in enumerate(texts)
+                )
+        plan = cls(**values)
+        plan.loss_model()  # loss, loss_burst and gilbert_elliott must make one model
+        return plan
+
+    @classmethod
+    def from_args(cls, ns: argparse.Namespace, given: Collection[str]) -> FaultPlan:
+        """The faults of a command line: of the FAULT_FILE_KEYS flags, those whose dest is in `given`
+        (set on the command line, not left at their defaults)."""
+        values: dict[str, Any] = {}
+        for key, (dest, _flag) in FAULT_FILE_KEYS.items():
+            if dest not in given or getattr(ns, dest, None) is None:
+                continue
+            value = getattr(ns, dest)
+            if key == "keys":
+                value = parse_classes(value)
+            elif key in FAULT_LIST_KEYS:
+                value = tuple(value)
+            values[key] = value
+        return cls(**values)
+
+    @property
+    def empty(self) -> bool:
+        return not self.items()
+
+    def loss_model(self) -> tuple[float, GilbertElliott | None]:
+        """(Bernoulli loss, Gilbert-Elliott chain) of loss, loss_burst and gilbert_elliott, as the flags
+        combine them (faults_from_args); FaultFieldError naming the key that does not fit."""
+        loss, ge = self.loss or 0.0, self.gilbert_elliott
+        if ge is not None and (loss > 0 or self.loss_burst is not None):
+            raise FaultFieldError(
+                "gilbert_elliott", "a loss model of its own: give it without loss and loss_burst"
+            )
+        if self.loss_burst is not None:
+            if not loss > 0:
+                raise FaultFieldError("loss_burst", "needs loss (the mean loss of the bursty model)")
+            ge = _file_value("loss_burst", lambda: GilbertElliott.from_mean(loss, self.loss_burst))
+            loss = 0.0
+        return loss, ge
+
+    def network_config(self, default_seed: int = 0, tick_hz: float | None = None) -> FaultConfig:
+        """The FaultConfig of the network part (what every receiving process applies); the seed defaults
+        to `default_seed` (the run's), partitions are timed at `tick_hz` (the scenario's sensing rate)."""
+        loss, ge = self.loss_model()
+        return FaultConfig.uniform(
+            self.delay_ms or 0.0,
+            self.jitter_ms or 0.0,
+            loss,
+            FAULT_CLASSES if self.keys is None else self.keys,
+            default_seed if self.seed is None else self.seed,
+            gilbert_elliott=ge,
+            partitions=self.partitions,
+            tick_hz=tick_hz,
+        )
+
+    def items(self) -> list[tuple[str, str]]:
+        """(key, text) of every fault given, in FAULT_FILE_KEYS order; one per entry of a list."""
+        out: list[tuple[str, str]] = []
+        for key, value in self.to_dict().items():
+            if key in FAULT_LIST_KEYS:
+                out += [(key, text) for text in value]
+            elif key == "keys":
+                out.append((key, ",".join(value)))
+            else:
+                out.append((key, f"{value:g}" if isinstance(value, float) else str(value)))
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """The `faults:` block (plain data) that `from_mapping` reads back into an equal plan."""
+        out: dict[str, Any] = {}
+        for key in FAULT_FILE_KEYS:
+            value = getattr(self, key)
+            if value is None or value == ():
+                continue
+            if key in FAULT_LIST_KEYS:
+                out[key] = [v.to_text() for v in value]
+            elif key == "keys":
+                out[key] = list(value)
+            elif isinstance(value, (GilbertElliott, KillRandomSpec)):
+                out[key] = value.to_text()
+            else:
+                out[key] = value
+        return out
+
+
+def merge_fault_plans(file: FaultPlan, flags: FaultPlan) -> tuple[FaultPlan, dict[str, str]]:
+    """The run's plan from a scenario's block and the command line's flags, and where each setting of
+    it came from (key -> ORIGIN_SCENARIO or ORIGIN_FLAG; the lists' entries: the file's first). The
+    rule: a flag replaces the file's value of its setting (--loss, --loss-burst and --gilbert-elliott
+    the file's whole loss model); --partition, --kill and --stop add to the file's lists."""
+    values: dict[str, Any] = {}
+    origins: dict[str, str] = {}
+    flags_loss = any(getattr(flags, k) is not None for k in LOSS_MODEL_KEYS)
+    for key in FAULT_FILE_KEYS:
+        mine, theirs = getattr(file, key), getattr(flags, key)
+        if key in FAULT_LIST_KEYS:
+            values[key] = mine + theirs
+            continue
+        use_flag = flags_loss if key in LOSS_MODEL_KEYS else theirs is not None
+        values[key] = theirs if use_flag else mine
+        if values[key] is not None:
+            origins[key] = ORIGIN_FLAG if use_flag else ORIGIN_SCENARIO
+    return FaultPlan(**values), origins
 
 
 def _draws(seed: int, receiver: str, key: str, n: int) -> tuple[float, float]:

@@ -12,6 +12,12 @@ applied by every receiving process (comms/faults.py); process ones are signals f
 --kill-random FRACTION[@FROM:TO] (seeded agents and times). Each injected fault is listed in the result
 file (`faults`) and, with the world's own events, in one time-ordered `timeline`.
 
+A scenario file may write its faults down: a `faults:` block with the flags' vocabulary (delay_ms,
+jitter_ms, loss, loss_burst, gilbert_elliott, keys, seed, partitions, kill, stop, kill_world, kill_random;
+comms/README.md "Faults", example scenarios/faults-crossing.yaml). Flags given as well take precedence
+(see the end of --help); the output says where each fault came from, and each entry of the result's
+`faults` says it too (`origin`: scenario or flag).
+
 Secured by default (comms/security.py): credentials minted for the run, every process a Zenoh client
 of the router, and the router's ACL lets agent K publish only its own keys, the world only its own,
 monitors nothing. --insecure turns that off (peers, no authentication) for experiments.
@@ -35,7 +41,6 @@ import importlib.util
 import json
 import math
 import os
-import random
 import signal
 import socket
 import subprocess
@@ -52,7 +57,23 @@ from agent.planners import PLANNERS
 from agent.scan_guide import GOAL_SOURCES
 from comms import keys
 from comms.bus import Bus
-from comms.faults import FaultConfig, add_fault_args, faults_from_args
+from comms.faults import (
+    FAULT_FILE_KEYS,
+    FAULT_LIST_KEYS,
+    KILL_RANDOM_WINDOW_S,
+    LOSS_MODEL_KEYS,
+    ORIGIN_FLAG,
+    ORIGIN_SCENARIO,
+    FaultConfig,
+    FaultPlan,
+    KillRandomSpec,
+    KillSpec,
+    StopSpec,
+    add_fault_args,
+    faults_from_args,
+    merge_fault_plans,
+    sim_seconds,
+)
 from comms.recorder import Recorder
 from comms.security import (
     HOSTS_DIR,
@@ -74,6 +95,14 @@ from world.scenarios import ScenarioError, expand, load_scenario
 from world.sim import RESULT_SCHEMA_VERSION, write_result
 
 ROOT = Path(__file__).resolve().parents[1]
+# The precedence of the flags over a scenario's faults: block (comms/faults.py merge_fault_plans); the end
+# of --help (raw text: the description's formatter keeps line breaks).
+FAULT_PRECEDENCE_HELP = """\
+faults from the scenario file and from flags (the file's faults: block, comms/README.md "Faults"):
+  a flag replaces the file's value of its setting: --delay-ms, --jitter-ms, --fault-keys, --fault-seed,
+  --kill-world, --kill-random; any of --loss, --loss-burst, --gilbert-elliott replaces the file's whole
+  loss model (loss, loss_burst, gilbert_elliott together); --partition, --kill and --stop add to the
+  file's partitions, kill and stop lists. --no-scenario-faults ignores the file's block."""
 DEFAULT_SCENARIO = ROOT / "scenarios" / "default.yaml"
 # The shipped model (models/README.md): the learned planner flies it by default wherever the scenario's
 # limits are the ones it was trained for; elsewhere the default is the `direct` test planner.
@@ -94,99 +123,10 @@ RESULT_WAIT_S = 2.0
 WORLD_LOSS_EXIT_BOUND_S = 2.0
 # How long the launcher waits for them (and so measures) before stopping the stragglers itself.
 WORLD_LOSS_EXIT_WAIT_S = 10.0
-# --kill-random's default window of sim times: most drones of the shipped scenarios are still flying.
-KILL_RANDOM_WINDOW_S = (1.0, 5.0)
 # Wall seconds the launcher waits for remote agents' presence before it gives up (--remote-timeout):
 # long enough to copy a host file and start launch/host.py by hand.
 REMOTE_TIMEOUT_S = 120.0
 LOCAL_HOST = "local"  # the launcher's own host, in result.json's `hosts`
-
-
-@dataclass(frozen=True)
-class KillSpec:
-    agent: int
-    at_s: float  # sim time
-
-    @classmethod
-    def parse(cls, text: str) -> KillSpec:
-        try:
-            agent, at = text.split("@")
-            spec = cls(int(agent), float(at))
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"--kill expects ID@SECONDS (e.g. 2@3.0), got {text!r}"
-            ) from None
-        if spec.agent < 0 or not 0 <= spec.at_s < math.inf:
-            raise argparse.ArgumentTypeError(f"--kill needs a non-negative id and time, got {text!r}")
-        return spec
-
-
-@dataclass(frozen=True)
-class StopSpec:
-    """SIGSTOP `agent` at sim time `at_s`, SIGCONT it `duration_s` wall seconds later (a hung process
-    is a wall-clock fault: in sim time the world may wait for it, and sim time then stands still)."""
-
-    agent: int
-    at_s: float
-    duration_s: float
-
-    @classmethod
-    def parse(cls, text: str) -> StopSpec:
-        try:
-            agent, window = text.split("@")
-            at, duration = window.split(":")
-            spec = cls(int(agent), float(at), float(duration))
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"--stop expects ID@SECONDS:DURATION (e.g. 2@3.0:3: SIGSTOP agent 2 at sim time 3 s, SIGCONT"
-                f" it 3 s later), got {text!r}"
-            ) from None
-        if spec.agent < 0 or not 0 <= spec.at_s < math.inf or not 0 < spec.duration_s < math.inf:
-            raise argparse.ArgumentTypeError(
-                f"--stop needs a non-negative id and time and a positive duration, got {text!r}"
-            )
-        return spec
-
-
-@dataclass(frozen=True)
-class KillRandomSpec:
-    """SIGKILL round(fraction * n) agents, drawn with the fault seed, each at a time drawn uniformly in
-    [from_s, to_s] sim seconds."""
-
-    fraction: float
-    from_s: float = KILL_RANDOM_WINDOW_S[0]
-    to_s: float = KILL_RANDOM_WINDOW_S[1]
-
-    @classmethod
-    def parse(cls, text: str) -> KillRandomSpec:
-        fraction, at, window = text.partition("@")
-        try:
-            if at:
-                lo, hi = window.split(":")
-                spec = cls(float(fraction), float(lo), float(hi))
-            else:
-                spec = cls(float(fraction))
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"--kill-random expects FRACTION or FRACTION@FROM:TO (e.g. 0.25@1:4: a quarter of the"
-                f" agents, each at a sim time in [1, 4] s), got {text!r}"
-            ) from None
-        if not 0 < spec.fraction <= 1:
-            raise argparse.ArgumentTypeError(f"--kill-random: FRACTION must be in (0, 1], got {text!r}")
-        if not 0 <= spec.from_s <= spec.to_s < math.inf:
-            raise argparse.ArgumentTypeError(
-                f"--kill-random: the window FROM:TO must be sim seconds with 0 <= FROM <= TO, got {text!r}"
-            )
-        return spec
-
-    def draw(self, n: int, seed: int) -> list[KillSpec]:
-        """The kills, the same for the same (n, seed): agents in id order."""
-        count = math.floor(self.fraction * n + 0.5)
-        if count < 1:
-            raise ValueError(f"--kill-random {self.fraction:g} of {n} agents kills no agent")
-        rng = random.Random(f"kill-random|{seed}")  # a str seed: the same on every platform and run
-        agents = sorted(rng.sample(range(n), count))
-        return [KillSpec(a, round(rng.uniform(self.from_s, self.to_s), 3)) for a in agents]
 
 
 @dataclass(frozen=True)
@@ -230,14 +170,100 @@ def remote_hosts(specs: list[RemoteSpec], n: int) -> dict[str, tuple[int, ...]]:
     return hosts
 
 
-def _seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected sim seconds, got {text!r}") from None
-    if not 0 <= value < math.inf:
-        raise argparse.ArgumentTypeError(f"expected sim seconds >= 0, got {text!r}")
-    return value
+# (label, origin) of a fault: the flag or the faults: block's key that asked for it, as the output and the
+# result's `detail` name it, and ORIGIN_FLAG or ORIGIN_SCENARIO.
+Sourced = tuple[str, str]
+
+
+@dataclass
+class RunFaults:
+    """The run's faults, each with where it came from: the scenario's `faults:` block and the flags,
+    merged by the precedence rule (FAULT_PRECEDENCE_HELP, comms/faults.py merge_fault_plans)."""
+
+    network: FaultConfig  # what every receiving process applies
+    kills: list[tuple[KillSpec, str, str]]  # (spec, label, origin): the file's, the flags', the random draws
+    stops: list[tuple[StopSpec, str, str]]
+    kill_world: tuple[float, str, str] | None
+    kill_random: tuple[KillRandomSpec, str, str] | None
+    partitions: list[Sourced]  # of each of network.partitions, in its order
+    origins: dict[str, str]  # each setting of the merged plan -> ORIGIN_SCENARIO or ORIGIN_FLAG
+    file_plan: FaultPlan = field(default_factory=FaultPlan)
+    flag_plan: FaultPlan = field(default_factory=FaultPlan)
+    ignored: FaultPlan | None = None  # the file's block, under --no-scenario-faults
+
+
+def _label(key: str, origin: str) -> str:
+    return FAULT_FILE_KEYS[key][1] if origin == ORIGIN_FLAG else f"faults.{key}"
+
+
+def resolve_faults(args: argparse.Namespace, scenario: Any, expanded: Any) -> RunFaults:
+    """The scenario's faults: block and the flags given (args.fault_flags_given), merged; the random
+    kills drawn for the run's agents. ValueError naming the flag or the block's key that does not fit."""
+    block: FaultPlan = scenario.faults or FaultPlan()
+    file_plan = FaultPlan() if args.no_scenario_faults else block
+    flag_plan = FaultPlan.from_args(args, getattr(args, "fault_flags_given", frozenset()))
+    plan, origins = merge_fault_plans(file_plan, flag_plan)
+    # Partitions are timed by message ticks: the world ticks at the scenario's sensing rate.
+    tick_hz = (
+        args.fault_tick_hz if getattr(args, "fault_tick_hz", None) is not None else scenario.sensing.rate_hz
+    )
+    network = plan.network_config(default_seed=expanded.seed, tick_hz=tick_hz)
+
+    def sourced(key: str) -> list[tuple[Any, str, str]]:
+        return [(x, _label(key, ORIGIN_SCENARIO), ORIGIN_SCENARIO) for x in getattr(file_plan, key)] + [
+            (x, _label(key, ORIGIN_FLAG), ORIGIN_FLAG) for x in getattr(flag_plan, key)
+        ]
+
+    kills = sourced("kill")
+    kill_random = None
+    if plan.kill_random is not None:
+        origin = origins["kill_random"]
+        kill_random = (plan.kill_random, _label("kill_random", origin), origin)
+        try:
+            drawn = plan.kill_random.draw(expanded.n_agents, network.seed)
+        except ValueError as err:
+            raise ValueError(f"{kill_random[1]} {err}") from None
+        kills += [(k, kill_random[1], origin) for k in drawn]
+    kill_world = None
+    if plan.kill_world is not None:
+        origin = origins["kill_world"]
+        kill_world = (plan.kill_world, _label("kill_world", origin), origin)
+    return RunFaults(
+        network=network,
+        kills=kills,
+        stops=sourced("stop"),
+        kill_world=kill_world,
+        kill_random=kill_random,
+        partitions=[(label, origin) for _, label, origin in sourced("partitions")],
+        origins=origins,
+        file_plan=file_plan,
+        flag_plan=flag_plan,
+        ignored=block if args.no_scenario_faults and not block.empty else None,
+    )
+
+
+def fault_source_lines(run_faults: RunFaults, scenario_path: str) -> list[str]:
+    """Where each fault of the run came from, for the output beside `swarm: faults: ...`."""
+    lines = []
+    flags_loss = [
+        FAULT_FILE_KEYS[k][1] for k in LOSS_MODEL_KEYS if getattr(run_faults.flag_plan, k) is not None
+    ]
+    shown = []
+    for key, text in run_faults.file_plan.items():
+        note = ""
+        if key not in FAULT_LIST_KEYS and run_faults.origins.get(key) != ORIGIN_SCENARIO:
+            by = flags_loss if key in LOSS_MODEL_KEYS else [FAULT_FILE_KEYS[key][1]]
+            note = f" (overridden by {' '.join(by)})"
+        shown.append(f"{key} {text}{note}")
+    if shown:
+        lines.append(f"swarm: faults from the scenario file ({scenario_path}): {', '.join(shown)}")
+    flags = [f"{FAULT_FILE_KEYS[key][1]} {text}" for key, text in run_faults.flag_plan.items()]
+    if flags:
+        lines.append(f"swarm: faults from flags: {', '.join(flags)}")
+    if run_faults.ignored is not None:
+        ignored = ", ".join(f"{key} {text}" for key, text in run_faults.ignored.items())
+        lines.append(f"swarm: --no-scenario-faults: the scenario file's faults are not injected: {ignored}")
+    return lines
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -319,7 +345,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument(
         "--kill-world",
-        type=_seconds,
+        type=sim_seconds,
         default=None,
         metavar="SECONDS",
         help=f"SIGKILL the world at that sim time; every agent then exits by itself (within"
@@ -381,8 +407,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         action="store_true",
         help="start each agent as a fresh interpreter, not forked from launch/zygote.py",
     )
+    parser.add_argument(
+        "--no-scenario-faults",
+        action="store_true",
+        help="ignore the scenario file's faults: block (fly the same experiment without its faults, or with"
+        " the flags' only)",
+    )
     add_fault_args(parser)  # --delay-ms --jitter-ms --loss --fault-keys --fault-seed: world and agents
-    return parser.parse_args(argv)
+    parser.epilog = FAULT_PRECEDENCE_HELP
+    # Which fault flags the command line gave (a flag overrides the scenario's value, a default does
+    # not): argparse leaves an attribute that is already in the namespace alone unless the flag is given.
+    dests = [dest for dest, _flag in FAULT_FILE_KEYS.values()]
+    args = parser.parse_args(argv, namespace=argparse.Namespace(**dict.fromkeys(dests)))
+    args.fault_flags_given = frozenset(d for d in dests if getattr(args, d) is not None)
+    for dest in dests:
+        if dest not in args.fault_flags_given:
+            setattr(args, dest, parser.get_default(dest))
+    return args
 
 
 class Progress:
@@ -458,25 +499,26 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     n = expanded.n_agents
     try:
-        # Partitions are timed by message ticks: the world ticks at the scenario's sensing rate.
-        faults = faults_from_args(args, default_seed=expanded.seed, default_tick_hz=scenario.sensing.rate_hz)
-        args.all_kills = list(args.kill)
-        if args.kill_random is not None:
-            args.all_kills += args.kill_random.draw(n, faults.seed)
+        # The flags alone first: their own mistakes are named by flag, as without a faults: block.
+        faults_from_args(args, default_seed=expanded.seed, default_tick_hz=scenario.sensing.rate_hz)
+        args.run_faults = resolve_faults(args, scenario, expanded)
     except ValueError as err:
         print(f"swarm: {err}", file=sys.stderr)
         return 2
+    run_faults: RunFaults = args.run_faults
+    faults = run_faults.network
     try:
         args.remote = remote_hosts(args.remote_agents, n)
     except ValueError as err:
         print(f"swarm: {err}", file=sys.stderr)
         return 2
     remote_ids = {k for ids in args.remote.values() for k in ids}
-    stopped_remote = sorted({spec.agent for spec in args.stop} & remote_ids)
+    stopped_remote = [(spec.agent, label) for spec, label, _ in run_faults.stops if spec.agent in remote_ids]
     if stopped_remote:
         # A stop is a signal held for a while; the hosts carry out kills only (swarm/launch/kills).
+        agent, label = min(stopped_remote)
         print(
-            f"swarm: --stop names remote agent {stopped_remote[0]}: --stop reaches this host's agents only",
+            f"swarm: {label} names remote agent {agent}: a stop reaches this host's agents only",
             file=sys.stderr,
         )
         return 2
@@ -487,9 +529,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"swarm: --tick-deadline must be positive seconds, got {args.tick_deadline}", file=sys.stderr)
         return 2
     for flag, ids in (
-        *(("--kill", (spec.agent,)) for spec in args.kill),
-        *(("--stop", (spec.agent,)) for spec in args.stop),
-        *(("--partition", p.agents) for p in faults.partitions),
+        *((label, (spec.agent,)) for spec, label, _ in run_faults.kills),
+        *((label, (spec.agent,)) for spec, label, _ in run_faults.stops),
+        *((label, p.agents) for p, (label, _) in zip(faults.partitions, run_faults.partitions, strict=True)),
     ):
         if max(ids) >= n:
             print(f"swarm: {flag} names agent {max(ids)}: there are only agents 0..{n - 1}", file=sys.stderr)
@@ -572,12 +614,15 @@ def main(argv: list[str] | None = None) -> int:
                 f"{'sim time' if args.sim_time else 'real time'}; run folder {run_dir}"
             )
             print(f"swarm: faults: {faults.describe()}")
+            for line in fault_source_lines(run_faults, args.scenario):
+                print(line)
             host_files = write_host_files(run_dir, router, security, args, scenario, expanded, faults)
-            if args.kill_random is not None:
-                drawn = ", ".join(f"{k.agent} at {k.at_s:g} s" for k in args.all_kills[len(args.kill) :])
-                print(
-                    f"swarm: --kill-random {args.kill_random.fraction:g}: agents {drawn} (seed {faults.seed})"
+            if run_faults.kill_random is not None:
+                spec, label, _ = run_faults.kill_random
+                drawn = ", ".join(
+                    f"{k.agent} at {k.at_s:g} s" for k, lb, _ in run_faults.kills if lb == label
                 )
+                print(f"swarm: {label} {spec.fraction:g}: agents {drawn} (seed {faults.seed})")
             launcher_opts = session_options(router.endpoint, security, LAUNCHER_USER)
             # Subscribed before any other process starts, so the recording misses nothing.
             recorder = (
@@ -668,6 +713,7 @@ def main(argv: list[str] | None = None) -> int:
         secured=security is not None,
         faults=faults,
         outcome=outcome,
+        run_faults=run_faults,
         partial=lambda: partial_result(scenario, expanded, args, outcome),
         hosts=hosts_entry(args, n, host_files),
     )
@@ -885,14 +931,13 @@ def run_metadata(args: argparse.Namespace, scenario: object, expanded: object) -
         "planner": args.planner,
         "mode": "sim_time" if args.sim_time else "real_time",
         "radius": float(scenario.limits.radius),  # type: ignore[attr-defined]
-        "kills": [{"agent": k.agent, "at_s": k.at_s} for k in args.all_kills],
-        "stops": [{"agent": s.agent, "at_s": s.at_s, "duration_s": s.duration_s} for s in args.stop],
-        "kill_world_s": args.kill_world,
-        "faults": faults_from_args(
-            args,
-            default_seed=expanded.seed,  # type: ignore[attr-defined]
-            default_tick_hz=scenario.sensing.rate_hz,  # type: ignore[attr-defined]
-        ).as_dict(),
+        "kills": [{"agent": k.agent, "at_s": k.at_s} for k, _, _ in args.run_faults.kills],
+        "stops": [
+            {"agent": s.agent, "at_s": s.at_s, "duration_s": s.duration_s}
+            for s, _, _ in args.run_faults.stops
+        ],
+        "kill_world_s": None if args.run_faults.kill_world is None else args.run_faults.kill_world[0],
+        "faults": args.run_faults.network.as_dict(),
         "argv": sys.argv[1:],
     }
 
@@ -954,18 +999,17 @@ class _Action:
     kind: str  # "kill" | "stop" | "kill_world"
     agent: int | None = None
     duration_s: float = 0.0
-    detail: str = ""
+    detail: str = ""  # the flag, or the scenario's faults: key, that asked for it
+    origin: str = ORIGIN_FLAG
 
 
 def _schedule(args: argparse.Namespace) -> list[_Action]:
-    random_kills = set(args.all_kills[len(args.kill) :])
-    actions = [
-        _Action(k.at_s, "kill", k.agent, detail="--kill-random" if k in random_kills else "--kill")
-        for k in args.all_kills
-    ]
-    actions += [_Action(s.at_s, "stop", s.agent, s.duration_s, "--stop") for s in args.stop]
-    if args.kill_world is not None:
-        actions.append(_Action(args.kill_world, "kill_world", detail="--kill-world"))
+    run_faults: RunFaults = args.run_faults
+    actions = [_Action(k.at_s, "kill", k.agent, detail=lb, origin=o) for k, lb, o in run_faults.kills]
+    actions += [_Action(s.at_s, "stop", s.agent, s.duration_s, lb, o) for s, lb, o in run_faults.stops]
+    if run_faults.kill_world is not None:
+        at_s, label, origin = run_faults.kill_world
+        actions.append(_Action(at_s, "kill_world", detail=label, origin=origin))
     return sorted(actions, key=lambda a: a.at_s)  # stable: the order given breaks ties
 
 
@@ -976,7 +1020,9 @@ def supervise(
     progress = Progress(bus)
     outcome = Outcome()
     pending = _schedule(args)
-    resumes: list[tuple[float, int]] = []  # (time.monotonic() due, agent) of each pending SIGCONT
+    resumes: list[
+        tuple[float, int, str, str]
+    ] = []  # (time.monotonic() due, agent, label, origin) per SIGCONT
     last_print = 0.0
 
     def record(kind: str, agent: int | None, **detail: Any) -> dict[str, Any]:
@@ -989,10 +1035,10 @@ def supervise(
         return entry
 
     def resume_due(now: float) -> None:
-        for due, agent in [r for r in resumes if r[0] <= now]:
-            resumes.remove((due, agent))
+        for due, agent, label, origin in [r for r in resumes if r[0] <= now]:
+            resumes.remove((due, agent, label, origin))
             group.resume(f"agent-{agent}")
-            record("cont", agent, detail="--stop: SIGCONT")
+            record("cont", agent, detail=f"{label}: SIGCONT", origin=origin)
 
     while world.alive() and not interrupted.is_set():
         t = progress.sim_time()
@@ -1014,7 +1060,9 @@ def supervise(
         while pending and t is not None and t >= pending[0].at_s:
             action = pending.pop(0)
             if action.kind == "kill_world":
-                outcome.world_killed = record("kill_world", None, at_s=action.at_s, detail=action.detail)
+                outcome.world_killed = record(
+                    "kill_world", None, at_s=action.at_s, detail=action.detail, origin=action.origin
+                )
                 outcome.last_clock = progress.clock.get(keys.WORLD_CLOCK)
                 outcome.last_poses = progress.poses.get(keys.WORLD_POSES)
                 group.kill("world")
@@ -1030,14 +1078,20 @@ def supervise(
                     continue
                 announce_kill(bus, t, action.agent, action.detail)
                 detail = f"{action.detail}: SIGKILL by host {host}"
-                record("kill", action.agent, at_s=action.at_s, host=host, detail=detail)
+                record("kill", action.agent, at_s=action.at_s, host=host, detail=detail, origin=action.origin)
                 continue
             if not group.children[name].alive():
                 continue
             if action.kind == "kill":
                 # Tell the world first, so it records a kill rather than a loss.
                 announce_kill(bus, t, action.agent, action.detail)
-                record("kill", action.agent, at_s=action.at_s, detail=f"{action.detail}: SIGKILL")
+                record(
+                    "kill",
+                    action.agent,
+                    at_s=action.at_s,
+                    detail=f"{action.detail}: SIGKILL",
+                    origin=action.origin,
+                )
                 group.kill(name)
             elif action.kind == "stop":
                 record(
@@ -1045,19 +1099,22 @@ def supervise(
                     action.agent,
                     at_s=action.at_s,
                     duration_s=action.duration_s,
-                    detail=f"--stop: SIGSTOP for {action.duration_s:g} s",
+                    detail=f"{action.detail}: SIGSTOP for {action.duration_s:g} s",
+                    origin=action.origin,
                 )
                 group.pause(name)
-                resumes.append((time.monotonic() + action.duration_s, action.agent))
+                resumes.append(
+                    (time.monotonic() + action.duration_s, action.agent, action.detail, action.origin)
+                )
         now = time.monotonic()
         if not args.quiet and now - last_print > 0.5:
             print("\r" + progress.line(), end="", flush=True)
             last_print = now
         time.sleep(0.02)
     # The run ended with agents still stopped: resume them, so that they stop cleanly.
-    for _, agent in resumes:
+    for _, agent, label, origin in resumes:
         group.resume(f"agent-{agent}")
-        record("cont", agent, detail="--stop: SIGCONT (the run ended first)")
+        record("cont", agent, detail=f"{label}: SIGCONT (the run ended first)", origin=origin)
     if not args.quiet:
         print("\r" + progress.line())
     return outcome
@@ -1138,16 +1195,21 @@ def partial_result(scenario: Any, expanded: Any, args: argparse.Namespace, outco
     }
 
 
-def partition_faults(faults: FaultConfig, t_end: float) -> list[dict[str, Any]]:
+def partition_faults(
+    faults: FaultConfig, t_end: float, sources: list[Sourced] | None = None
+) -> list[dict[str, Any]]:
     """Each partition that took effect before the run ended, and its end if that came too: at their
-    scheduled times, since receivers apply them by the tick each message claims."""
+    scheduled times, since receivers apply them by the tick each message claims. `sources`: each
+    partition's (label, origin), default the flag."""
     out: list[dict[str, Any]] = []
     hz = faults.tick_hz or 1.0
-    for p in faults.partitions:
+    sources = sources or [("--partition", ORIGIN_FLAG)] * len(faults.partitions)
+    for p, (label, origin) in zip(faults.partitions, sources, strict=True):
         common = {
             "agent": None,
             "groups": [sorted(g) for g in p.groups],
-            "detail": f"--partition {p.to_text()}",
+            "detail": f"{label} {p.to_text()}",
+            "origin": origin,
         }
         if p.start_s <= t_end + 1e-9:
             tick = math.ceil(p.start_s * hz - 1e-9)
@@ -1177,6 +1239,7 @@ def finish(
     outcome: Outcome | None = None,
     partial: Any = None,
     hosts: dict[str, dict] | None = None,
+    run_faults: RunFaults | None = None,
 ) -> int:
     """Merge the world's result with the processes, the agents' own stats and the faults injected into
     result.json. Exit code: 0 for a run that went to its end (or to the world's kill, when asked), 1
@@ -1217,10 +1280,13 @@ def finish(
         result["measurements"]["recording"] = recording
     # The faults asked for (comms/faults.py); what they did is in each process's messages counters.
     result["measurements"]["faults"] = faults.as_dict()
+    if run_faults is not None:  # where each setting came from: the scenario's faults: block or a flag
+        result["measurements"]["faults"]["origins"] = dict(run_faults.origins)
     # The faults injected (process faults as they happened, partitions as scheduled), and with the
     # world's events the run's one timeline.
+    sources = run_faults.partitions if run_faults is not None else None
     injected = sorted(
-        outcome.faults + partition_faults(faults, result["t_end"]),
+        outcome.faults + partition_faults(faults, result["t_end"], sources),
         key=lambda f: math.inf if f.get("t") is None else f["t"],
     )
     result["faults"] = injected

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from comms.faults import FAULT_FILE_KEYS, FaultFieldError, FaultPlan
 from world import geometry
 
 SCHEMA_VERSION = 1
@@ -226,7 +227,9 @@ class WorldSpec:
 class Scenario:
     """One validated scenario file. `physics_dt` (s): the world's inner step (collision checks in
     kinematic mode, the integrator step in Crazyflie mode). `ground_z` (m, optional): a ground plane; a
-    drone whose centre comes within its radius of it has hit the ground (None: no ground)."""
+    drone whose centre comes within its radius of it has hit the ground (None: no ground). `faults`
+    (optional): the run's faults written down, in launch/swarm.py's flags' vocabulary (comms/faults.py
+    FaultPlan); only the launcher acts on them, the world and agents ignore the block."""
 
     name: str
     seed: int
@@ -239,6 +242,7 @@ class Scenario:
     obstacles: tuple[Obstacle, ...] = ()
     physics_dt: float = 0.01
     ground_z: float | None = None
+    faults: FaultPlan | None = None
     version: int = SCHEMA_VERSION
     source: str = field(default="<memory>", compare=False)
 
@@ -852,6 +856,7 @@ def parse_scenario(data: Any, source: str = "<memory>") -> Scenario:
             "obstacles",
             "physics_dt",
             "ground_z",
+            "faults",
         ),
         required=("name", "limits", "world", "agents"),
     )
@@ -874,6 +879,7 @@ def parse_scenario(data: Any, source: str = "<memory>") -> Scenario:
         obstacles=tuple(_parse_obstacle(ctx, ob, f"obstacles[{k}]") for k, ob in enumerate(obstacles_node)),
         physics_dt=ctx.number(top.get("physics_dt", 0.01), "physics_dt", gt=0, le=0.1),
         ground_z=None if top.get("ground_z") is None else ctx.number(top["ground_z"], "ground_z"),
+        faults=_parse_faults(ctx, top.get("faults")),
         version=version,
         source=source,
     )
@@ -1026,6 +1032,18 @@ def _parse_obstacle(ctx: _Ctx, node: Any, path: str) -> Obstacle:
     )
 
 
+def _parse_faults(ctx: _Ctx, node: Any) -> FaultPlan | None:
+    """The optional `faults:` block, checked by the fault flags' own parsers (comms/faults.py), so that
+    a value the flag refuses is refused here too, named `faults.<key>`."""
+    if node is None:
+        return None
+    m = ctx.mapping(node, "faults", tuple(FAULT_FILE_KEYS))
+    try:
+        return FaultPlan.from_mapping(m)
+    except FaultFieldError as err:
+        raise ctx.error(_join("faults", err.key) if err.key else "faults", err.detail) from None
+
+
 def _parse_motion(ctx: _Ctx, node: Any, path: str) -> Motion:
     m = ctx.mapping(node, path, ("kind", "width", "speed", "phase"), ("kind", "speed"))
     return Motion(
@@ -1077,6 +1095,8 @@ def scenario_to_dict(scenario: Scenario) -> dict:
     }
     if scenario.ground_z is not None:  # written only when set, so files without a ground stay as they were
         out["ground_z"] = scenario.ground_z
+    if scenario.faults is not None:  # likewise
+        out["faults"] = scenario.faults.to_dict()
     return out
 
 

@@ -3,6 +3,7 @@ random kills, a SIGSTOPped agent, the world's death; and the flags' validation (
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -12,14 +13,42 @@ from launch import swarm
 from launch.fault_bench import lanes_scenario as lanes
 from launch.swarm import KillRandomSpec
 from tests.launch.test_swarm import ROOT, processes_mentioning, run_swarm
+from world.scenarios import expand, load_scenario
 
 EMPTY_CROSSING = str(ROOT / "scenarios" / "empty-crossing.yaml")
+FAULTS_CROSSING = str(ROOT / "scenarios" / "faults-crossing.yaml")
+# A faults: block with a setting of every kind (four lanes: agents 0-3).
+FILE_FAULTS = """faults:
+  delay_ms: 50
+  jitter_ms: 10
+  loss: 0.1
+  loss_burst: 4
+  keys: [traj]
+  seed: 7
+  partitions: ["0-1@1:1"]
+  kill: ["3@2"]
+  stop: ["2@1:1"]
+  kill_world: 9
+"""
 
 
 def scenario(tmp_path: Path, text: str) -> str:
     path = tmp_path / "lanes.yaml"
     path.write_text(text + "\n")
     return str(path)
+
+
+def with_faults(tmp_path: Path, name: str, block: str = FILE_FAULTS) -> str:
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(lanes(4, 6.0, 3.5, 20) + block)
+    return str(path)
+
+
+def resolved(argv: list[str]) -> swarm.RunFaults:
+    """What swarm.main makes of the scenario's faults: block and the flags (no process started)."""
+    args = swarm.parse_args(argv)
+    scenario = load_scenario(args.scenario)
+    return swarm.resolve_faults(args, scenario, expand(scenario))
 
 
 # --- specs and validation (no processes) ----------------------------------------------------------
@@ -90,7 +119,173 @@ def test_partitions_and_faults_make_one_timeline() -> None:
     ]
 
 
+# --- a scenario's faults: block and the flags ------------------------------------------------------
+
+
+def test_only_the_flags_on_the_command_line_count_as_given() -> None:
+    args = swarm.parse_args(["--scenario", EMPTY_CROSSING, "--delay-ms", "0", "--kill", "1@2"])
+    assert args.fault_flags_given == {"delay_ms", "kill"}  # an explicit 0 is given: it overrides a file
+    # The others keep their defaults, as before the faults: block.
+    assert (args.loss, args.jitter_ms, args.fault_keys, args.fault_seed) == (
+        0.0,
+        0.0,
+        "layer,traj,scan",
+        None,
+    )
+    assert (args.stop, args.partition, args.kill_world, args.kill_random) == ([], [], None, None)
+    assert swarm.parse_args(["--scenario", EMPTY_CROSSING]).fault_flags_given == frozenset()
+
+
+def test_a_files_faults_are_the_faults_its_flags_would_give(tmp_path: Path) -> None:
+    from_file = resolved(["--scenario", with_faults(tmp_path, "file")])
+    flags = ["--delay-ms", "50", "--jitter-ms", "10", "--loss", "0.1", "--loss-burst", "4", "--fault-keys"]
+    flags += ["traj", "--fault-seed", "7", "--partition", "0-1@1:1", "--kill", "3@2", "--stop", "2@1:1"]
+    from_flags = resolved(["--scenario", with_faults(tmp_path, "plain", ""), *flags, "--kill-world", "9"])
+    assert from_file.network == from_flags.network and from_file.network.seed == 7
+    assert [k[0] for k in from_file.kills] == [k[0] for k in from_flags.kills]
+    assert [s[0] for s in from_file.stops] == [s[0] for s in from_flags.stops]
+    assert from_file.kill_world == (9.0, "faults.kill_world", "scenario")
+    assert from_flags.kill_world == (9.0, "--kill-world", "flag")
+    assert set(from_file.origins) == set(from_flags.origins)
+    assert set(from_file.origins.values()) == {"scenario"} and set(from_flags.origins.values()) == {"flag"}
+    assert [(s[1], s[2]) for s in from_file.stops] == [("faults.stop", "scenario")]
+    # --no-scenario-faults: the block is read (and validated) but nothing of it is injected.
+    off = resolved(["--scenario", with_faults(tmp_path, "off"), "--no-scenario-faults", "--kill", "0@1"])
+    assert not off.network.active and off.stops == [] and off.kill_world is None
+    assert [(k.agent, label) for k, label, _ in off.kills] == [
+        (0, "--kill")
+    ] and off.ignored.kill_world == 9.0
+    assert "not injected: delay_ms 50" in swarm.fault_source_lines(off, "f.yaml")[-1]
+
+
+def test_flags_override_the_files_settings_and_add_to_its_lists(tmp_path: Path) -> None:
+    from comms.faults import GilbertElliott
+
+    path = with_faults(tmp_path, "mixed")
+    flags = ["--delay-ms", "0", "--gilbert-elliott", "0.05,0.5", "--fault-seed", "3"]
+    run = resolved(["--scenario", path, *flags, "--kill", "1@1.5", "--partition", "2@0:1"])
+    (traj,) = run.network.per_class.values()  # keys: the file's [traj]
+    assert run.network.per_class.keys() == {"traj"} and run.network.seed == 3  # --fault-seed over seed 7
+    assert (traj.delay_ms, traj.jitter_ms) == (0.0, 10.0)  # --delay-ms 0 over 50; the file's jitter
+    # --gilbert-elliott replaces the file's whole loss model (its loss 0.1 in bursts of 4 too).
+    assert traj.loss == 0.0 and traj.gilbert_elliott == GilbertElliott(0.05, 0.5)
+    assert run.origins == {
+        "delay_ms": "flag",
+        "jitter_ms": "scenario",
+        "gilbert_elliott": "flag",
+        "keys": "scenario",
+        "seed": "flag",
+        "kill_world": "scenario",
+    }
+    # The lists: the file's entries, then the flags'.
+    assert [(k.agent, label, origin) for k, label, origin in run.kills] == [
+        (3, "faults.kill", "scenario"),
+        (1, "--kill", "flag"),
+    ]
+    assert run.partitions == [("faults.partitions", "scenario"), ("--partition", "flag")]
+    assert [sorted(p.agents) for p in run.network.partitions] == [[0, 1], [2]]
+    # Where each came from, in the output beside `swarm: faults: ...` ...
+    from_file, from_flags = swarm.fault_source_lines(run, path)
+    assert from_file == (
+        f"swarm: faults from the scenario file ({path}): delay_ms 50 (overridden by --delay-ms),"
+        " jitter_ms 10, loss 0.1 (overridden by --gilbert-elliott),"
+        " loss_burst 4 (overridden by --gilbert-elliott), keys traj, seed 7 (overridden by --fault-seed),"
+        " partitions 0-1@1.0:1.0, kill 3@2.0, stop 2@1.0:1.0, kill_world 9"
+    )
+    assert from_flags == (
+        "swarm: faults from flags: --delay-ms 0, --gilbert-elliott 0.05,0.5,0.0,1.0, --fault-seed 3,"
+        " --partition 2@0.0:1.0, --kill 1@1.5"
+    )
+    # ... and in what the run injects: each fault's label and origin (result.json `detail`, `origin`).
+    args = argparse.Namespace(run_faults=run)
+    assert [(a.kind, a.agent, a.detail, a.origin) for a in swarm._schedule(args)] == [
+        ("stop", 2, "faults.stop", "scenario"),
+        ("kill", 1, "--kill", "flag"),
+        ("kill", 3, "faults.kill", "scenario"),
+        ("kill_world", None, "faults.kill_world", "scenario"),
+    ]
+    listed = swarm.partition_faults(run.network, t_end=5.0, sources=run.partitions)
+    assert [(f["kind"], f["t"], f["detail"], f["origin"]) for f in listed] == [
+        ("partition", 1.0, "faults.partitions 0-1@1.0:1.0", "scenario"),
+        ("heal", 2.0, "faults.partitions 0-1@1.0:1.0", "scenario"),
+        ("partition", 0.0, "--partition 2@0.0:1.0", "flag"),
+        ("heal", 1.0, "--partition 2@0.0:1.0", "flag"),
+    ]
+
+
+def test_a_flag_of_the_loss_model_needs_its_own_mates_not_the_files(tmp_path: Path) -> None:
+    # The file's loss 0.1 is replaced as a whole: --loss-burst alone is the flags' mistake, named so.
+    path = with_faults(tmp_path, "burst", "faults: {loss: 0.1}\n")
+    with pytest.raises(ValueError, match="--loss-burst needs --loss"):
+        swarm.faults_from_args(swarm.parse_args(["--scenario", path, "--loss-burst", "4"]))
+    kept = resolved(["--scenario", path, "--delay-ms", "5"]).network.per_class["scan"]
+    assert (kept.loss, kept.delay_ms) == (0.1, 5.0)  # no loss flag: the file's loss model stays
+
+
+@pytest.mark.parametrize(
+    "block, message",
+    [
+        ("faults: {kill: ['4@1']}", "faults.kill names agent 4: there are only agents 0..3"),
+        ("faults: {stop: ['1@1:1', '7@2:1']}", "faults.stop names agent 7"),
+        ("faults: {partitions: ['0-1|2-5@1:1']}", "faults.partitions names agent 5"),
+        ("faults: {kill_random: 0.1}", "faults.kill_random 0.1 of 4 agents kills no agent"),
+        ("faults: {delay_ms: -1}", "faults.delay_ms: a delay must be >= 0 ms"),
+        ("faults: {kill: '3@1'}", "faults.kill: expected a list of ID@SECONDS strings"),
+    ],
+)
+def test_file_faults_that_do_not_fit_the_run_fail_before_any_process(
+    tmp_path: Path, block: str, message: str, capsys: pytest.CaptureFixture
+) -> None:
+    path = with_faults(tmp_path, "bad", block + "\n")
+    code = swarm.main(["--scenario", path, "--out", str(tmp_path / "runs")])
+    assert code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
+
+
 # --- real processes -------------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_a_scenario_files_faults_are_injected_and_listed_like_the_flags(tmp_path: Path) -> None:
+    block = load_scenario(FAULTS_CROSSING).faults
+    (kill,), (stop,), (partition,) = block.kill, block.stop, block.partitions
+    # Sim time; a lost scan or traj costs one tick deadline. One more kill from a flag.
+    argv = ["--scenario", FAULTS_CROSSING, "--sim-time", "--tick-deadline", "0.2", "--kill", "1@2.0"]
+    proc, result = run_swarm(tmp_path, *argv, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert f"swarm: faults from the scenario file ({FAULTS_CROSSING}): delay_ms 20" in proc.stdout
+    assert "swarm: faults from flags: --kill 1@2.0" in proc.stdout
+    # The network faults asked for, and whence.
+    asked = result["measurements"]["faults"]
+    assert asked["seed"] == block.seed and set(asked["classes"]) == set(block.keys)
+    assert asked["classes"]["traj"] == {
+        "delay_ms": block.delay_ms,
+        "jitter_ms": block.jitter_ms,
+        "loss": block.loss,
+    }
+    assert asked["origins"]["delay_ms"] == asked["origins"]["loss"] == "scenario"
+    assert asked["partitions"] == [partition.as_dict()]
+    # The faults injected: the file's as the flags' would be, each with its origin.
+    faults = {(f["kind"], f["agent"]): f for f in result["faults"]}
+    assert faults[("kill", kill.agent)]["detail"] == "faults.kill: SIGKILL"
+    assert faults[("kill", kill.agent)]["at_s"] == kill.at_s <= faults[("kill", kill.agent)]["t"]
+    assert faults[("stop", stop.agent)]["detail"] == f"faults.stop: SIGSTOP for {stop.duration_s:g} s"
+    assert faults[("cont", stop.agent)]["detail"].startswith("faults.stop: SIGCONT")
+    assert (
+        faults[("partition", None)]["t"] == partition.start_s
+        and faults[("heal", None)]["t"] == partition.end_s
+    )
+    assert all(f["origin"] == "scenario" for key, f in faults.items() if key != ("kill", 1))
+    assert faults[("kill", 1)]["origin"] == "flag" and faults[("kill", 1)]["detail"] == "--kill: SIGKILL"
+    for victim in (kill.agent, 1):
+        assert result["agents"][victim]["status"] == "killed"
+        assert result["processes"][f"agent-{victim}"]["killed_on_purpose"]
+    # The one timeline holds them all, each before the world's record of what it did.
+    line = [(e["source"], e["kind"], e["agent"]) for e in result["timeline"]]
+    assert {("faults", kind, agent) for kind, agent in faults} <= set(line)
+    for victim in (kill.agent, 1):
+        assert line.index(("faults", "kill", victim)) < line.index(("world", "killed", victim))
+    assert not processes_mentioning(str(tmp_path))
 
 
 @pytest.mark.slow

@@ -335,3 +335,100 @@ def test_the_design_md_example_parses(tmp_path):
     ex = expand(load_scenario(path))
     assert ex.obstacles[-3:] == load_scenario(path).obstacles  # explicit ones appended to the generated
     assert ex.obstacles[-1].motion.speed == 2.0 and ex.obstacles[-3].axis == (0.0, 0.0, 1.0)
+
+
+# --- the faults: block (launch/swarm.py injects it; comms/faults.py parses it) ---------------------
+
+
+GOOD_FAULTS = {
+    "delay_ms": 50,
+    "jitter_ms": 10,
+    "loss": 0.1,
+    "loss_burst": 4,
+    "keys": ["traj", "layer"],
+    "seed": 7,
+    "partitions": ["0-3|4-7@5:10"],
+    "kill": ["3@5.0"],
+    "stop": ["2@4:3"],
+    "kill_world": 20.0,
+    "kill_random": "0.25",
+}
+
+
+def test_a_faults_block_reads_into_the_flags_specs_and_back():
+    from comms.faults import GilbertElliott, KillRandomSpec, KillSpec, Partition, StopSpec
+
+    sc = parse_scenario(scenario_dict(faults=GOOD_FAULTS))
+    f = sc.faults
+    assert (f.delay_ms, f.jitter_ms, f.loss, f.loss_burst, f.seed, f.kill_world) == (
+        50.0,
+        10.0,
+        0.1,
+        4.0,
+        7,
+        20.0,
+    )
+    assert f.keys == ("layer", "traj")  # FAULT_CLASSES order, as --fault-keys gives it
+    assert f.partitions == (Partition.parse("0-3/4-7@5:10"),)
+    assert f.kill == (KillSpec(3, 5.0),) and f.stop == (StopSpec(2, 4.0, 3.0),)
+    assert f.kill_random == KillRandomSpec(0.25)  # the flag's default window
+    # The network part is the FaultConfig the flags would give (--loss 0.1 --loss-burst 4 ...).
+    config = f.network_config(default_seed=0, tick_hz=15.0)
+    assert config.seed == 7 and set(config.per_class) == {"layer", "traj"}
+    assert config.per_class["traj"].gilbert_elliott == GilbertElliott.from_mean(0.1, 4)
+    assert config.per_class["traj"].delay_ms == 50.0 and config.partitions == f.partitions
+    again = parse_scenario(yaml.safe_load(yaml.safe_dump(scenario_to_dict(sc))))
+    assert again == sc and again.faults == f
+    # No block (or an empty one): nothing; a block is compared with the rest of the scenario.
+    plain = parse_scenario(scenario_dict())
+    assert plain.faults is None and "faults" not in scenario_to_dict(
+        plain
+    )  # files without one stay as they were
+    assert parse_scenario(scenario_dict(faults=None)).faults is None
+    assert parse_scenario(scenario_dict(faults={})).faults.empty
+    assert parse_scenario(scenario_dict(faults={"gilbert_elliott": "0.05,0.5", "kill_random": 0.5})) != sc
+
+
+def test_the_shipped_fault_scenario_writes_a_delay_loss_a_stop_and_a_kill():
+    sc = load_scenario(SCENARIO_DIR / "faults-crossing.yaml")
+    f = sc.faults
+    assert f.delay_ms > 0 and f.loss > 0 and len(f.stop) == 1 and len(f.kill) == 1
+    assert 4 <= sc.agents.count <= 8 and sc.world.generator == "none"
+    assert max(s.agent for s in (*f.kill, *f.stop)) < sc.agents.count
+
+
+@pytest.mark.parametrize(
+    "faults, field_path, message",
+    [
+        ({"dealy_ms": 50}, "faults.dealy_ms", "unknown key; expected one of: delay_ms"),
+        ({"delay_ms": -5}, "faults.delay_ms", "a delay must be >= 0 ms"),
+        ({"delay_ms": "50"}, "faults.delay_ms", "expected a number, got str"),
+        ({"jitter_ms": True}, "faults.jitter_ms", "expected a number, got bool"),
+        ({"loss": 1.5}, "faults.loss", "in [0, 1]"),
+        ({"loss_burst": 3}, "faults.loss_burst", "needs loss"),
+        ({"loss": 0.1, "loss_burst": 0.5}, "faults.loss_burst", "at least 1 message"),
+        ({"loss": 0.9, "loss_burst": 1}, "faults.loss_burst", "impossible"),
+        ({"gilbert_elliott": "0.1"}, "faults.gilbert_elliott", "P_BAD,P_GOOD"),
+        ({"gilbert_elliott": "0.1,0"}, "faults.gilbert_elliott", "must be > 0"),
+        ({"gilbert_elliott": "0.1,0.5", "loss": 0.1}, "faults.gilbert_elliott", "a loss model of its own"),
+        ({"keys": ["traj", "lidar"]}, "faults.keys", "among layer, traj, scan; got lidar"),
+        ({"keys": []}, "faults.keys", "at least one"),
+        ({"seed": 1.5}, "faults.seed", "expected an integer"),
+        ({"partitions": "0-3|4-7@5:10"}, "faults.partitions", "expected a list of GROUPS@START:DURATION"),
+        ({"partitions": ["0-3"]}, "faults.partitions[0]", "GROUPS@START:DURATION"),
+        ({"partitions": ["1@0:1", "0-3|2-5@1:1"]}, "faults.partitions[1]", "in two groups"),
+        ({"kill": ["1@1", "2@x"]}, "faults.kill[1]", "expected ID@SECONDS"),
+        ({"kill": [3]}, "faults.kill[0]", "expected a string ID@SECONDS, got int"),
+        ({"stop": ["2@4:0"]}, "faults.stop[0]", "positive duration"),
+        ({"stop": ["2@4"]}, "faults.stop[0]", "ID@SECONDS:DURATION"),
+        ({"kill_world": -1}, "faults.kill_world", "sim seconds >= 0"),
+        ({"kill_random": "1.5"}, "faults.kill_random", "FRACTION must be in (0, 1]"),
+        ({"kill_random": "0.25@3:1"}, "faults.kill_random", "FROM <= TO"),
+        ([{"delay_ms": 5}], "faults", "expected a mapping"),
+    ],
+)
+def test_a_bad_faults_field_is_named(faults, field_path, message):
+    err = _error(scenario_dict(faults=faults))
+    assert err.field_path == field_path, str(err)
+    assert message in err.detail, str(err)
+    assert str(err).startswith(f"test.yaml: {field_path}: ")
