@@ -70,6 +70,8 @@ class EventKind(StrEnum):
     KILLED = "killed"
     LOST = "lost"
     TIMEOUT = "timeout"
+    HUNG = "hung"  # the drone's trajectory ran out with no newer commit: the world brakes it to rest
+    RESUMED = "resumed"  # a hung drone's agent committed again and the world took the new trajectory
 
 
 class ClockMode(StrEnum):

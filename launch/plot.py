@@ -204,6 +204,7 @@ EVENT_STYLE = {
     "collision": dict(color="tab:red", linestyle=":"),
     "killed": dict(color="black", linestyle="--"),
     "lost": dict(color="tab:gray", linestyle="--"),
+    "hung": dict(color="tab:orange", linestyle="-."),  # braked by the world: no commit came
 }
 
 
@@ -239,7 +240,7 @@ def _event_label(e: dict[str, Any]) -> str:
 
 def _time_events(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Events worth a line on the time axis: collisions, kills (the world's; the launcher's notice
-    when the world recorded none), losses. One line per (kind, agent)."""
+    when the world recorded none), losses, hangs. One line per (kind, agent)."""
     world_kills = {e["agent"] for e in events if e["kind"] == "killed" and e.get("key") == keys.WORLD_EVENTS}
     out, seen = [], set()
     for e in events:
@@ -311,7 +312,7 @@ def plot_trajectories(data: RunData, out: Path) -> Path:
         for e in _time_events(data.events):
             k = int(np.clip(np.searchsorted(data.t, e["t"]), 0, len(data.t) - 1))
             where = data.positions[k, e["agent"]][list(dims)]
-            marker = {"collision": "X", "killed": "s", "lost": "D"}[e["kind"]]
+            marker = {"collision": "X", "killed": "s", "lost": "D", "hung": "v"}[e["kind"]]
             color = EVENT_STYLE[e["kind"]]["color"]
             ax.plot(*where, marker, color=color, markersize=9, markeredgecolor="w")
         ax.set_title(title)

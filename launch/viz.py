@@ -248,6 +248,8 @@ EVENT_LEVELS = {
     EventKind.LOST: "WARN",
     EventKind.TIMEOUT: "WARN",
     EventKind.REACHED: "INFO",
+    EventKind.HUNG: "WARN",
+    EventKind.RESUMED: "INFO",
 }
 
 

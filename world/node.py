@@ -262,8 +262,9 @@ class WorldNode:
             "mode": "sim_time" if self.config.sim_time else "real_time",
             "answers": answers,
             "completed": self.world.done(),  # False when stopped before the mission ended (Ctrl-C)
-            # The world's history (collisions, breaches, arrivals, kills, losses, timeouts) in order;
-            # launch/swarm.py merges the faults it injected into it (result "timeline").
+            # The world's history (collisions, breaches, arrivals, kills, losses, timeouts, hangs and
+            # resumptions) in order; launch/swarm.py merges the faults it injected into it (result
+            # "timeline").
             "events": [ev.to_dict() for ev in self.world.events],
             "measurements": {
                 "planning_latency_ms": latency,

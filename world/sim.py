@@ -5,8 +5,14 @@ detects contacts and goal arrivals, and writes the result file. No Zenoh: `world
 Rules (also in world/README.md): an agent flies until it reaches its goal (centre within the scenario's
 goal tolerance), collides (it stops where it touched; its hull leaves the other drones' scans and the
 contact checks), is killed or lost (its tracker keeps flying the last committed trajectory, then
-holds: a non-cooperative obstacle to the others), or times out. Only flying agents are judged; reached,
-killed and lost drones stay in the air as partners for the others.
+holds (killed) or brakes to rest (lost): a non-cooperative obstacle to the others), or times out. Only
+flying agents are judged; reached, killed and lost drones stay in the air as partners for the others.
+
+Hung agents: a drone whose agent lets its committed trajectory run out (no newer commit taking over by
+the trajectory's end) while it is flying or lost is braked from its end state, along its velocity, at
+the largest deceleration within limits.a_max on every axis, to rest, and hovers there; the world marks
+it `hung` (once per hang) and `resumed` when a commit with trajectory left takes over. Reached and
+killed drones keep the old hold at the end point (see `_BRAKED`).
 
 Crazyflie mode (`dynamics: crazyflie`): MuJoCo steps the free-joint Crazyflies at the scenario's
 physics_dt and a geometric SE(3) controller per drone (`world.controller`) tracks the committed
@@ -23,6 +29,7 @@ import os
 import tempfile
 from dataclasses import dataclass, field
 from enum import Enum
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -42,14 +49,20 @@ RESULT_SCHEMA_VERSION = 1
 GRAVITY = 9.81
 # A body z axis below the horizon: the drone is upside down (thrust pulls it down); no tracking left.
 FLIP_TILT_RAD = math.pi / 2
+# Statuses whose drone is braked past its trajectory's end. Flying: the agent is silent (hung, deadlocked,
+# partitioned). Lost: what a hung agent becomes after one liveliness lease (comms/README.md), so without it
+# a SIGSTOPped agent would still stop dead. Reached and killed drones keep the old hold at rest (the
+# issue asks for them unchanged); a drone already braking keeps braking whatever its status becomes.
+_BRAKED = (AgentStatus.FLYING, AgentStatus.LOST)
 
 
 @dataclass(frozen=True)
 class Event:
     """Something that happened to `agent` during tick `tick` (the tick counter after the advance),
     at sim time `t`. `partner` names the other party: 'agent:<j>' or 'obstacle:<k>'. Kinds used:
-    COLLISION, BREACH (entering the 2d safety margin of an obstacle), REACHED, KILLED, LOST, TIMEOUT.
-    `kind` is a `comms.messages.EventKind` (a str Enum: write `kind.value`, not `str(kind)`)."""
+    COLLISION, BREACH (entering the 2d safety margin of an obstacle), REACHED, KILLED, LOST, TIMEOUT,
+    HUNG (its trajectory ran out: braked to rest), RESUMED (`comms.messages.EventKind`, a str Enum:
+    write `kind.value`)."""
 
     tick: int
     t: float
@@ -81,26 +94,83 @@ class AgentState:
 
 
 @dataclass(frozen=True)
+class _Brake:
+    """A straight stop from (p0, v0) at t0: constant deceleration `decel` (m/s^2) against v0 for `duration`
+    s, then at rest where it stopped. `decel` is the largest magnitude whose every axis is within a_max."""
+
+    t0: float
+    p0: np.ndarray
+    direction: np.ndarray  # unit vector of v0 (zero when v0 is)
+    speed: float
+    decel: float
+    duration: float
+
+    @classmethod
+    def from_state(cls, t0: float, p0: np.ndarray, v0: np.ndarray, a_max: np.ndarray) -> _Brake:
+        speed = float(np.linalg.norm(v0))
+        if speed < 1e-12:  # already at rest: nothing to brake
+            return cls(t0, p0.copy(), np.zeros(3), 0.0, 0.0, 0.0)
+        u = v0 / speed
+        # Along u, axis k needs decel |u_k|: the binding axis is the one with the least a_max_k / |u_k|.
+        moving = np.abs(u) > 0
+        decel = float(np.min(a_max[moving] / np.abs(u[moving])))
+        return cls(t0, p0.copy(), u, speed, decel, speed / decel)
+
+    @property
+    def rest_t(self) -> float:
+        return self.t0 + self.duration
+
+    def evaluate(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        tau = np.clip(times - self.t0, 0.0, self.duration)
+        braking = (times - self.t0) < self.duration
+        # Written along u (speed - decel tau >= 0) so the velocity never overshoots zero by rounding.
+        s = self.speed * tau - 0.5 * self.decel * tau * tau
+        sdot = np.where(braking, self.speed - self.decel * tau, 0.0)
+        p = self.p0[None] + s[:, None] * self.direction[None]
+        v = sdot[:, None] * self.direction[None]
+        a = np.where(braking, -self.decel, 0.0)[:, None] * self.direction[None]
+        return p, v, a
+
+
+@dataclass(frozen=True)
 class _Commit:
     t0: float
     control_points: np.ndarray  # (10, 3) world frame
     duration: float
     spline: BSpline
+    a_max: np.ndarray  # (3,) the scenario's limits, for the brake past the end
 
-    def evaluate(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    @property
+    def end(self) -> float:
+        return self.t0 + self.duration
+
+    @cached_property
+    def brake(self) -> _Brake:
+        """The brake past the end, from the spline's end state (lazy: most commits are superseded first)."""
+        end = np.array([self.duration])
+        p = self.spline.evaluate(self.control_points, end, 0)[0]
+        v = self.spline.evaluate(self.control_points, end, 1)[0]
+        return _Brake.from_state(self.end, p, v, self.a_max)
+
+    def evaluate(self, times: np.ndarray, brake: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         tau = times - self.t0
         p = self.spline.evaluate(self.control_points, tau, 0)
         v = self.spline.evaluate(self.control_points, tau, 1)
         a = self.spline.evaluate(self.control_points, tau, 2)
-        # Past the end the tracker holds the end point at rest.
         after = tau > self.duration
-        p[after] = self.control_points[-1]
-        v[after] = 0.0
-        a[after] = 0.0
+        if not after.any():
+            return p, v, a
+        if brake:  # a hung drone: decelerate to rest within a_max, then hover there
+            p[after], v[after], a[after] = self.brake.evaluate(times[after])
+        else:  # the old hold: the end point at rest (the clamped spline ends on the last control point)
+            p[after] = self.control_points[-1]
+            v[after] = 0.0
+            a[after] = 0.0
         return p, v, a
 
     def jerk(self, times: np.ndarray) -> np.ndarray:
-        """Jerk (T, 3) at `times`; zero past the end (the hold at rest)."""
+        """Jerk (T, 3) at `times`; zero past the end (the hold at rest and the constant-deceleration brake
+        alike)."""
         tau = times - self.t0
         j = self.spline.evaluate(self.control_points, tau, 3)
         j[tau > self.duration] = 0.0
@@ -127,6 +197,8 @@ class _Agent:
     killed: dict[str, Any] | None = None
     commits: int = 0
     hold: np.ndarray | None = None  # where it hovers before any commit (its start)
+    hung: bool = False  # braking (or at rest) past its trajectory's end, until a new trajectory takes over
+    hangs: list[dict[str, Any]] = field(default_factory=list)  # one record per hang, for the result
 
 
 def attitude_from_acceleration(acceleration: np.ndarray) -> np.ndarray:
@@ -167,6 +239,7 @@ class World:
         self.tick_dt = 1.0 / sc.sensing.rate_hz
         self.physics_dt = min(sc.physics_dt, self.tick_dt)
         self.radius = sc.limits.radius
+        self.a_max = np.array(sc.limits.a_max, dtype=float)
         self.goal_tolerance = sc.agents.goal_tolerance
         self.t = 0.0
         self.tick = 0
@@ -342,7 +415,7 @@ class World:
             return False
         if a.active is not None and t0 < a.active.t0:
             return False
-        c = _Commit(float(t0), cp, float(duration), BSpline(float(duration)))
+        c = _Commit(float(t0), cp, float(duration), BSpline(float(duration)), self.a_max)
         if t0 <= self.t:
             a.active, a.pending = c, None
         else:
@@ -352,7 +425,9 @@ class World:
 
     def kill(self, i: int, reason: str = "killed") -> Event | None:
         """Mark agent i killed (its process died) or lost (unheard of). Its tracker keeps flying its last
-        trajectory. Returns the event, or None if the agent had already finished."""
+        trajectory; past its end a lost drone is braked (a hung agent becomes lost after one lease), a
+        killed one holds the end point, and one braking already keeps braking. Returns the event, or
+        None if the agent had already finished."""
         kinds = {"killed": (AgentStatus.KILLED, EventKind.KILLED), "lost": (AgentStatus.LOST, EventKind.LOST)}
         if reason not in kinds:
             raise ValueError(f"reason must be 'killed' or 'lost', got {reason!r}")
@@ -384,17 +459,21 @@ class World:
         times = self.t + dt * np.arange(1, n_sub + 1) / n_sub
         tick = self.tick + 1
         events: list[Event] = []
+        # Whether a drone is braked past its trajectory's end is decided at the tick's start (its status
+        # then, or a hang already under way), for the tracker and the hang marks alike: deterministic.
+        brake = [a.hung or a.status in _BRAKED for a in self._agents]
+        present_before = [a.present for a in self._agents]
 
         if self.crazyflie:
             # The controller acts at the start of each step, on the reference at that instant.
             ctrl_times = self.t + dt * np.arange(n_sub) / n_sub
-            refs = [self._reference(a, ctrl_times) for a in self._agents]
-            jerks = np.stack([self._jerk(a, ctrl_times) for a in self._agents])  # (n, T, 3)
+            refs = [self._reference(a, ctrl_times, b) for a, b in zip(self._agents, brake, strict=True)]
+            jerks = np.stack([self._jerk(a, ctrl_times) for a in self._agents])  # (n, T, 3); brake: zero
             stacked = tuple(np.stack([r[k] for r in refs]) for k in range(3))
             self.model.opt.timestep = dt / n_sub
             prev_velocity = self.data.qvel[self._qvel[:, :3]].copy()
         else:
-            refs = [self._reference(a, times) for a in self._agents]
+            refs = [self._reference(a, times, b) for a, b in zip(self._agents, brake, strict=True)]
         centers = self._centers_at(times)
         stop: list[int | None] = [None] * self.n_agents  # inner step at which a drone collided
 
@@ -474,6 +553,10 @@ class World:
                     self._agents[i].present = False  # out of later checks, even within this tick
 
         t_end = float(times[-1])
+        for i, a in enumerate(self._agents):  # before the pending commits take over below
+            if present_before[i]:
+                until = t_end if stop[i] is None else float(times[stop[i]])  # a wreck hangs no more
+                events += self._hang_events(i, a, tick, self.t, until, brake[i])
         if self.crazyflie:
             self._read_bodies(prev_velocity, dt / n_sub)
         for i, a in enumerate(self._agents):
@@ -497,8 +580,55 @@ class World:
                     a.status = AgentStatus.TIMED_OUT
                     events.append(Event(tick, self.t, EventKind.TIMEOUT, i))
         self._write_model_state()
+        # In time order within the tick (the hang marks were computed apart; the sort is stable, so the
+        # other events keep their order).
+        events.sort(key=lambda e: e.t)
         self.events.extend(events)
         return events
+
+    def _hang_events(
+        self, i: int, a: _Agent, tick: int, t_from: float, t_to: float, brake: bool
+    ) -> list[Event]:
+        """Agent i's hang marks over (t_from, t_to], from the commits the tracker flies there (the same
+        switch as `_reference`: the active one, then the pending one from its t0). `hung` where a flown
+        trajectory runs out with none newer taking over and the drone is braked (`brake`); `resumed` where a
+        commit with trajectory left takes over a hung drone. Updates `a.hung` and `a.hangs`."""
+        segments: list[tuple[_Commit, float]] = []
+        if a.active is not None:
+            segments.append((a.active, t_from))
+        if a.pending is not None and a.pending.t0 <= t_to:
+            segments.append((a.pending, max(a.pending.t0, t_from)))
+        out: list[Event] = []
+        for k, (c, start) in enumerate(segments):
+            switch = segments[k + 1][1] if k + 1 < len(segments) else math.inf
+            # A hung drone's old commit ended before t_from, so one with trajectory left at `start` is new;
+            # re-committing an ended trajectory (the expert's kept plan) leaves the drone hung.
+            if a.hung and c.end > start:
+                a.hung = False
+                hang = a.hangs[-1]
+                hang["resumed_t"] = start
+                detail = f"after {start - hang['t']:.3f} s hung"
+                out.append(Event(tick, start, EventKind.RESUMED, i, None, detail))
+            begin = max(c.end, start)
+            if brake and not a.hung and begin < min(switch, t_to):
+                a.hung = True
+                b = c.brake
+                a.hangs.append(
+                    {
+                        "t": begin,
+                        "tick": tick,
+                        "speed_mps": b.speed,
+                        "deceleration_mps2": b.decel,
+                        "rest_t": b.rest_t,
+                        "resumed_t": None,
+                    }
+                )
+                detail = (
+                    f"no newer commit at its trajectory's end: braking from {b.speed:.3f} m/s at "
+                    f"{b.decel:.3f} m/s^2, at rest at t {b.rest_t:.3f} s"
+                )
+                out.append(Event(tick, begin, EventKind.HUNG, i, None, detail))
+        return out
 
     def _physics_step(
         self, refs: tuple[np.ndarray, np.ndarray, np.ndarray], jerks: np.ndarray, s: int
@@ -567,6 +697,9 @@ class World:
                     "margin_breaches": a.breaches,
                     "killed": None if a.killed is None else dict(a.killed),
                     "commits": a.commits,
+                    # Each time the world braked it for want of a commit ({t, tick, speed_mps,
+                    # deceleration_mps2, rest_t, resumed_t}); the outcome is judged as for any drone.
+                    "hangs": [dict(h) for h in a.hangs],
                     "start": [float(x) for x in self.expanded.starts[i]],
                     "goal": [float(x) for x in a.goal],
                 }
@@ -601,8 +734,11 @@ class World:
 
     # --- internals -----------------------------------------------------------------------------
 
-    def _reference(self, a: _Agent, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Tracker reference (position, velocity, acceleration) at `times`: (T, 3) each."""
+    def _reference(
+        self, a: _Agent, times: np.ndarray, brake: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Tracker reference (position, velocity, acceleration) at `times`: (T, 3) each. Past a commit's
+        end: the brake to rest if `brake`, else the hold at the end point."""
         n = len(times)
         if not a.present:
             return np.repeat(a.position[None], n, 0), np.zeros((n, 3)), np.zeros((n, 3))
@@ -610,11 +746,11 @@ class World:
             hold = a.position if a.hold is None else a.hold
             p, v, acc = np.repeat(hold[None], n, 0), np.zeros((n, 3)), np.zeros((n, 3))
         else:
-            p, v, acc = a.active.evaluate(times)
+            p, v, acc = a.active.evaluate(times, brake)
         if a.pending is not None:
             later = times >= a.pending.t0
             if later.any():
-                pp, pv, pa = a.pending.evaluate(times[later])
+                pp, pv, pa = a.pending.evaluate(times[later], brake)
                 p[later], v[later], acc[later] = pp, pv, pa
         return p, v, acc
 

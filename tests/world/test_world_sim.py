@@ -67,10 +67,15 @@ def test_kinematic_tracking_follows_the_committed_spline():
         np.testing.assert_allclose(s.acceleration, spline.evaluate(cp, w.t, 2)[0], atol=1e-12)
         # The mocap body (what LiDARs and viewers see) is where the state says.
         np.testing.assert_allclose(w.data.xpos[w.index.drone_body[0]], s.position)
-    for _ in range(10):  # past the end: hold the end point at rest
-        w.advance()
+    events = []
+    for _ in range(10):  # past the end, no newer commit: braked to rest (tests/world/test_world_hung.py)
+        events += w.advance()
+    assert [e.kind.value for e in events] == ["hung"]
+    v_end = spline.evaluate(cp, 1.0, 1)[0]
+    speed = np.linalg.norm(v_end)
+    decel = min(w.a_max[k] / abs(v_end[k] / speed) for k in range(3) if v_end[k] != 0)
     s = w.state(0)
-    np.testing.assert_allclose(s.position, cp[-1])
+    np.testing.assert_allclose(s.position, cp[-1] + v_end * speed / (2 * decel), atol=1e-12)
     np.testing.assert_array_equal(s.velocity, 0)
     np.testing.assert_array_equal(s.acceleration, 0)
 
