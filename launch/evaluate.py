@@ -22,6 +22,7 @@ import argparse
 import dataclasses
 import functools
 import json
+import math
 import multiprocessing
 import sys
 import time
@@ -40,7 +41,7 @@ from agent.projection import Projector
 from agent.scan_guide import GOAL_SOURCES
 from agent.trajectory import control_points_from_q
 from launch.inprocess import run_inprocess
-from world.scenarios import ScenarioError, expand, load_scenario
+from world.scenarios import Scenario, ScenarioError, expand, load_scenario
 from world.sim import write_result
 
 
@@ -216,13 +217,17 @@ def evaluate(
     constraint_row: bool = True,
     corridor: CorridorConfig | None = None,
     goal_source: str | None = None,
+    density: float | None = None,
 ) -> dict[str, Any]:
     """Run every seed; returns {'scenario', 'planner', 'budget_s', 'seeds': [...], 'summary': {...}}.
-    Raises ValueError / FileNotFoundError before any flight for an unknown planner or a missing or
-    mismatched checkpoint."""
+    `density`: the world generator's obstacle density instead of the file's. Raises ValueError /
+    FileNotFoundError before any flight for an unknown planner, a missing or mismatched checkpoint, or
+    a density the scenario's generator has no such setting for."""
     scenario = load_scenario(scenario_path)
     if timeout_s is not None:
         scenario = dataclasses.replace(scenario, timeout_s=float(timeout_s))
+    if density is not None:
+        scenario = with_density(scenario, density)
     config = DroneConfig.from_scenario(scenario)
     make = functools.partial(
         _planner_for,
@@ -273,11 +278,24 @@ def evaluate(
         "planner": planner,
         "corridor": None if corridor is None else dataclasses.asdict(corridor),
         "goal_source": goal_source,
+        "density": None if density is None else float(density),
         "n_agents": n_agents,
         "budget_s": budget_s,
         "seeds": rows,
         "summary": summary,
     }
+
+
+def with_density(scenario: Scenario, density: float) -> Scenario:
+    """The scenario with its world generator's obstacle density set (forest, corridor). ValueError
+    for a generator without one or a density outside (0, 1)."""
+    config = scenario.world.config
+    if not hasattr(config, "density"):
+        raise ValueError(f"--density: {scenario.name}'s {scenario.world.generator!r} generator has none")
+    if not (math.isfinite(density) and 0 < density < 1):
+        raise ValueError(f"--density must be a fraction in (0, 1), got {density}")
+    world = dataclasses.replace(scenario.world, config=dataclasses.replace(config, density=float(density)))
+    return dataclasses.replace(scenario, world=world)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -298,6 +316,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--seeds", default=None, help="e.g. 0-9 or 0,3,5-7 (default 0-9)")
     parser.add_argument("--n", type=int, default=None, help="number of drones (default: the file's)")
+    parser.add_argument(
+        "--density", type=float, default=None, help="the generator's obstacle density (default: the file's)"
+    )
     parser.add_argument(
         "--budget-s",
         type=float,
@@ -379,6 +400,7 @@ def main(argv: list[str] | None = None) -> int:
             constraint_row=not args.no_constraint_row,
             corridor=corridor,
             goal_source=args.goal_source,
+            density=args.density,
         )
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"evaluate: {err}", file=sys.stderr)
@@ -392,7 +414,8 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"{report['scenario']} ({report['planner']}"
             f"{'' if corridor is None else f', corridor {corridor.clearance_m} m share {corridor.share}'}"
-            f"{'' if args.goal_source is None else f', goal {args.goal_source}'}):"
+            f"{'' if args.goal_source is None else f', goal {args.goal_source}'}"
+            f"{'' if args.density is None else f', density {args.density:g}'}):"
             f" success {s['successes']}/{s['missions']}"
             f" ({100 * s['success_rate']:.0f}%), drones reached {s['reached']}/{s['drones']},"
             f" missions with collisions {s['collision_missions']} (collisions {s['collision_kinds']}),"

@@ -3,12 +3,16 @@ flown in parallel processes giving the same rows as one process."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from agent.corridor import CorridorConfig
 from launch.collect import DEFAULT_SCENARIO
-from launch.evaluate import collision_kinds, evaluate
+from launch.evaluate import collision_kinds, evaluate, with_density
 from world.scenarios import expand, load_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_the_expert_through_the_projection_flies_and_reports_as_itself():
@@ -60,3 +64,19 @@ def test_a_failure_is_drawn_with_its_saliency(tmp_path, capsys):
     assert main(["--checkpoint", str(checkpoint), "--seed", "1", "--out", str(out)]) == 0
     assert out.stat().st_size > 10_000
     assert "of the saliency" in capsys.readouterr().out
+
+
+def test_a_density_override_changes_the_forest_and_is_reported():
+    base = load_scenario(DEFAULT_SCENARIO)
+    sparse, dense = with_density(base, 0.02), with_density(base, 0.2)
+    assert (
+        len(expand(sparse, seed=3).obstacles)
+        < len(expand(base, seed=3).obstacles)
+        < len(expand(dense, seed=3).obstacles)
+    )
+    report = evaluate(str(DEFAULT_SCENARIO), [1], timeout_s=0.3, planner="direct", quiet=True, density=0.02)
+    assert report["density"] == 0.02
+    with pytest.raises(ValueError, match="fraction"):
+        with_density(base, 1.5)
+    with pytest.raises(ValueError, match="has none"):
+        with_density(load_scenario(ROOT / "scenarios" / "empty-crossing.yaml"), 0.1)
