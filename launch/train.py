@@ -211,6 +211,17 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="the network reads neither acceleration nor attitude (against copying the expert's turn)",
     )
+    # The paper's ablations (launch/study.py MODEL_PLANNERS): each trains its own model from scratch.
+    parser.add_argument(
+        "--no-gnn",
+        action="store_true",
+        help='"ours w/o GNN": plain MLP layers, nothing exchanged with neighbours',
+    )
+    parser.add_argument(
+        "--no-constraint",
+        action="store_true",
+        help='"ours w/o opt": no collision branch, no learned row in the QP (only velocity and acceleration)',
+    )
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument("--collision-weight", type=float, default=defaults.collision_weight)
     parser.add_argument("--dmon-weight", type=float, default=defaults.dmon_weight)
@@ -323,6 +334,8 @@ def main(argv: list[str] | None = None) -> int:
         q_scale=args.q_scale,
         use_acceleration=not args.no_acceleration_input,
         goal_source=args.goal_source,
+        gnn=not args.no_gnn,
+        use_constraint=not args.no_constraint,
     )
     start = time.perf_counter()
     graphs = graphs_from_missions(missions, policy_config)

@@ -114,6 +114,31 @@ def test_train_script_writes_a_checkpoint_the_planner_accepts(data_dir, tmp_path
         evaluate(str(DEFAULT_SCENARIO), [1], planner="learned", checkpoint=str(tmp_path / "absent.pt"))
 
 
+@pytest.mark.parametrize("switch, field", [("--no-gnn", "gnn"), ("--no-constraint", "use_constraint")])
+def test_the_ablation_switches_train_the_paper_s_ablations(data_dir, tmp_path, switch, field):
+    out = tmp_path / "ablation.pt"
+    args = [
+        "--data",
+        str(data_dir),
+        "--out",
+        str(out),
+        "--epochs",
+        "1",
+        "--qp-after",
+        "1",
+        "--eval-seeds",
+        "",
+    ]
+    assert train_main([*args, switch]) == 0
+    config = load_policy(out).config
+    assert getattr(config, field) is False
+    assert getattr(config, "use_constraint" if field == "gnn" else "gnn") is True
+    report = evaluate(
+        str(DEFAULT_SCENARIO), [1], timeout_s=0.3, planner="learned", checkpoint=str(out), quiet=True
+    )
+    assert report["seeds"][0]["plan_statuses"]
+
+
 def test_train_script_refuses_an_empty_folder(tmp_path, capsys):
     assert train_main(["--data", str(tmp_path), "--out", str(tmp_path / "m.pt")]) == 2
     assert "no mission-*.npz" in capsys.readouterr().err
