@@ -26,6 +26,11 @@ LAUNCH = "launch"  # the launcher's chunk (fault injection), never an agent id e
 # Launcher -> world: an "event" (kind "killed") sent just before a fault injector kills an agent, so the
 # world records a kill rather than a loss when the agent's presence then vanishes.
 LAUNCH_KILLS = f"{PREFIX}/{LAUNCH}/kills"
+# Launcher -> the remote hosts' launchers (launch/host.py): a "stop" notice, so that the host running that
+# agent SIGSTOPs it and SIGCONTs it `duration_s` wall seconds later (the launcher cannot signal a
+# process on another machine). Local stops need no notice: the launcher signals them itself.
+LAUNCH_STOPS = f"{PREFIX}/{LAUNCH}/stops"
+ALL_LAUNCH = f"{PREFIX}/{LAUNCH}/**"  # every launcher notice: what only the launcher may publish
 
 # Wildcards. `*` is one whole chunk; `$*` matches inside a chunk (zenoh rejects `layer*`).
 # Agent wildcards also match the world's chunk ("swarm/world/alive" matches ALL_PRESENCE): use
@@ -47,6 +52,7 @@ _WORLD_KINDS = {
     WORLD_RESULT: "result",
     WORLD_OBSTACLES: "obstacles",
     LAUNCH_KILLS: "event",
+    LAUNCH_STOPS: "stop",
 }
 
 

@@ -253,6 +253,19 @@ SCHEMAS: dict[str, Schema] = {
         ),
         Schema("result", {"json": JsonStr()}, reliable=True),
         Schema(
+            "stop",
+            {
+                # The launcher's notice on keys.LAUNCH_STOPS for an agent on another host: its host's
+                # launcher SIGSTOPs it and SIGCONTs it `duration_s` wall seconds later.
+                "tick": _TICK,  # the world's clock when the launcher asked (what its result records)
+                "t": _TIME,
+                "agent": Int(min=0),
+                "duration_s": Float(gt=0.0),  # wall seconds: a hang is a wall-clock fault
+                "detail": Str(max_len=4096),  # who asked, e.g. "launch/swarm.py --stop"
+            },
+            reliable=True,
+        ),
+        Schema(
             "obstacles",
             {
                 "tick": _TICK,

@@ -8,7 +8,7 @@ router's `access_control` block:
 | --- | --- | --- |
 | `agent-K` | `swarm/K/traj`, `swarm/K/layer$*` | `swarm/K/alive` |
 | `world` | `swarm/world/**`, `swarm/*/scan` | `swarm/world/**` |
-| `launcher` (launcher and recorder) | `swarm/launch/**` | nothing |
+| `launcher` (launcher and recorder) | `swarm/launch/**` (kill and stop notices) | nothing |
 | `monitor` | nothing | nothing |
 
 Everyone may subscribe (data and liveliness) under `swarm/**` and receive what is published there;
@@ -158,7 +158,9 @@ def access_control(n_agents: int, hosts: Mapping[str, Iterable[int]] | None = No
             [*_WRITE_MESSAGES, "liveliness_token"],
             [keys.ALL_WORLD, keys.ALL_SCANS],
         ),
-        _rule("launcher-publishes", ["ingress"], _WRITE_MESSAGES, [f"{keys.PREFIX}/{keys.LAUNCH}/**"]),
+        # Its notices: kills (to the world and the hosts) and stops (to the hosts). No other user's put
+        # rule reaches them, so a host's launcher may act on any notice the run's router let through.
+        _rule("launcher-publishes", ["ingress"], _WRITE_MESSAGES, [keys.ALL_LAUNCH]),
     ]
     subjects = [
         {"id": WORLD_USER, "usernames": [WORLD_USER]},

@@ -8,10 +8,12 @@ that router with their own credentials, forked from the fork server as on the la
 HostCredentials): the one file to copy here, holding this host's credentials and the run's settings for
 its agents (scenario, planner, sim time, faults).
 
-The launcher here carries out the run's kills of its agents (swarm/launch/kills), writes its own
-`host_result.json` (its agents' exit codes, the kills it carried out, each agent's own stats) in a run
-folder of its own, and exits when the run ends (its agents exit once the world's presence goes), when
-the link to the run's router is lost (then the run's world records these agents as lost), or on Ctrl-C.
+The launcher here carries out the run's kills of its agents (swarm/launch/kills) and its stops
+(swarm/launch/stops: SIGSTOP, then SIGCONT `duration_s` wall seconds later, or when this launcher shuts
+down first), writes its own `host_result.json` (its agents' exit codes, the kills and stops it carried
+out, each agent's own stats) in a run folder of its own, and exits when the run ends (its agents exit
+once the world's presence goes), when the link to the run's router is lost (then the run's world
+records these agents as lost), or on Ctrl-C.
 Exit code: 0 when the run ended (the world published its result), 1 when the world never came or went
 without a result (the link lost, or the world killed), 130 on Ctrl-C.
 """
@@ -53,6 +55,10 @@ AGENT_EXIT_WAIT_S = 10.0
 # The world publishes its result and then withdraws its token; they may reach this launcher's threads in
 # either order: how long a vanished world gets for its result to turn up before it counts as lost.
 RESULT_GRACE_S = 1.0
+# How a stop carried out here ended (`resumed` of its entry in host_result.json's `stops`).
+RESUMED_DUE = "due"  # SIGCONT after its duration_s
+RESUMED_AT_SHUTDOWN = "shutdown"  # SIGCONT early: the run, or this launcher, ended first
+RESUMED_EXITED = "exited"  # the agent was gone (killed while stopped): no SIGCONT
 ENDINGS = {
     "run_ended": "the run ended (the world published its result)",
     "world_lost": "the world's presence went without a result (the link to the run's router lost,"
@@ -145,8 +151,11 @@ class HostLauncher:
         self.checkpoint = checkpoint
         self.group = ProcessGroup(run_dir / "logs")
         self.kills: list[dict[str, Any]] = []  # kills carried out here, in order
+        self.stops: list[dict[str, Any]] = []  # stops carried out here, in order (each with its resume)
         self.kill_requests: queue.SimpleQueue[dict] = queue.SimpleQueue()
-        self.kill_wake = threading.Event()  # wakes the main loop at once when a kill notice comes
+        self.stop_requests: queue.SimpleQueue[dict] = queue.SimpleQueue()
+        self.paused: list[tuple[float, dict[str, Any]]] = []  # (time.monotonic() due, its entry in stops)
+        self.wake = threading.Event()  # wakes the main loop at once when a notice comes
         self.ending = "interrupted"
         self.link_lost_at: float | None = None  # time.time() when the run's router was seen gone
 
@@ -186,7 +195,12 @@ class HostLauncher:
     def _on_kill(self, key: str, msg: dict) -> None:
         if int(msg["agent"]) in self.creds.agents:
             self.kill_requests.put(dict(msg))  # carried out by the main loop: handlers stay short
-            self.kill_wake.set()
+            self.wake.set()
+
+    def _on_stop(self, key: str, msg: dict) -> None:
+        if int(msg["agent"]) in self.creds.agents:
+            self.stop_requests.put(dict(msg))
+            self.wake.set()
 
     def _carry_out_kills(self) -> None:
         while True:
@@ -204,6 +218,58 @@ class HostLauncher:
             self.kills.append(entry)
             print(f"host: killed {name} (the run's {msg['detail']}, sim t={msg['t']:.2f}s)")
 
+    def _carry_out_stops(self) -> None:
+        while True:
+            try:
+                msg = self.stop_requests.get_nowait()
+            except queue.Empty:
+                return
+            name = f"agent-{int(msg['agent'])}"
+            child = self.group.children.get(name)
+            if child is None or not child.alive():
+                continue
+            entry: dict[str, Any] = {
+                "agent": int(msg["agent"]),
+                "t": msg["t"],
+                "tick": msg["tick"],
+                "duration_s": msg["duration_s"],
+                "detail": msg["detail"],
+                "wall": time.time(),  # just before the SIGSTOP
+                "resumed_wall": None,  # just before the SIGCONT
+                "resumed": None,  # RESUMED_DUE, RESUMED_AT_SHUTDOWN or RESUMED_EXITED (no SIGCONT sent)
+            }
+            self.group.pause(name)
+            self.stops.append(entry)
+            # The duration is wall time on this host's clock: a hang is a wall-clock fault.
+            self.paused.append((time.monotonic() + float(msg["duration_s"]), entry))
+            print(
+                f"host: stopped {name} for {msg['duration_s']:g} s (the run's {msg['detail']},"
+                f" sim t={msg['t']:.2f}s)"
+            )
+
+    def _resume(self, entry: dict[str, Any], how: str, why: str) -> None:
+        name = f"agent-{entry['agent']}"
+        if not self.group.children[name].alive():  # killed while stopped: nothing to resume
+            entry["resumed"] = RESUMED_EXITED
+            return
+        entry["resumed_wall"] = time.time()
+        entry["resumed"] = how
+        self.group.resume(name)
+        print(f"host: resumed {name} ({why}, {entry['resumed_wall'] - entry['wall']:.2f} s after its stop)")
+
+    def _resume_due(self) -> None:
+        now = time.monotonic()
+        for item in [p for p in self.paused if p[0] <= now]:
+            self.paused.remove(item)
+            self._resume(item[1], RESUMED_DUE, f"after {item[1]['duration_s']:g} s")
+
+    def resume_paused(self, why: str) -> None:
+        """SIGCONT every agent still stopped (the run or this launcher ends first): a stopped process
+        cannot exit by itself, nor take its SIGTERM before the SIGKILL."""
+        for _, entry in self.paused:
+            self._resume(entry, RESUMED_AT_SHUTDOWN, why)
+        self.paused.clear()
+
     def _agents(self) -> list[Any]:
         return [c for n, c in self.group.children.items() if n.startswith("agent-")]
 
@@ -213,6 +279,7 @@ class HostLauncher:
         with Bus(self.options(LAUNCHER_USER), name=f"host-{self.creds.name}") as bus:
             result_seen = threading.Event()
             bus.subscribe("event", keys.LAUNCH_KILLS, self._on_kill)
+            bus.subscribe("stop", keys.LAUNCH_STOPS, self._on_stop)
             bus.subscribe("result", keys.WORLD_RESULT, lambda key, msg: result_seen.set())
             bus.watch_presence(keys.ALL_PRESENCE)
             upstream = self.creds.router_zid
@@ -221,6 +288,8 @@ class HostLauncher:
             last_print = 0.0
             while not interrupted.is_set():
                 self._carry_out_kills()
+                self._carry_out_stops()
+                self._resume_due()
                 alive = bus.alive()
                 if keys.WORLD_PRESENCE in alive:
                     if not world_seen and not self.args.quiet:
@@ -245,11 +314,17 @@ class HostLauncher:
                 now = time.monotonic()
                 if not self.args.quiet and now - last_print > 5.0:
                     live = sum(c.alive() for c in self._agents())
-                    print(f"host: {live}/{len(self.creds.agents)} agents running, {len(self.kills)} killed")
+                    print(
+                        f"host: {live}/{len(self.creds.agents)} agents running, {len(self.kills)} killed,"
+                        f" {len(self.paused)} stopped"
+                    )
                     last_print = now
-                self.kill_wake.wait(0.02)
-                self.kill_wake.clear()
+                self.wake.wait(0.02)
+                self.wake.clear()
             self._carry_out_kills()
+            self._resume_due()
+        # Before waiting for the agents to exit by themselves: a stopped one could not.
+        self.resume_paused(f"the run ended first ({self.ending})")
         if self.ending in ("link_lost", "world_lost"):
             print(
                 f"host: {ENDINGS[self.ending]} ({self.creds.endpoint}): the run's world records this"
@@ -283,6 +358,7 @@ class HostLauncher:
             "ending": self.ending,
             "link_lost_wall": self.link_lost_at,
             "kills": self.kills,
+            "stops": self.stops,
             "processes": {
                 name: {"pid": c.pid, "exit_code": c.exit_code, "killed_on_purpose": c.killed_on_purpose}
                 for name, c in self.group.children.items()
@@ -367,6 +443,7 @@ def main(argv: list[str] | None = None) -> int:
                 launcher.start_agents(scenario_path)
                 code = launcher.run(interrupted)
             finally:
+                launcher.resume_paused("the host launcher stopped")  # recorded; stop_all would resume too
                 launcher.group.stop_all(grace_s=args.grace)
     finally:
         for sig, handler in previous.items():
@@ -375,8 +452,9 @@ def main(argv: list[str] | None = None) -> int:
         result = launcher.result()
         (run_dir / HOST_RESULT_NAME).write_text(json.dumps(result, indent=2) + "\n")
         killed = ", ".join(str(k["agent"]) for k in launcher.kills) or "none"
+        stopped = ", ".join(str(s["agent"]) for s in launcher.stops) or "none"
         print(
-            f"host: {ENDINGS[launcher.ending]}; killed on the run's order: {killed};"
+            f"host: {ENDINGS[launcher.ending]}; killed on the run's order: {killed}; stopped: {stopped};"
             f" result {run_dir / HOST_RESULT_NAME}"
         )
     return code

@@ -25,7 +25,8 @@ monitors nothing. --insecure turns that off (peers, no authentication) for exper
 Several hosts: --remote-agents [NAME=]IDS (repeatable) leaves those agents to another machine. The
 launcher writes RUN/hosts/NAME.json (the one file that host needs: its credentials and the run's agent
 settings), prints the launch/host.py command to run there, and waits up to --remote-timeout seconds for
-their presence before tick 0. Kills of remote agents are carried out by their host's launcher.
+their presence before tick 0. Kills and stops of remote agents are carried out by their host's launcher
+(it hears the launcher's notices on swarm/launch/kills and swarm/launch/stops).
 """
 
 from __future__ import annotations
@@ -341,7 +342,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         action="append",
         default=[],
         metavar="ID@SECONDS:DURATION",
-        help="SIGSTOP that agent at that sim time and SIGCONT it DURATION wall seconds later (repeatable)",
+        help="SIGSTOP that agent at that sim time and SIGCONT it DURATION wall seconds later (repeatable;"
+        " a remote agent's host carries it out, told on swarm/launch/stops)",
     )
     parser.add_argument(
         "--kill-world",
@@ -513,15 +515,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"swarm: {err}", file=sys.stderr)
         return 2
     remote_ids = {k for ids in args.remote.values() for k in ids}
-    stopped_remote = [(spec.agent, label) for spec, label, _ in run_faults.stops if spec.agent in remote_ids]
-    if stopped_remote:
-        # A stop is a signal held for a while; the hosts carry out kills only (swarm/launch/kills).
-        agent, label = min(stopped_remote)
-        print(
-            f"swarm: {label} names remote agent {agent}: a stop reaches this host's agents only",
-            file=sys.stderr,
-        )
-        return 2
     if args.remote and not args.remote_timeout > 0:
         print(f"swarm: --remote-timeout must be positive seconds, got {args.remote_timeout}", file=sys.stderr)
         return 2
@@ -779,6 +772,22 @@ def announce_kill(bus: Bus, t: float, agent: int, detail: str) -> None:
     )
 
 
+def announce_stop(bus: Bus, t: float, tick: int, agent: int, duration_s: float, detail: str) -> None:
+    """The stop notice on swarm/launch/stops: a remote agent's host (launch/host.py) SIGSTOPs it and
+    SIGCONTs it duration_s wall seconds later (this launcher cannot signal a process on another host)."""
+    bus.publish(
+        "stop",
+        keys.LAUNCH_STOPS,
+        {
+            "tick": tick,
+            "t": t,
+            "agent": agent,
+            "duration_s": duration_s,
+            "detail": f"launch/swarm.py {detail}",
+        },
+    )
+
+
 def agent_flags(args: argparse.Namespace) -> list[str]:
     """The planner flags every agent of the run gets (beside its id, scenario, session, planner, stats
     file and checkpoint), here and in the host files of remote hosts."""
@@ -1020,9 +1029,9 @@ def supervise(
     progress = Progress(bus)
     outcome = Outcome()
     pending = _schedule(args)
-    resumes: list[
-        tuple[float, int, str, str]
-    ] = []  # (time.monotonic() due, agent, label, origin) per SIGCONT
+    # (time.monotonic() due, agent, label, origin, host) per SIGCONT; host None: this launcher's own agent,
+    # else the remote host whose launcher sends it (launch/host.py), recorded here when it is due.
+    resumes: list[tuple[float, int, str, str, str | None]] = []
     last_print = 0.0
 
     def record(kind: str, agent: int | None, **detail: Any) -> dict[str, Any]:
@@ -1034,11 +1043,18 @@ def supervise(
         print(f"\nswarm: fault {kind} {who} at sim t={entry['t']:.2f}s ({detail.get('detail', '')})")
         return entry
 
-    def resume_due(now: float) -> None:
-        for due, agent, label, origin in [r for r in resumes if r[0] <= now]:
-            resumes.remove((due, agent, label, origin))
+    def resume(agent: int, label: str, origin: str, host: str | None, note: str = "") -> None:
+        if host is None:
             group.resume(f"agent-{agent}")
-            record("cont", agent, detail=f"{label}: SIGCONT", origin=origin)
+            record("cont", agent, detail=f"{label}: SIGCONT{note}", origin=origin)
+        else:
+            # Its host resumes it on its own clock (and at its shutdown): its host_result.json says when.
+            record("cont", agent, host=host, detail=f"{label}: SIGCONT by host {host}{note}", origin=origin)
+
+    def resume_due(now: float) -> None:
+        for entry in [r for r in resumes if r[0] <= now]:
+            resumes.remove(entry)
+            resume(*entry[1:])
 
     while world.alive() and not interrupted.is_set():
         t = progress.sim_time()
@@ -1073,8 +1089,25 @@ def supervise(
             name = f"agent-{action.agent}"
             host = next((h for h, ids in getattr(args, "remote", {}).items() if action.agent in ids), None)
             if host is not None:
-                # Its host's launcher carries the kill out when it sees the notice (launch/host.py).
+                # Its host's launcher carries the fault out when it sees the notice (launch/host.py).
                 if keys.presence(action.agent) not in bus.alive():
+                    continue
+                if action.kind == "stop":
+                    # Recorded first: its `wall` is just before the notice, as a local stop's is just
+                    # before the signal.
+                    record(
+                        "stop",
+                        action.agent,
+                        at_s=action.at_s,
+                        duration_s=action.duration_s,
+                        host=host,
+                        detail=f"{action.detail}: SIGSTOP for {action.duration_s:g} s by host {host}",
+                        origin=action.origin,
+                    )
+                    tick = progress.tick() or 0
+                    announce_stop(bus, t, tick, action.agent, action.duration_s, action.detail)
+                    due = time.monotonic() + action.duration_s
+                    resumes.append((due, action.agent, action.detail, action.origin, host))
                     continue
                 announce_kill(bus, t, action.agent, action.detail)
                 detail = f"{action.detail}: SIGKILL by host {host}"
@@ -1104,17 +1137,17 @@ def supervise(
                 )
                 group.pause(name)
                 resumes.append(
-                    (time.monotonic() + action.duration_s, action.agent, action.detail, action.origin)
+                    (time.monotonic() + action.duration_s, action.agent, action.detail, action.origin, None)
                 )
         now = time.monotonic()
         if not args.quiet and now - last_print > 0.5:
             print("\r" + progress.line(), end="", flush=True)
             last_print = now
         time.sleep(0.02)
-    # The run ended with agents still stopped: resume them, so that they stop cleanly.
-    for _, agent, label, origin in resumes:
-        group.resume(f"agent-{agent}")
-        record("cont", agent, detail=f"{label}: SIGCONT (the run ended first)", origin=origin)
+    # The run ended with agents still stopped: resume them, so that they stop cleanly (a remote host
+    # resumes its own as its launcher shuts down).
+    for _, agent, label, origin, host in resumes:
+        resume(agent, label, origin, host, " (the run ended first)")
     if not args.quiet:
         print("\r" + progress.line())
     return outcome

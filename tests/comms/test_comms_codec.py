@@ -10,7 +10,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from comms import codec
+from comms import codec, keys
 from comms.codec import MessageError
 from comms.messages import (
     KINDS,
@@ -19,6 +19,7 @@ from comms.messages import (
     SCHEMA_VERSION,
     AgentStatus,
     PlanStatus,
+    schema,
 )
 
 RNG = np.random.default_rng(0)
@@ -64,6 +65,7 @@ def valid(kind: str) -> dict[str, Any]:
             "detail": "",
         },
         "result": {"json": json.dumps({"success": True, "agents": []})},
+        "stop": {"tick": 15, "t": 1.0, "agent": 5, "duration_s": 2.0, "detail": "launch/swarm.py --stop"},
         "obstacles": {
             "tick": 0,
             "t": 0.0,
@@ -171,6 +173,20 @@ BAD: list[tuple[str, Any, str, str]] = [
     ("result", lambda m: m.update(json="[1, 2]"), "json", "format"),
     ("obstacles", lambda m: m.update(shapes=np.array([0, 1, 7])), "shapes", "choice"),
     ("obstacles", lambda m: m.update(motion=np.zeros((3, 2))), "motion", "shape"),
+    ("stop", lambda m: m.pop("duration_s"), "duration_s", "missing"),
+    ("stop", lambda m: m.pop("agent"), "agent", "missing"),
+    ("stop", lambda m: m.update(duration_s=0.0), "duration_s", "range"),
+    ("stop", lambda m: m.update(duration_s=-2.0), "duration_s", "range"),
+    ("stop", lambda m: m.update(duration_s=float("inf")), "duration_s", "nonfinite"),
+    ("stop", lambda m: m.update(duration_s="2"), "duration_s", "type"),
+    ("stop", lambda m: m.update(agent=-1), "agent", "range"),
+    ("stop", lambda m: m.update(agent=True), "agent", "type"),
+    ("stop", lambda m: m.update(agent=5.0), "agent", "type"),
+    ("stop", lambda m: m.update(tick=-1), "tick", "range"),
+    ("stop", lambda m: m.update(t=float("nan")), "t", "nonfinite"),
+    ("stop", lambda m: m.update(detail=None), "detail", "type"),
+    ("stop", lambda m: m.update(detail="x" * 5000), "detail", "range"),
+    ("stop", lambda m: m.update(signal="SIGSTOP"), "signal", "unknown"),
 ]
 
 
@@ -187,6 +203,20 @@ def test_rejected_on_encode_and_decode(kind: str, mutate: Any, field: str, code:
         codec.decode(kind, _encode_raw(kind, msg))
     assert e.value.field == field, str(e.value)
     assert field in str(e.value)
+
+
+def test_stop_notices_travel_on_their_own_key_and_must_arrive() -> None:
+    # The launcher's stop notice for a remote agent (launch/swarm.py -> launch/host.py).
+    assert keys.kind_for_key(keys.LAUNCH_STOPS) == "stop" and keys.kind_for_key(keys.LAUNCH_KILLS) == "event"
+    assert keys.LAUNCH_STOPS.startswith(keys.ALL_LAUNCH.removesuffix("**"))
+    assert schema("stop").reliable  # blocking congestion control: a dropped notice is a fault not injected
+    msg = valid("stop")
+    kind, out = codec.decode_any(codec.encode("stop", msg))
+    assert kind == "stop" and out == msg and type(out["duration_s"]) is float
+    # An int duration is a number of seconds, as for every float field.
+    assert codec.decode("stop", codec.encode("stop", dict(msg, duration_s=2)))["duration_s"] == 2.0
+    with pytest.raises(MessageError, match=r"stop\.duration_s"):
+        codec.encode("stop", dict(msg, duration_s=0))
 
 
 def test_newer_schema_version_rejected() -> None:

@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import zenoh
 from comms_testutil import settle, wait_until
 
 from comms import keys, probe
@@ -19,10 +20,12 @@ from comms.bus import Bus
 from comms.security import (
     LAUNCHER_USER,
     MONITOR_USER,
+    UPSTREAM_SUBJECT,
     WORLD_USER,
     RunSecurity,
     access_control,
     agent_user,
+    host_access_control,
     write_client_config,
 )
 from comms.session import Router, ZenohOptions, open_session
@@ -70,6 +73,36 @@ def test_acl_block_lets_each_user_publish_only_its_own_keys() -> None:
     assert puts[MONITOR_USER] == []
     with pytest.raises(ValueError, match="n_agents"):
         access_control(-1)
+
+
+def _put_keys(acl: dict) -> dict[str, list[str]]:
+    """Subject -> the key expressions its rules let it put (ingress) at that router."""
+    rules = {r["id"]: r for r in acl["rules"]}
+    puts = {rid for rid, r in rules.items() if "put" in r["messages"] and "ingress" in r["flows"]}
+    return {
+        p["id"]: [k for rid in p["rules"] if rid in puts for k in rules[rid]["key_exprs"]]
+        for p in acl["policies"]
+    }
+
+
+def _reaches(key_exprs: list[str], key: str) -> bool:
+    return any(zenoh.KeyExpr(k).intersects(zenoh.KeyExpr(key)) for k in key_exprs)
+
+
+@pytest.mark.parametrize("notice", [keys.LAUNCH_KILLS, keys.LAUNCH_STOPS])
+def test_only_the_launcher_may_put_its_notices(notice: str) -> None:
+    # At the run's router (with a remote host b): the launcher, and no other user, the host's router
+    # user included.
+    puts = _put_keys(access_control(4, {"b": [2, 3]}))
+    assert {user for user, exprs in puts.items() if _reaches(exprs, notice)} == {LAUNCHER_USER}
+    # At a host's router: only the link from the run's router brings one in (its launcher's, checked
+    # there); the host's own launcher and agents may not put it.
+    puts = _put_keys(host_access_control([2, 3], "abc123"))
+    assert {user for user, exprs in puts.items() if _reaches(exprs, notice)} == {UPSTREAM_SUBJECT}
+    assert set(puts) == {LAUNCHER_USER, UPSTREAM_SUBJECT, "agent-2", "agent-3"}
+    # Everyone may subscribe to it (a host's launcher does, at its own router).
+    subscribe = next(r for r in access_control(4)["rules"] if r["id"] == "subscribe")
+    assert "declare_subscriber" in subscribe["messages"] and _reaches(subscribe["key_exprs"], notice)
 
 
 def test_minted_files_are_private_and_load_as_zenoh_configs(tmp_path: Path) -> None:
@@ -207,3 +240,31 @@ def test_an_agent_cannot_publish_or_be_present_as_another(secured, buses) -> Non
     assert keys.presence(4) not in presence.alive()
     # Its own token goes when it does (undeclarations pass the ACL too).
     assert wait_until(lambda: keys.presence(3) not in presence.alive(), 5.0)
+
+
+def test_only_the_launchers_stop_notices_get_through(secured, buses) -> None:
+    """swarm/launch/stops (a remote agent's stop, for its host's launcher): the launcher's notices reach a
+    subscriber; the world's, a monitor's and an agent's, well-formed and sent alongside, never do."""
+    _, sec = secured
+    host = Bus(as_user(sec, agent_user(4)), "subscriber")  # any user may subscribe
+    buses.append(host)
+    stops = host.queue("stop", keys.LAUNCH_STOPS, maxsize=10_000)
+    users = (LAUNCHER_USER, WORLD_USER, MONITOR_USER, agent_user(3))
+    senders = {user: Bus(as_user(sec, user), user) for user in users}
+    buses.extend(senders.values())
+    settle()
+    for _ in range(20):
+        for user, bus in senders.items():
+            notice = {"tick": 3, "t": 0.2, "agent": 3, "duration_s": 1.0, "detail": user}
+            bus.publish("stop", keys.LAUNCH_STOPS, notice)
+        time.sleep(0.01)
+    seen: list[str] = []
+
+    def drain() -> list[str]:
+        while not stops.empty():
+            seen.append(stops.get_nowait()[1]["detail"])
+        return seen
+
+    assert wait_until(lambda: drain().count(LAUNCHER_USER) == 20, 10.0), seen
+    time.sleep(0.3)
+    assert set(drain()) == {LAUNCHER_USER}, seen

@@ -20,6 +20,8 @@ import pytest
 from comms import keys
 from comms.bus import Bus
 from comms.security import (
+    LAUNCHER_USER,
+    WORLD_USER,
     HostCredentials,
     HostSecurity,
     RunSecurity,
@@ -29,6 +31,7 @@ from comms.security import (
 )
 from comms.session import Router, ZenohOptions
 from launch.swarm import RemoteSpec, remote_hosts
+from tests.launch.test_swarm import processes_mentioning
 
 ROOT = Path(__file__).resolve().parents[2]
 SWARM = ROOT / "launch" / "swarm.py"
@@ -219,6 +222,52 @@ def test_remote_agent_killed_through_its_host_is_recorded_killed(
     }
 
 
+@pytest.mark.slow
+def test_remote_agent_stopped_through_its_host_is_resumed_and_listed(
+    tmp_path: Path, lanes: Path, procs: list[Proc]
+) -> None:
+    """--stop of a remote agent: the launcher's notice (swarm/launch/stops) reaches its host, whose
+    launcher SIGSTOPs it and SIGCONTs it 2 wall seconds later; both results say so."""
+    # 40 ms on scans and trajectories: each lockstep tick then takes at least 80 ms of wall time, so the
+    # run outlasts the stop whatever the machine's speed (about 3 s of wall time after the SIGCONT: the
+    # world waits a lease for the hung agent, then flies the other 2.3 s of sim time).
+    swarm = start_swarm(
+        procs, tmp_path / "run", "--scenario", str(lanes), *SIM, "--remote-agents", "b=4-7",
+        "--stop", "5@1.0:2", "--delay-ms", "40", "--fault-keys", "scan,traj",
+    )  # fmt: skip
+    host = start_host_for(procs, swarm, tmp_path / "host-b", "b")
+    assert swarm.wait(timeout=120) == 0, swarm.output()
+    assert host.wait(timeout=30) == 0, host.output()
+    result = result_of(tmp_path / "run")
+    stop, cont = result["faults"]
+    assert (stop["kind"], stop["agent"], stop["host"], stop["duration_s"]) == ("stop", 5, "b", 2.0), stop
+    assert stop["detail"] == "--stop: SIGSTOP for 2 s by host b" and stop["origin"] == "flag"
+    assert 1.0 <= stop["t"] < 1.5
+    assert (cont["kind"], cont["agent"], cont["host"]) == ("cont", 5, "b")
+    assert cont["detail"] == "--stop: SIGCONT by host b"  # when due, not "(the run ended first)"
+    assert 2.0 <= cont["wall"] - stop["wall"] < 3.0
+    # Hung past the lease: the run's world lost it (its host router dropped its session) and flew on.
+    assert result["agents"][5]["status"] == "lost", result["agents"][5]
+    assert all(a["reached"] for a in result["agents"] if a["id"] != 5), "the others carry on"
+    line = [(e["source"], e["kind"], e["agent"]) for e in result["timeline"]]
+    assert line.index(("faults", "stop", 5)) < line.index(("world", "lost", 5))
+    assert ("faults", "cont", 5) in line
+    # The host carried it out: SIGSTOP as the notice came, SIGCONT after its 2 s, before the run ended.
+    here = host_result_of(tmp_path / "host-b")
+    (done,) = here["stops"]
+    assert (done["agent"], done["duration_s"], done["t"], done["tick"]) == (5, 2.0, stop["t"], stop["tick"])
+    assert done["detail"] == "launch/swarm.py --stop" and done["resumed"] == "due", done
+    assert 0.0 <= done["wall"] - stop["wall"] < 1.0  # one machine's clock: the notice's latency
+    assert 2.0 <= done["resumed_wall"] - done["wall"] < 3.0
+    assert here["kills"] == [] and here["ending"] == "run_ended"
+    # Nothing crashed, the stopped agent included (after SIGCONT it found its session gone and exited).
+    codes = {name: p["exit_code"] for name, p in here["processes"].items()}
+    assert codes == dict.fromkeys(codes, 0) and {f"agent-{k}" for k in range(4, 8)} <= set(codes), codes
+    local = {name: p["exit_code"] for name, p in result["processes"].items()}
+    assert local == dict.fromkeys(local, 0), local
+    assert not processes_mentioning(str(tmp_path))
+
+
 class Relay:
     """A TCP relay on loopback between the host's router and the run's: `freeze()` stops forwarding
     without closing anything (a link that goes silent, as a cable pulled), and refuses new connections."""
@@ -394,6 +443,64 @@ def wait_until(predicate, timeout: float) -> bool:
             return True
         time.sleep(0.02)
     return predicate()
+
+
+def test_only_the_run_launchers_stop_notices_reach_a_host(tmp_path: Path) -> None:
+    """swarm/launch/stops across the two routers: the run's launcher's notices reach the host's launcher
+    (subscribed at its own router); the host's agent, the host's launcher and the run's world cannot
+    send one, to the host or to anyone at the run's router."""
+    run = RunSecurity.mint(tmp_path / "run", 8, {"b": [4]})
+    with Router(settings=run.router_settings()) as upstream:
+        run.write_client_configs(upstream.endpoint)
+        creds = run.host_credentials("b", upstream.endpoint, upstream.zid, {})
+        host = HostSecurity.setup(tmp_path / "host", creds)
+        buses: list[Bus] = []
+        try:
+            with Router(settings=host.router_settings(), connect=[upstream.endpoint]) as mine:
+                host.write_client_configs(mine.endpoint)
+
+                def at(sec: RunSecurity | HostSecurity, user: str, name: str) -> Bus:
+                    buses.append(Bus(ZenohOptions(config_path=str(sec.config_path(user))), name))
+                    return buses[-1]
+
+                host_launcher = at(host, LAUNCHER_USER, "host-b")
+                at_host = host_launcher.queue("stop", keys.LAUNCH_STOPS, maxsize=10_000)
+                watcher = at(run, agent_user(0), "agent-0")  # anyone at the run's router may subscribe
+                at_run = watcher.queue("stop", keys.LAUNCH_STOPS, maxsize=10_000)
+                agent = at(host, agent_user(4), "agent-4")
+                senders = {
+                    "launcher": at(run, LAUNCHER_USER, "launcher"),
+                    "world": at(run, WORLD_USER, "world"),
+                    "host agent": agent,
+                    # A second session with the host launcher's credentials (a session's own
+                    # subscribers would see its own denied puts: the ACL acts in the routers).
+                    "host launcher": at(host, LAUNCHER_USER, "host-b-spoofer"),
+                }
+                watcher.watch_presence(keys.ALL_PRESENCE)
+                agent.declare_presence(keys.presence(4))  # seen at the run's router: the routers are linked
+                assert wait_until(lambda: keys.presence(4) in watcher.alive(), 10), watcher.alive()
+                time.sleep(0.3)  # the subscriptions reach both routers
+                seen: dict[str, list[str]] = {"host": [], "run": []}
+
+                def drain() -> dict[str, list[str]]:
+                    for where, q in (("host", at_host), ("run", at_run)):
+                        while not q.empty():
+                            seen[where].append(q.get_nowait()[1]["detail"])
+                    return seen
+
+                for _ in range(20):
+                    for who, bus in senders.items():
+                        msg = {"tick": 3, "t": 0.2, "agent": 4, "duration_s": 1.0, "detail": who}
+                        bus.publish("stop", keys.LAUNCH_STOPS, msg)
+                    time.sleep(0.02)
+                assert wait_until(lambda: drain()["host"].count("launcher") == 20, 10), seen
+                assert wait_until(lambda: drain()["run"].count("launcher") == 20, 5), seen
+                time.sleep(0.3)
+                drain()
+                assert set(seen["host"]) == {"launcher"} and set(seen["run"]) == {"launcher"}, seen
+        finally:
+            for bus in buses:
+                bus.close()
 
 
 def test_host_router_speaks_only_for_its_agents_at_the_run_router(tmp_path: Path) -> None:
