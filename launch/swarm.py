@@ -554,7 +554,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.planner == "learned":
         corridor = "off" if args.corridor is None else f"{args.corridor} m, share {args.corridor_share}"
-        print(f"swarm: planner 'learned', model {args.checkpoint}, scan corridor {corridor}")
+        model = Path(args.checkpoint).resolve()
+        shown = model.relative_to(ROOT) if model.is_relative_to(ROOT) else model
+        print(f"swarm: planner 'learned', model {shown}, scan corridor {corridor}")
     if args.planner == "direct" and args.goal_source in ("scan_guide", "scan_memory"):
         corridor = "off" if args.corridor is None else f"{args.corridor} m, share {args.corridor_share}"
         print(

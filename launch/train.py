@@ -43,6 +43,8 @@ from agent.scan_guide import GOAL_SOURCES
 from launch.evaluate import evaluate, parse_seeds
 from world.sim import attitude_from_acceleration
 
+ROOT = Path(__file__).resolve().parents[1]
+
 
 def load_missions(folder: Path, limit: int | None = None) -> list[MissionData]:
     files = sorted(folder.glob("mission-*.npz"))[:limit]
@@ -127,7 +129,7 @@ def plot_history(history: list[dict[str, Any]], path: Path) -> None:
 
 def scenario_for(data_meta: dict[str, Any]) -> Path:
     """The shipped scenario file the data set was collected on (for the closed-loop check)."""
-    return Path(__file__).resolve().parents[1] / "scenarios" / f"{data_meta['scenario']}.yaml"
+    return ROOT / "scenarios" / f"{data_meta['scenario']}.yaml"
 
 
 def closed_loop_check(
@@ -174,6 +176,15 @@ def closed_loop_check(
 def attitude_of(accelerations: np.ndarray) -> np.ndarray:
     """The world's kinematic attitude rule over many accelerations (n, 3) -> quaternions (n, 4)."""
     return np.array([attitude_from_acceleration(a) for a in accelerations])
+
+
+def project_path(text: str | Path) -> str:
+    """A path inside the project as relative to its root (what a checkpoint's metadata records: a
+    shipped model must not carry the paths of the machine that trained it); anything else as given."""
+    path = Path(text)
+    if path.is_absolute() and path.is_relative_to(ROOT):
+        return str(path.relative_to(ROOT))
+    return str(text)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -372,16 +383,16 @@ def main(argv: list[str] | None = None) -> int:
         model.load_state_dict(resume["model"])
         print(f"train: resuming {resume_path} after epoch {resume['epoch'] + 1}", flush=True)
     sources = {
-        "data": [str(folder) for folder in args.data],
+        "data": [project_path(folder) for folder in args.data],
         "missions": [[m.meta["seed"], int(m.meta.get("round", 0))] for m in missions],
         "scenario": meta["scenario"],
         "samples": int(graphs.agent_mask.sum()),
         "label_feature_angle_deg": angles,
         "train_config": dataclasses.asdict(config),
-        "init": str(args.init) if args.init else None,
+        "init": project_path(args.init) if args.init else None,
         "dmon_init_scale": args.dmon_init_scale,
         "kaiming_init": args.kaiming,
-        "command": ["launch/train.py", *(argv if argv is not None else sys.argv[1:])],
+        "command": ["launch/train.py", *map(project_path, argv if argv is not None else sys.argv[1:])],
     }
 
     def on_best(epoch: int, row: dict[str, Any]) -> None:

@@ -2,18 +2,19 @@
 # (resumable: run it again after an interruption). Everything it writes stays under data/ (ignored by
 # git); a model is shipped by copying it to models/forest-d10-n8.pt only once it passes the bar of
 # models/README.md, because swarm.py flies that file by default. Today's result: models/README.md.
-# The sixth session's pipeline: the expert follows the learner's own scan guide (ScanGuide.aim, the
-# guide's direction at the full reach), so its labels agree with the network's goal feature (median
-# 5 degrees off it); the network's output is a residual on `direct`'s ramp to that feature; the
-# learner flies inside its scan corridor (0.3 m, share 0.5) in the checks; near its goal the residual
-# fades out.
+# The seventh session's pipeline: the expert follows the learner's own scan guide (ScanGuide.aim, the
+# guide's direction at the full reach) with the guide's point memory (goal source scan_memory: the
+# returns of the last 3 s count too), so its labels agree with the network's goal feature; the
+# network's output is a residual on `direct`'s ramp to that feature; the learner flies inside its scan
+# corridor (0.3 m, share 0.5) in the checks; near its goal the residual fades out. The sixth
+# session's memoryless pipeline (goal_source scan_guide) is in this file's git history.
 name: forest-d10-n8
 scenario: scenarios/forest-d10-n8.yaml
-work: data/recipes/forest-d10-n8-guided
+work: data/recipes/forest-d10-n8-memory
 output: data/models/forest-d10-n8.pt
 stages:
-  # Round 0: the expert, aimed along the scan guide, flies 16 missions.
-  - collect: {seeds: 400-415, out: g0, guidance: scan, random: 35, workers: 2}
+  # Round 0: the expert, aimed along the scan guide with its memory, flies 16 missions.
+  - collect: {seeds: 400-415, out: g0, guidance: scan_memory, random: 35, workers: 2}
   # Behavioural cloning, the network blind to acceleration and attitude; checkpoints chosen on flights
   # of 4 held-back seeds inside the corridor.
   - train:
@@ -28,7 +29,7 @@ stages:
       q_base: goal
       q_scale: 2.0
       no_acceleration_input: true
-      goal_source: scan_guide
+      goal_source: scan_memory
       eval_seeds: 200-203
       eval_every: 2
       eval_workers: 2
@@ -36,9 +37,8 @@ stages:
       eval_corridor_share: 0.5
       threads: 2
   # Fine-tuning with the residual faded within 1 m of the goal (PolicyConfig.q_goal_fade_m): round 0's
-  # drones hovered just short of their goals. The best model so far (test seeds 0-19: 12/20 missions,
-  # 148/160 drones, no collision). A DAgger round on round 0 (6 missions cut at 30 s, 3 epochs) was
-  # tried before the fade and did not help (3/20, 121/160): docs/NOTES.md, issue 9, sixth session.
+  # drones hovered just short of their goals (docs/NOTES.md, issue 9, sixth session). A DAgger round
+  # on round 0 (6 missions cut at 30 s, 3 epochs) was tried there before the fade and did not help.
   - train:
       data: [g0]
       init: g0.pt
@@ -53,7 +53,7 @@ stages:
       q_goal_fade_m: 1.0
       q_scale: 2.0
       no_acceleration_input: true
-      goal_source: scan_guide
+      goal_source: scan_memory
       eval_seeds: 200-203
       eval_every: 2
       eval_workers: 2

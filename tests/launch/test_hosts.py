@@ -31,7 +31,7 @@ from comms.security import (
 )
 from comms.session import Router, ZenohOptions
 from launch.swarm import RemoteSpec, remote_hosts
-from tests.launch.test_swarm import processes_mentioning
+from tests.launch.test_swarm import planner_args, processes_mentioning
 
 ROOT = Path(__file__).resolve().parents[2]
 SWARM = ROOT / "launch" / "swarm.py"
@@ -118,7 +118,7 @@ def procs() -> Iterator[list[Proc]]:
 
 
 def start_swarm(procs: list[Proc], out: Path, *args: str) -> Proc:
-    p = Proc([sys.executable, str(SWARM), "--out", str(out), "--quiet", *args])
+    p = Proc([sys.executable, str(SWARM), "--out", str(out), "--quiet", *planner_args(args)])
     procs.append(p)
     return p
 

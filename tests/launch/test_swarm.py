@@ -36,12 +36,18 @@ agents:
 """
 
 
+def planner_args(args: tuple[str, ...]) -> tuple[str, ...]:
+    """The runtime tests fly the `direct` test planner unless they name one: swarm.py's own default is
+    the shipped model (tests/launch/test_swarm_default_model.py tests that choice)."""
+    return args if "--planner" in args else ("--planner", "direct", *args)
+
+
 def run_swarm(
     tmp_path: Path, *args: str, timeout: float = 240
 ) -> tuple[subprocess.CompletedProcess, dict | None]:
     out = tmp_path / "runs"
     proc = subprocess.run(
-        [sys.executable, str(SWARM), "--out", str(out), "--quiet", *args],
+        [sys.executable, str(SWARM), "--out", str(out), "--quiet", *planner_args(args)],
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -54,7 +60,7 @@ def run_swarm(
 def start_swarm(out: Path, *args: str) -> subprocess.Popen:
     """swarm.py in the background, its own session, output on one text pipe."""
     return subprocess.Popen(
-        [sys.executable, str(SWARM), "--out", str(out), "--quiet", *args],
+        [sys.executable, str(SWARM), "--out", str(out), "--quiet", *planner_args(args)],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,

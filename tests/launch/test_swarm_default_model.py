@@ -3,6 +3,9 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -50,3 +53,20 @@ def test_the_corridor_defaults_on_for_the_learned_planner_only():
             swarm.corridor_clearance(bad, "learned")
     with pytest.raises(ValueError, match="not 'expert'"):
         swarm.corridor_clearance("0.3", "expert")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (ROOT / "models" / "forest-d10-n8.pt").is_file(), reason="no model ships")
+def test_the_default_run_flies_the_shipped_model(tmp_path):
+    """`swarm.py` with no --planner (what `make run` does) flies the learned planner on the shipped
+    model, inside its corridor, and says so."""
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "launch" / "swarm.py"), "--n", "2", "--sim-time", "--timeout", "1",
+         "--out", str(tmp_path / "runs"), "--quiet"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "planner 'learned', model models/forest-d10-n8.pt, scan corridor 0.3 m, share 0.5" in done.stdout
+    (result,) = (tmp_path / "runs").glob("*/result.json")
+    agents = json.loads(result.read_text())["measurements"]["agents"]
+    assert {stats["planner"] for stats in agents.values()} == {"learned"}

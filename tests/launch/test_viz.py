@@ -307,6 +307,7 @@ def test_swarm_viz_draws_the_whole_run_into_a_file(tmp_path):
 
     out = tmp_path / "view.rrd"
     argv = [sys.executable, str(ROOT / "launch" / "swarm.py"), "--n", "4", "--sim-time", "--timeout", "5"]
+    argv += ["--planner", "direct"]
     argv += ["--scenario", str(ROOT / "scenarios" / "empty-crossing.yaml"), "--quiet"]
     argv += ["--out", str(tmp_path / "runs"), "--viz", str(out)]
     done = subprocess.run(argv, capture_output=True, text=True, timeout=240)
