@@ -35,6 +35,7 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -202,16 +203,20 @@ class HostLauncher:
             self.stop_requests.put(dict(msg))
             self.wake.set()
 
-    def _carry_out_kills(self) -> None:
+    def _requests_for_live_agents(self, requests: queue.Queue) -> Iterator[tuple[dict, str]]:
+        """(notice, process name) for each queued notice whose agent still runs here."""
         while True:
             try:
-                msg = self.kill_requests.get_nowait()
+                msg = requests.get_nowait()
             except queue.Empty:
                 return
             name = f"agent-{int(msg['agent'])}"
             child = self.group.children.get(name)
-            if child is None or not child.alive():
-                continue
+            if child is not None and child.alive():
+                yield msg, name
+
+    def _carry_out_kills(self) -> None:
+        for msg, name in self._requests_for_live_agents(self.kill_requests):
             entry = {"agent": int(msg["agent"]), "t": msg["t"], "wall": time.time(), "detail": msg["detail"]}
             self.group.kill(name)
             entry["done_wall"] = time.time()
@@ -219,15 +224,7 @@ class HostLauncher:
             print(f"host: killed {name} (the run's {msg['detail']}, sim t={msg['t']:.2f}s)")
 
     def _carry_out_stops(self) -> None:
-        while True:
-            try:
-                msg = self.stop_requests.get_nowait()
-            except queue.Empty:
-                return
-            name = f"agent-{int(msg['agent'])}"
-            child = self.group.children.get(name)
-            if child is None or not child.alive():
-                continue
+        for msg, name in self._requests_for_live_agents(self.stop_requests):
             entry: dict[str, Any] = {
                 "agent": int(msg["agent"]),
                 "t": msg["t"],

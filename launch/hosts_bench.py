@@ -6,8 +6,9 @@ Sections (select with --only):
   two OS processes, secured as a run is (clients with their run credentials, the routers' ACLs): through
   the run's router alone (agent-0 -> router -> agent-1), against through a host's router joined to the
   run's (agent-0 -> host router -> run router -> agent-1). Trials alternate between the two.
-- `learned`: a real-time run of 16 learned agents (an *untrained* checkpoint: no trained model ships, so
-  the flight means nothing; the figures are timing) in a 4 x 4 grid where every drone has neighbours:
+- `learned`: a real-time run of 16 learned agents (the shipped model, models/forest-d10-n8.pt, or an
+  untrained checkpoint where none ships; the figures are timing) in a 4 x 4 grid where every drone has
+  neighbours:
   all behind the launcher's router, against 8 of them behind a host router (`--remote-agents 8-15` and
   launch/host.py on the same machine). Both "hosts" share this machine's cores, so this measures the
   second router, not the spread of the load.
@@ -207,8 +208,13 @@ def bench_learned(trials: int, timeout_s: float) -> dict[str, Any]:
     runs: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp_path = Path(tmp)
-        checkpoint = save_checkpoint(
-            tmp_path / "untrained.pt", PolicyNet(default_config()), meta={"trained": False}
+        shipped = ROOT / "models" / "forest-d10-n8.pt"
+        checkpoint = (
+            shipped
+            if shipped.is_file()
+            else save_checkpoint(
+                tmp_path / "untrained.pt", PolicyNet(default_config()), meta={"trained": False}
+            )
         )
         rows = [
             f"    - {{start: [0.0, {y:.1f}, {z:.1f}], goal: [30.0, {y:.1f}, {z:.1f}]}}"
@@ -223,7 +229,7 @@ def bench_learned(trials: int, timeout_s: float) -> dict[str, Any]:
                     run_learned(tmp_path / f"run-{k}-{int(split)}", scenario, checkpoint, split, timeout_s)
                 )
     return {
-        "planner": "learned (untrained checkpoint)",
+        "planner": f"learned ({'the shipped model' if checkpoint == shipped else 'untrained checkpoint'})",
         "mode": "real time",
         "sim_s": timeout_s,
         "runs": runs,
@@ -262,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"  (n {a['n']}; trials p50/p99: {trials})"
             )
     if "learned" in out:
-        print(f"16 learned agents (untrained), real time, {out['learned']['sim_s']:g} sim s:")
+        print(f"16 agents, {out['learned']['planner']}, real time, {out['learned']['sim_s']:g} sim s:")
         for r in out["learned"]["runs"]:
             print(
                 f"  {r['split']:34s} answered min {r['answered_min']:.0%} mean {r['answered_mean']:.0%}"
