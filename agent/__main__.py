@@ -38,6 +38,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--sim-time", action="store_true", help="lockstep with the world's ticks")
     parser.add_argument("--stats-out", default=None, help="write this agent's own stats (JSON) at exit")
+    parser.add_argument(
+        "--neighbour-wait-s",
+        type=float,
+        default=NodeConfig.neighbour_wait_s,
+        help="sim time: how long to wait for the neighbours' layer messages before planning without them",
+    )
     parser.add_argument("--log-level", default="WARNING")
     add_zenoh_args(parser)
     return parser.parse_args(argv)
@@ -65,9 +71,16 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"agent {args.id}: {err}", file=sys.stderr)
         return 2
-    node_config = NodeConfig(
-        agent_id=args.id, sim_time=args.sim_time, stats_path=Path(args.stats_out) if args.stats_out else None
-    )
+    try:
+        node_config = NodeConfig(
+            agent_id=args.id,
+            sim_time=args.sim_time,
+            neighbour_wait_s=args.neighbour_wait_s,
+            stats_path=Path(args.stats_out) if args.stats_out else None,
+        )
+    except ValueError as err:
+        print(f"agent {args.id}: {err}", file=sys.stderr)
+        return 2
     return run_agent(node_config, planner, ZenohOptions.from_args(args))
 
 

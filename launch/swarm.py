@@ -54,6 +54,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.corridor import CorridorConfig
+from agent.node import NodeConfig
 from agent.planners import PLANNERS
 from agent.scan_guide import GOAL_SOURCES
 from comms import keys
@@ -803,6 +804,10 @@ def agent_flags(args: argparse.Namespace) -> list[str]:
         flags += ["--goal-source", args.goal_source]
     if args.sim_time:
         flags.append("--sim-time")
+        if args.tick_deadline is not None and args.tick_deadline < 2 * NodeConfig.neighbour_wait_s:
+            # An agent must give up on a lost neighbour message before the world gives up on its
+            # trajectory, or one lost layer message costs it the tick (and its drone flies a stale plan).
+            flags += ["--neighbour-wait-s", f"{args.tick_deadline / 2:g}"]
     return flags
 
 

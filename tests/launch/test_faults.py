@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from agent.__main__ import main as agent_main
 from launch import swarm
 from launch.fault_bench import lanes_scenario as lanes
 from launch.swarm import KillRandomSpec
@@ -372,3 +373,19 @@ def test_killing_the_world_mid_run_every_agent_exits_within_the_bound(tmp_path: 
     assert result["ticks"] > 0 and all(a["status"] == "flying" for a in result["agents"])
     assert json.loads(json.dumps(result["timeline"]))[0]["kind"] == "kill_world"
     assert not processes_mentioning(str(tmp_path))
+
+
+def test_agents_give_up_on_lost_neighbours_before_the_world_gives_up_on_them(capsys):
+    """Sim time with a short --tick-deadline: the agents' neighbour wait is half of it (a lost layer
+    message would otherwise cost the agent every tick); the default deadline leaves the wait alone."""
+    flags = swarm.agent_flags(swarm.parse_args(["--sim-time", "--tick-deadline", "1.0"]))
+    assert flags[flags.index("--neighbour-wait-s") + 1] == "0.5"
+    assert "--neighbour-wait-s" not in swarm.agent_flags(swarm.parse_args(["--sim-time"]))
+    assert "--neighbour-wait-s" not in swarm.agent_flags(swarm.parse_args(["--tick-deadline", "1.0"]))
+    assert (
+        agent_main(
+            ["--id", "0", "--scenario", str(ROOT / "scenarios" / "default.yaml"), "--neighbour-wait-s", "0"]
+        )
+        == 2
+    )
+    assert "neighbour_wait_s" in capsys.readouterr().err
