@@ -179,8 +179,8 @@ class ScanGuide:
             self._voxels[key] = (hits + 1, self._tick)
         oldest = self._tick - c.memory_calls
         self._voxels = {k: v for k, v in self._voxels.items() if v[1] > oldest}
-        seen_now = set(map(tuple, keys))
-        kept = [k for k, (hits, _) in self._voxels.items() if hits >= c.memory_hits and k not in seen_now]
+        # Hit this tick (last == now): in this tick's returns already.
+        kept = [k for k, (hits, last) in self._voxels.items() if hits >= c.memory_hits and last != self._tick]
         if not kept:
             return pts
         remembered = (np.array(kept, float) + 0.5) * c.memory_voxel_m + goal

@@ -37,6 +37,7 @@ from launch.evaluate import (
     collision_kinds,
     progress_bar,
     progress_line,
+    with_density,
 )
 from launch.inprocess import run_inprocess
 from world.scenarios import ExpandedScenario, Scenario, ScenarioError, expand, load_scenario
@@ -155,11 +156,8 @@ def derive_scenario(base: Scenario, condition: Condition, timeout_s: float | Non
             f"scenario {base.name} ({base.source}) places {len(base.agents.explicit)} drones explicitly;"
             f" the study needs {condition.n_agents}"
         )
-    scenario = dataclasses.replace(
-        base,
-        world=dataclasses.replace(base.world, config=dataclasses.replace(config, density=condition.density)),
-        agents=dataclasses.replace(base.agents, count=condition.n_agents),
-    )
+    agents = dataclasses.replace(base.agents, count=condition.n_agents)
+    scenario = dataclasses.replace(with_density(base, condition.density), agents=agents)
     if timeout_s is not None:
         scenario = dataclasses.replace(scenario, timeout_s=float(timeout_s))
     return scenario
