@@ -1,7 +1,7 @@
 """`python launch/collect.py --seeds 0-19 --out data/forest-d10-n8`: the imitation data set.
 
 Flies the privileged expert (MADER-style, unlimited budget, as the paper's data source) in process
-(launch/inprocess.py: the runtime's sim-time semantics, no Zenoh) over the given seeds of a scenario
+(world/inprocess.py: the runtime's sim-time semantics, no Zenoh) over the given seeds of a scenario
 (default: the paper's training setting, scenarios/forest-d10-n8.yaml), with the LiDAR on, and
 records at every tick, for every flying drone, its scan, state, goal and the expert's trajectory
 from that instant, plus `--random` random feasible trajectories from its state labelled by
@@ -43,7 +43,7 @@ from agent.policy.safe_set import SafeSetLabeller, cloud_without_self, joint_clo
 from agent.policy.training import end_point_angles
 from agent.projection import Projector
 from launch.evaluate import parse_seeds, progress_bar, progress_line
-from launch.inprocess import run_inprocess
+from world.inprocess import run_inprocess
 from world.scenarios import ScenarioError, expand, load_scenario
 from world.sim import World
 

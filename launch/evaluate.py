@@ -1,6 +1,6 @@
 """`python launch/evaluate.py --scenario FILE --seeds 0-9 [--planner expert|learned|direct]
 [--checkpoint PT] [--n 8] [--budget-s X] [--json]`: fly a planner (default the privileged expert) in
-process (launch/inprocess.py: the sim-time runtime's tick order, no Zenoh, fast) over seeds and
+process (world/inprocess.py: the sim-time runtime's tick order, no Zenoh, fast) over seeds and
 report, per seed, success, collisions, travel times and replan latency, then the success rate and the
 mean travel time of the agents that reached their goals. A progress line per seed goes to stderr;
 `--json` prints one JSON document.
@@ -40,7 +40,7 @@ from agent.planners.expert import ExpertPlanner
 from agent.projection import Projector
 from agent.scan_guide import GOAL_SOURCES
 from agent.trajectory import control_points_from_q
-from launch.inprocess import run_inprocess
+from world.inprocess import run_inprocess
 from world.scenarios import Scenario, ScenarioError, expand, load_scenario
 from world.sim import write_result
 

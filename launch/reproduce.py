@@ -7,6 +7,10 @@ training continues from its `.resume.pt`), and a finished stage leaves `<work>/<
 options it ran with, so running the same command again after an interruption carries on where it
 stopped, and a recipe edited since is refused instead of mixing old outputs with new options. The last stage's
 checkpoint is copied to the recipe's `output`.
+
+`--ablation NAME` (agent/policy/ablations.py: no_gnn, no_opt, pointnetpp, no_dmon, with_dmon) trains the
+same recipe with that one switch: the data stages are the recipe's own (shared, run once), the train
+stages write under `<work>/ablation-NAME/`, and the model goes to `output` with `-NAME` before `.pt`.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from typing import Any
 
 import yaml
 
+from agent.policy.ablations import ABLATIONS, AblationError, ablated_options
 from launch import collect, train
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -90,13 +95,36 @@ def stage_argv(kind: str, options: dict[str, Any], work: Path, scenario: str) ->
     return argv
 
 
+def with_ablation(recipe: dict[str, Any], name: str) -> dict[str, Any]:
+    """The recipe whose train stages carry ablation `name`, their outputs (and the checkpoints they start
+    from) under `ablation-NAME/`, its model beside the recipe's with `-NAME`; data stages unchanged."""
+    folder = f"ablation-{name}"
+    stages = []
+    for stage in recipe["stages"]:
+        kind, options = next(iter(stage.items()))
+        if kind == "train":
+            options = ablated_options(name, options)
+            options["out"] = f"{folder}/{options['out']}"
+            if "init" in options:
+                options["init"] = f"{folder}/{options['init']}"
+        stages.append({kind: options})
+    output = Path(recipe["output"])
+    output = output.with_name(f"{output.stem}-{name}{output.suffix}")
+    return {**recipe, "stages": stages, "output": str(output)}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="launch/reproduce.py", description=__doc__)
     parser.add_argument("recipe", type=Path)
+    parser.add_argument(
+        "--ablation", choices=sorted(ABLATIONS), help="train the recipe with this ablation's switch"
+    )
     args = parser.parse_args(argv)
     try:
         recipe = load_recipe(args.recipe)
-    except RecipeError as err:
+        if args.ablation is not None:
+            recipe = with_ablation(recipe, args.ablation)
+    except (RecipeError, AblationError) as err:
         print(f"reproduce: {err}", file=sys.stderr)
         return 2
     work = ROOT / recipe["work"]
@@ -104,7 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     last_checkpoint = None
     for i, stage in enumerate(recipe["stages"]):
         kind, options = next(iter(stage.items()))
-        done = work / f"stage-{i}-{kind}.done"
+        suffix = f".{args.ablation}" if args.ablation is not None and kind == "train" else ""
+        done = work / f"stage-{i}-{kind}{suffix}.done"
         if kind == "train":
             last_checkpoint = work / options["out"]
         signature = json.dumps({kind: options}, sort_keys=True)

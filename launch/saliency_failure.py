@@ -1,7 +1,7 @@
 """`python launch/saliency_failure.py --checkpoint PT --seed S [--out FILE.png]`: look at one failure of
 a learned planner with PointBackProp (the paper's Algorithm 1, agent/policy/saliency.py).
 
-Flies the seed in process (launch/inprocess.py; `--corridor` as in evaluate.py), takes the first drone
+Flies the seed in process (world/inprocess.py; `--corridor` as in evaluate.py), takes the first drone
 that collides, and at the tick before its collision draws, from above and from the side: its scan with
 each point's saliency as opacity, the obstacle it then hit, the trajectory it committed and the
 direction of its goal. With no collision it takes the first drone that timed out, at its last tick,
@@ -30,8 +30,8 @@ from agent.planners.base import DroneConfig
 from agent.planners.learned import LearnedPlanner
 from agent.policy.saliency import point_saliency
 from agent.trajectory import control_points_from_q
-from launch.inprocess import run_inprocess
 from world.collisions import ObstacleGeometry
+from world.inprocess import run_inprocess
 from world.scenarios import expand, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]

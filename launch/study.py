@@ -1,6 +1,6 @@
 """The paper's success-rate and travel-time study (Sec. EXPERIMENTS, Fig. "success rate"): planners flown
 over the number of drones at 10 % density and over the obstacle density at 8 drones, in forest and
-corridor scenes, in process (launch/inprocess.py through launch/evaluate.py's planner factory).
+corridor scenes, in process (world/inprocess.py through launch/evaluate.py's planner factory).
 
 `python launch/evaluate.py --protocol paper|quick --planners ... --out DIR` dispatches here. DIR gets
 `missions.csv` (one row per mission, appended as each mission ends, so a rerun skips what is done),
@@ -31,6 +31,8 @@ from agent.corridor import CorridorConfig, corridor_from_args
 from agent.expert.config import ExpertConfig
 from agent.planners import PLANNERS
 from agent.planners.base import DroneConfig
+from agent.policy.ablations import ABLATIONS
+from agent.policy.files import project_path
 from launch.evaluate import (
     ExpertThroughProjection,
     _planner_for,
@@ -39,7 +41,7 @@ from launch.evaluate import (
     progress_line,
     with_density,
 )
-from launch.inprocess import run_inprocess
+from world.inprocess import run_inprocess
 from world.scenarios import ExpandedScenario, Scenario, ScenarioError, expand, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -50,20 +52,16 @@ EXPERT_BUDGET_S = 0.35  # the paper's MADER budget per optimisation
 # 200-203, 300-311), so a learned row is not scored on its own training worlds.
 SEED_BASE = 1000
 
-# The learned network and the paper's four ablations: each is its own trained checkpoint, flown by the
-# learned planner. The check says what the checkpoint's PolicyConfig must show for that name.
-MODEL_PLANNERS: dict[str, Callable[[Any], bool] | None] = {
-    "learned": None,
-    "no_gnn": lambda config: not config.gnn,
-    "no_opt": lambda config: not config.use_constraint,
-    "pointnetpp": lambda config: config.point_encoder == "pointnet2_maxpool",
-    "no_dmon": lambda config: config.point_encoder == "pointnet_maxpool",
-}
-ABLATION_SWITCH = {
-    "no_gnn": "gnn=False",
-    "no_opt": "use_constraint=False",
-    "pointnetpp": "point_encoder='pointnet2_maxpool'",
-    "no_dmon": "point_encoder='pointnet_maxpool'",
+# The learned network and the paper's ablations (agent/policy/ablations.py): each is its own trained
+# checkpoint, flown by the learned planner; an ablation's checkpoint must carry its switch.
+MODEL_PLANNERS = ("learned", *ABLATIONS)
+# The models that ship (models/README.md), flown when no --checkpoint names another. The shipped recipe
+# trains the max-pool encoder, so its own model is also the `no_dmon` row.
+SHIPPED_MODELS = {
+    name: ROOT
+    / "models"
+    / ("forest-d10-n8.pt" if name in ("learned", "no_dmon") else f"forest-d10-n8-{name}.pt")
+    for name in MODEL_PLANNERS
 }
 # Planners flown as they are, by their evaluate.py name.
 PLAIN_PLANNERS = tuple(
@@ -71,10 +69,7 @@ PLAIN_PLANNERS = tuple(
 )
 LABELS = {  # the paper's names in the legends
     "learned": "ours",
-    "no_gnn": "ours w/o GNN",
-    "no_opt": "ours w/o opt",
-    "pointnetpp": "ours w/ PointNet++",
-    "no_dmon": "ours w/o DMoN",
+    **{name: ablation.label for name, ablation in ABLATIONS.items()},
     "expert": "MADER-style",
     "direct": "test planner",
 }
@@ -209,8 +204,8 @@ def parse_checkpoints(values: Sequence[str] | None) -> dict[str, str]:
 def planner_specs(
     names: Sequence[str], checkpoints: dict[str, str], expert_budget_s: float | None = None
 ) -> list[PlannerSpec]:
-    """Each requested planner with what it flies; a model planner without its checkpoint file is an
-    error naming the model (none ships yet), never a silent skip."""
+    """Each requested planner with what it flies (a model planner: its --checkpoint, else the shipped
+    model); a model planner without a checkpoint file is an error naming the model, never a silent skip."""
     extra = sorted(set(checkpoints) - set(names))
     if extra:
         raise StudyError(f"--checkpoint given for {', '.join(extra)}, not in --planners")
@@ -218,10 +213,12 @@ def planner_specs(
     for name in names:
         if name in MODEL_PLANNERS:
             path = checkpoints.get(name)
+            if path is None and SHIPPED_MODELS[name].is_file():
+                path = str(SHIPPED_MODELS[name])
             if path is None:
                 raise StudyError(
-                    f"planner {name!r} needs its trained model: pass --checkpoint {name}=PATH"
-                    " (no trained model ships yet; launch/train.py trains one)"
+                    f"planner {name!r} needs its trained model: pass --checkpoint {name}=PATH, or train"
+                    f" it: python launch/reproduce.py models/forest-d10-n8.recipe.yaml --ablation {name}"
                 )
             if not Path(path).is_file():
                 raise StudyError(f"planner {name!r}: model file {path} not found")
@@ -265,11 +262,11 @@ def check_planner(spec: PlannerSpec, scenario: Scenario, options: FlightOptions)
     """Build the planner once before any flight: a bad checkpoint (another drone's limits, or the
     wrong ablation for its name) fails here, not mid-study."""
     planner = _factory(spec, scenario, options)(0)
-    switch = MODEL_PLANNERS.get(spec.name)
-    if switch is not None and not switch(planner.policy.config):
+    ablation = ABLATIONS.get(spec.name)
+    if ablation is not None and not ablation.check(planner.policy.config):
         raise StudyError(
             f"planner {spec.name!r}: checkpoint {spec.checkpoint} is not that ablation"
-            f" (its PolicyConfig lacks {ABLATION_SWITCH[spec.name]})"
+            f" (its PolicyConfig lacks {ablation.switch})"
         )
 
 
@@ -284,7 +281,7 @@ def settings(spec: PlannerSpec, scenario: Scenario, options: FlightOptions) -> d
         if options.goal_source is not None:
             out["goal_source"] = options.goal_source
     if spec.runtime == "learned":
-        out["checkpoint"] = spec.checkpoint
+        out["checkpoint"] = project_path(spec.checkpoint)  # the CSV names no path of this machine
         if not options.constraint_row:
             out["constraint_row"] = False
     return out

@@ -28,9 +28,9 @@ import torch
 
 from agent.corridor import CorridorConfig
 from agent.policy.checkpoint import load_checkpoint, save_checkpoint
-from agent.policy.config import POINT_ENCODERS, Q_BASES, default_config
+from agent.policy.config import POINT_ENCODERS, Q_BASES, PolicyConfig, default_config
 from agent.policy.dataset import DatasetError, MissionData, load_mission
-from agent.policy.files import write_atomically, write_json_atomically
+from agent.policy.files import project_path, write_atomically, write_json_atomically
 from agent.policy.model import PolicyNet, kaiming_init_
 from agent.policy.training import (
     PAPER_POINT_WEIGHTS,
@@ -178,16 +178,27 @@ def attitude_of(accelerations: np.ndarray) -> np.ndarray:
     return np.array([attitude_from_acceleration(a) for a in accelerations])
 
 
-def project_path(text: str | Path) -> str:
-    """A path inside the project as relative to its root (what a checkpoint's metadata records: a
-    shipped model must not carry the paths of the machine that trained it); anything else as given."""
-    path = Path(text)
-    if path.is_absolute() and path.is_relative_to(ROOT):
-        return str(path.relative_to(ROOT))
-    return str(text)
+def policy_config_from_args(args: argparse.Namespace, meta: dict[str, Any]) -> PolicyConfig:
+    """The network's configuration: its limits, horizon and range from the data set's metadata, the
+    architecture switches (ablations included) from the command line."""
+    return default_config().replace(
+        v_max=tuple(meta["v_max"]),
+        a_max=tuple(meta["a_max"]),
+        horizon=meta["horizon"],
+        R=meta["sensing_range"],
+        point_encoder=args.point_encoder,
+        q_residual=args.q_residual,
+        q_base=args.q_base,
+        q_goal_fade_m=args.q_goal_fade_m,
+        q_scale=args.q_scale,
+        use_acceleration=not args.no_acceleration_input,
+        goal_source=args.goal_source,
+        gnn=not args.no_gnn,
+        use_constraint=not args.no_constraint,
+    )
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     defaults = TrainConfig()
     parser = argparse.ArgumentParser(prog="launch/train.py", description=__doc__)
     parser.add_argument(
@@ -291,7 +302,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="also train on expert missions that failed (a drone stuck until the timeout)",
     )
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     try:
         paper = {}
         if args.paper_losses:
@@ -333,21 +348,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     meta = missions[0].meta
-    policy_config = default_config().replace(
-        v_max=tuple(meta["v_max"]),
-        a_max=tuple(meta["a_max"]),
-        horizon=meta["horizon"],
-        R=meta["sensing_range"],
-        point_encoder=args.point_encoder,
-        q_residual=args.q_residual,
-        q_base=args.q_base,
-        q_goal_fade_m=args.q_goal_fade_m,
-        q_scale=args.q_scale,
-        use_acceleration=not args.no_acceleration_input,
-        goal_source=args.goal_source,
-        gnn=not args.no_gnn,
-        use_constraint=not args.no_constraint,
-    )
+    policy_config = policy_config_from_args(args, meta)
     start = time.perf_counter()
     graphs = graphs_from_missions(missions, policy_config)
     rounds = sorted({int(m.meta.get("round", 0)) for m in missions})

@@ -25,7 +25,6 @@ if __package__ in (None, ""):  # run as a file: make the project importable with
 import argparse
 import ctypes
 import gc
-import importlib
 import json
 import os
 import select
@@ -35,30 +34,8 @@ import time
 import traceback
 from typing import Any
 
-# What an agent imports, by planner: import only. Nothing here may open a Zenoh session or run a
-# torch op (torch's intra-op thread pool must not exist before fork(): its threads would not be in
-# the child). numpy's and scipy's OpenBLAS pools are stopped across fork() by OpenBLAS's own
-# pthread_atfork handlers.
-PRELOAD_COMMON = (
-    "agent.__main__",
-    "agent.node",
-    "agent.planners",
-    "agent.planners.direct",
-    "agent.projection",
-    "agent.trajectory",
-    "world.scenarios",
-    "comms.bus",
-    "comms.codec",
-    "comms.keys",
-    "comms.messages",
-    "comms.neighbours",
-    "comms.session",
-)
-PRELOAD = {
-    "direct": PRELOAD_COMMON,
-    "learned": (*PRELOAD_COMMON, "agent.planners.learned", "agent.policy.runtime"),
-    "expert": (*PRELOAD_COMMON, "agent.planners.expert"),
-}
+from agent.preload import PRELOAD, preload
+
 _RESET_SIGNALS = (signal.SIGCHLD, signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGPIPE)
 
 
@@ -240,15 +217,6 @@ def _set_comm(name: str) -> None:
         ctypes.CDLL(None).prctl(pr_set_name, name.encode()[:15], 0, 0, 0)
     except (OSError, AttributeError):
         pass
-
-
-def preload(planner: str) -> float:
-    t0 = time.perf_counter()
-    gc.disable()  # no collection between the imports and the freeze (it would leave holes in pages)
-    for module in PRELOAD[planner]:
-        importlib.import_module(module)
-    gc.freeze()  # children's collections never touch (so never copy) the parent's objects
-    return time.perf_counter() - t0
 
 
 def main(argv: list[str] | None = None) -> int:

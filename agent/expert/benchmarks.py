@@ -13,7 +13,7 @@ import numpy as np
 
 from agent.planners.base import DroneConfig
 from agent.planners.expert import ExpertPlanner
-from launch.inprocess import run_inprocess
+from world.inprocess import run_inprocess
 from world.scenarios import expand, load_scenario
 
 FOREST = Path(__file__).resolve().parents[2] / "scenarios" / "forest-d10-n8.yaml"

@@ -280,7 +280,7 @@ _FORKED_PARENT = textwrap.dedent(
         for line in open(f"/proc/{pid}/smaps_rollup"):
             if line.startswith("Pss:"):
                 return int(line.split()[1])
-    from launch.zygote import preload
+    from agent.preload import preload
     preload("learned")  # what the swarm's fork server imports before it forks agents
     ckpt, n_plans, n_points, n_children = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
     children = []

@@ -9,6 +9,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+
 
 def write_atomically(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
     """Call `write(f)` on a temporary file beside `path`, flush and fsync it, make it readable by
@@ -36,3 +38,12 @@ def write_json_atomically(path: str | Path, value: object, **dump_options: objec
 
     text = json.dumps(value, **dump_options).encode()
     return write_atomically(path, lambda f: f.write(text))
+
+
+def project_path(text: str | Path) -> str:
+    """A path inside the project as relative to its root (what a checkpoint's metadata records: a
+    shipped model must not carry the paths of the machine that trained it); anything else as given."""
+    path = Path(text)
+    if path.is_absolute() and path.is_relative_to(PROJECT_ROOT):
+        return str(path.relative_to(PROJECT_ROOT))
+    return str(text)

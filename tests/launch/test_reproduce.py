@@ -68,3 +68,44 @@ def test_a_finished_stage_is_skipped_only_while_the_recipe_still_says_the_same(t
     done.write_text(f"12 s\n{json.dumps({'train': stage}, sort_keys=True)}\n")
     assert main([str(recipe)]) == 0
     assert "already done" in capsys.readouterr().out and output.read_bytes() == b"weights"
+
+
+def test_an_ablation_shares_the_data_and_writes_its_own_models():
+    from launch.reproduce import with_ablation
+
+    base = load_recipe(ROOT / "models" / "forest-d10-n8.recipe.yaml")
+    recipe = with_ablation(base, "no_gnn")
+    assert recipe["output"] == "data/models/forest-d10-n8-no_gnn.pt"
+    for before, after in zip(base["stages"], recipe["stages"], strict=True):
+        (kind, old), (_, new) = next(iter(before.items())), next(iter(after.items()))
+        if kind == "collect":
+            assert new == old  # the same data set
+        else:
+            assert new["no_gnn"] is True and new["data"] == old["data"]
+            assert new["out"] == f"ablation-no_gnn/{old['out']}"
+            assert new.get("init") == (f"ablation-no_gnn/{old['init']}" if "init" in old else None)
+
+
+@pytest.mark.parametrize("name", ["no_gnn", "no_opt", "pointnetpp", "with_dmon"])
+def test_each_ablation_trains_a_network_that_passes_its_check(name):
+    """Through the real command line: the recipe's train stage with the switch, parsed by train.py,
+    gives a PolicyConfig that the study accepts under that name (and the recipe's own does not)."""
+    from agent.policy.ablations import ABLATIONS
+    from launch import train
+    from launch.reproduce import with_ablation
+
+    base = load_recipe(ROOT / "models" / "forest-d10-n8.recipe.yaml")
+    meta = {"v_max": [2.0] * 3, "a_max": [5.0] * 3, "horizon": 3.0, "sensing_range": 5.0}
+
+    def config_of(recipe):
+        options = next(o for s in recipe["stages"] for k, o in s.items() if k == "train")
+        args = train.build_parser().parse_args(stage_argv("train", options, Path("w"), "s.yaml"))
+        return train.policy_config_from_args(args, meta)
+
+    assert ABLATIONS[name].check(config_of(with_ablation(base, name)))
+    assert not ABLATIONS[name].check(config_of(base))
+
+
+def test_an_ablation_the_recipe_already_is_is_refused(capsys):
+    assert main([str(ROOT / "models" / "forest-d10-n8.recipe.yaml"), "--ablation", "no_dmon"]) == 2
+    assert "its own model is the 'no_dmon' row" in capsys.readouterr().err

@@ -87,8 +87,23 @@ def test_a_derived_condition_expands_to_its_drones_and_density():
         derive_scenario(load_scenario(study.ROOT / "scenarios/empty-crossing.yaml"), Condition(4, 0.1))
 
 
-def test_a_model_planner_without_its_model_is_an_error_naming_it(tmp_path, capsys):
-    with pytest.raises(StudyError, match=r"'no_gnn' needs its trained model.*--checkpoint no_gnn=PATH"):
+def test_a_model_planner_defaults_to_its_shipped_model(tmp_path, monkeypatch):
+    shipped, other = tmp_path / "m-no_gnn.pt", tmp_path / "other.pt"
+    shipped.write_bytes(b"")
+    other.write_bytes(b"")
+    monkeypatch.setitem(study.SHIPPED_MODELS, "no_gnn", shipped)
+    (spec,) = planner_specs(["no_gnn"], {})
+    assert spec.checkpoint == str(shipped) and spec.runtime == "learned"
+    (spec,) = planner_specs(["no_gnn"], {"no_gnn": str(other)})  # --checkpoint wins
+    assert spec.checkpoint == str(other)
+    assert study.SHIPPED_MODELS["learned"] == study.ROOT / "models" / "forest-d10-n8.pt"
+
+
+def test_a_model_planner_without_its_model_is_an_error_naming_it(tmp_path, capsys, monkeypatch):
+    for name in study.MODEL_PLANNERS:  # as on a clone where none ships
+        monkeypatch.setitem(study.SHIPPED_MODELS, name, tmp_path / f"absent-{name}.pt")
+    message = r"'no_gnn' needs its trained model.*--checkpoint no_gnn=PATH.*--ablation no_gnn"
+    with pytest.raises(StudyError, match=message):
         planner_specs(["expert", "no_gnn"], {})
     with pytest.raises(StudyError, match=r"'learned': model file .*missing\.pt not found"):
         planner_specs(["learned"], {"learned": str(tmp_path / "missing.pt")})

@@ -7,7 +7,7 @@ from expert_test_helpers import DRONE
 
 from agent.expert.benchmarks import bench_expert
 from agent.planners.expert import ExpertPlanner
-from launch.inprocess import run_inprocess
+from world.inprocess import run_inprocess
 from world.scenarios import expand, load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[3] / "scenarios"

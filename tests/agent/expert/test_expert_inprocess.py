@@ -1,4 +1,4 @@
-"""Missions flown in process (launch/inprocess.py) with the expert, and the guidance around obstacles."""
+"""Missions flown in process (world/inprocess.py) with the expert, and the guidance around obstacles."""
 
 import numpy as np
 import pytest
@@ -10,7 +10,7 @@ from agent.planners.direct import DirectPlanner
 from agent.planners.expert import ExpertPlanner
 from comms.messages import PlanStatus
 from launch.evaluate import parse_seeds
-from launch.inprocess import run_inprocess
+from world.inprocess import run_inprocess
 
 
 def test_two_drones_pass_a_pillar_and_each_other_without_collision():
