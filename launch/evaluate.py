@@ -369,7 +369,20 @@ def main(argv: list[str] | None = None) -> int:
         "--planners",
         default=None,
         help="with --protocol: comma-separated planners (direct, expert, learned, no_gnn, no_opt,"
-        " pointnetpp, no_dmon; the model ones need --checkpoint NAME=PT)",
+        " pointnetpp, no_dmon, with_dmon; the model ones fly the shipped model unless --checkpoint NAME=PT)",
+    )
+    parser.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        default=None,
+        help="with --protocol: fly the missions as tasks of this Ray cluster ('auto', ray://HOST:PORT, or"
+        " 'local' to start one here; the optional extra: pip install -e '.[cluster]')",
+    )
+    parser.add_argument(
+        "--distributed",
+        action="store_true",
+        help="with --protocol: fly each mission through the real processes (launch/swarm.py --sim-time,"
+        " one at a time) instead of in process",
     )
     args = parser.parse_args(argv)
     if args.protocol is not None:
@@ -378,6 +391,8 @@ def main(argv: list[str] | None = None) -> int:
         return main_from_args(args)
     if args.planners is not None:
         parser.error("--planners needs --protocol")
+    if args.ray is not None or args.distributed:
+        parser.error("--ray and --distributed need --protocol")
     if args.scenario is None:
         parser.error("the following arguments are required: --scenario")
     if len(args.scenario) > 1:

@@ -16,7 +16,6 @@ import dataclasses
 import functools
 import json
 import math
-import multiprocessing
 import os
 import sys
 import time
@@ -41,8 +40,8 @@ from launch.evaluate import (
     progress_line,
     with_density,
 )
-from world.inprocess import run_inprocess
-from world.scenarios import ExpandedScenario, Scenario, ScenarioError, expand, load_scenario
+from launch.mission_runners import Job, MissionError, run_distributed, run_pool, run_ray
+from world.scenarios import ExpandedScenario, Scenario, ScenarioError, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 # The paper's two test scenes; each condition is derived from them by overriding N and density.
@@ -79,10 +78,6 @@ Z95 = 1.959963984540054  # two-sided 95 % normal quantile
 
 class StudyError(ValueError):
     """A study cannot run as asked (a missing model, a clash with the missions already in --out)."""
-
-
-class MissionError(RuntimeError):
-    """A mission raised while flying; the message names the mission."""
 
 
 # --- protocols -------------------------------------------------------------------------------------
@@ -258,6 +253,37 @@ def _factory(spec: PlannerSpec, scenario: Scenario, options: FlightOptions) -> C
     )
 
 
+def swarm_flags(spec: PlannerSpec, options: FlightOptions) -> tuple[str, ...]:
+    """The launch/swarm.py flags that fly `spec` as the in-process study does (for --distributed);
+    a setting the runtime has no flag for is refused rather than silently dropped."""
+    if spec.runtime not in ("learned", "expert", "direct"):
+        raise StudyError(
+            f"planner {spec.name!r} has no runtime agent; --distributed flies learned, expert, direct"
+        )
+    flags = ["--planner", spec.runtime]
+    if spec.runtime == "expert":
+        if options.expert_config.guidance_scope != ExpertConfig().guidance_scope:
+            raise StudyError("--distributed flies the expert with its default guidance only")
+        flags += ["--budget-s", f"{spec.budget_s:g}"] if spec.budget_s is not None else []
+        return tuple(flags)
+    if spec.runtime == "learned":
+        if not options.constraint_row:
+            raise StudyError("--distributed cannot fly --no-constraint-row (the runtime has no such flag)")
+        flags += ["--checkpoint", str(spec.checkpoint)]
+    if options.corridor is None:
+        flags += ["--corridor", "off"]
+    else:
+        flags += [
+            "--corridor",
+            f"{options.corridor.clearance_m:g}",
+            "--corridor-share",
+            f"{options.corridor.share:g}",
+        ]
+    if options.goal_source is not None:
+        flags += ["--goal-source", options.goal_source]
+    return tuple(flags)
+
+
 def check_planner(spec: PlannerSpec, scenario: Scenario, options: FlightOptions) -> None:
     """Build the planner once before any flight: a bad checkpoint (another drone's limits, or the
     wrong ablation for its name) fails here, not mid-study."""
@@ -399,21 +425,6 @@ def mission_row(mission: Mission, expanded: ExpandedScenario, result: dict[str, 
         "wall_s": round(float(result["measurements"]["wall_s"]), 2),
         "settings": mission.settings_json,
     }
-
-
-@dataclass(frozen=True)
-class _Job:
-    mission: Mission
-    make: Callable[[int], Any]
-
-
-def _fly_mission(job: _Job) -> dict[str, Any]:
-    mission = job.mission
-    try:
-        expanded = expand(mission.scenario, seed=mission.seed)
-        return mission_row(mission, expanded, run_inprocess(expanded, job.make))
-    except Exception as err:  # a pool worker's traceback is lost: name the mission in the message
-        raise MissionError(f"mission {describe(mission.key)}: {type(err).__name__}: {err}") from None
 
 
 def describe(key: MissionKey) -> str:
@@ -727,9 +738,13 @@ def run_study(
     options: FlightOptions | None = None,
     workers: int = 1,
     quiet: bool = False,
+    ray_address: str | None = None,
+    distributed: bool = False,
 ) -> dict[str, Any]:
     """Fly every mission of `protocol` not yet in `out_dir`/missions.csv, then write the summary and
-    the panels over every row of the CSV. Returns {'flown', 'skipped', 'csv', 'summary', 'panels'}.
+    the panels over every row of the CSV. Missions fly in a local pool of `workers` processes, as Ray
+    tasks (`ray_address`), or through the real processes one at a time (`distributed`).
+    Returns {'flown', 'skipped', 'csv', 'summary', 'panels'}.
     Raises StudyError / ScenarioError / FileNotFoundError before any flight for a bad request, and
     MissionError (rows so far kept) when a mission fails."""
     if isinstance(protocol, str):
@@ -765,25 +780,26 @@ def run_study(
         spec = next(s for s in specs if s.name == mission.planner)
         cache = (spec.name, mission.scenario.name)  # the planner depends on the drone, not the world
         if cache not in factories:
-            factories[cache] = _factory(spec, mission.scenario, options)
-        jobs.append(_Job(mission, factories[cache]))
+            factories[cache] = (
+                _factory(spec, mission.scenario, options),
+                swarm_flags(spec, options) if distributed else (),
+            )
+        make, flags = factories[cache]
+        jobs.append(Job(mission, make, flags, mission_row, describe(mission.key)))
 
     log = MissionLog(csv_path)
     start = time.perf_counter()
     bar = progress_bar(len(jobs), f"study {protocol.name}", "mission", quiet)
     try:
-        if workers > 1 and jobs:
-            # Spawned, not forked, as evaluate.py: a fork of a process whose torch has started its
-            # thread pools can hang. Unordered: each row is written the moment its mission ends.
-            with multiprocessing.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
-                for i, row in enumerate(pool.imap_unordered(_fly_mission, jobs), 1):
-                    log.write(row)
-                    _progress(row, i, len(jobs), start, quiet, bar)
+        if distributed:
+            rows_in = run_distributed(jobs, out_dir / "distributed")
+        elif ray_address is not None:
+            rows_in = run_ray(jobs, ray_address)
         else:
-            for i, job in enumerate(jobs, 1):
-                row = _fly_mission(job)
-                log.write(row)
-                _progress(row, i, len(jobs), start, quiet, bar)
+            rows_in = run_pool(jobs, workers)
+        for i, row in enumerate(rows_in, 1):  # each row written the moment its mission ends
+            log.write(row)
+            _progress(row, i, len(jobs), start, quiet, bar)
     finally:
         bar.close()
         log.close()
@@ -837,6 +853,8 @@ def main_from_args(args: argparse.Namespace) -> int:
             raise StudyError(f"{', '.join(given)} belong to single-scenario runs, not --protocol")
         if args.planners is None:
             raise StudyError("--protocol needs --planners (e.g. --planners expert,direct)")
+        if args.ray is not None and args.distributed:
+            raise StudyError("--ray and --distributed are two ways to fly the missions: choose one")
         if args.out is None:
             raise StudyError("--protocol needs --out DIR (the missions CSV, summary and panels go there)")
         report = run_study(
@@ -854,6 +872,8 @@ def main_from_args(args: argparse.Namespace) -> int:
                 constraint_row=not args.no_constraint_row,
             ),
             workers=args.workers if args.workers is not None else (os.cpu_count() or 1),
+            ray_address=args.ray,
+            distributed=args.distributed,
         )
     except (
         StudyError,

@@ -10,7 +10,7 @@ import types
 
 import pytest
 
-from launch import study
+from launch import mission_runners, study
 from launch.collect import DEFAULT_SCENARIO
 from launch.evaluate import main as evaluate_main
 from launch.study import (
@@ -151,7 +151,7 @@ def _fake_flight(flown: list):
 
 def test_a_rerun_skips_the_missions_already_in_the_csv(tmp_path, monkeypatch):
     flown: list = []
-    monkeypatch.setattr(study, "_fly_mission", _fake_flight(flown))
+    monkeypatch.setattr(mission_runners, "fly_in_process", _fake_flight(flown))
     out = tmp_path / "study"
     first = run_study(TINY, ["direct"], out, quiet=True)
     assert first["flown"] == 2 and len(flown) == 2
