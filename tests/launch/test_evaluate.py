@@ -80,3 +80,20 @@ def test_a_density_override_changes_the_forest_and_is_reported():
         with_density(base, 1.5)
     with pytest.raises(ValueError, match="has none"):
         with_density(load_scenario(ROOT / "scenarios" / "empty-crossing.yaml"), 0.1)
+
+
+@pytest.mark.slow
+def test_the_pillar_scene_is_drawn_for_two_models(tmp_path, capsys):
+    """launch/saliency_pillar.py with the shipped model in both panels: both drones sense the pillar and
+    each other at the drawn tick, and the shares it prints are of real returns."""
+    from launch.saliency_pillar import main
+
+    shipped = ROOT / "models" / "forest-d10-n8.pt"
+    out = tmp_path / "pillar.png"
+    argv = ["--model", f"a={shipped}", "--model", f"b={shipped}", "--corridor", "0.3"]
+    assert main([*argv, "--out", str(out)]) == 0
+    assert out.stat().st_size > 10_000
+    lines = [line for line in capsys.readouterr().out.splitlines() if "saliency mean" in line]
+    assert len(lines) == 4  # two models x two drones
+    assert lines[:2] == [line.replace("saliency_pillar: b", "saliency_pillar: a") for line in lines[2:]]
+    assert main(["--model", f"a={tmp_path / 'absent.pt'}", "--out", str(out)]) == 2
