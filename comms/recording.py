@@ -211,6 +211,27 @@ class Recording:
                 except (codec.MessageError, ValueError):
                     continue
 
+    def against_result(self, result: dict[str, Any]) -> dict[str, tuple[int, int]]:
+        """{what: (recorded, the result file's count)} for every figure both hold (comms/README.md
+        "Recordings"): the scans, the world's other messages, each agent's traj + layer messages."""
+        by_class = self.counts_by_class()
+        m = result["measurements"]["messages"]
+        out = {
+            "scan": (by_class.get("scan", 0), m["scans_published"]),
+            "world (clock, poses, event, obstacles)": (
+                sum(by_class.get(k, 0) for k in ("clock", "poses", "event", "obstacles")),
+                m["world"]["sent"] - m["scans_published"],
+            ),
+        }
+        sent: Counter[str] = Counter()
+        for msg in self.messages:
+            parts = msg.key.split("/")
+            if len(parts) == 3 and parts[1].isdigit() and msg.kind not in (PRESENCE_KIND, "scan"):
+                sent[parts[1]] += 1
+        for agent, stats in result["measurements"]["agents"].items():
+            out[f"agent {agent} (traj, layers)"] = (sent[agent], stats["messages"]["sent"])
+        return out
+
     def run_info(self) -> dict[str, Any]:
         """The launcher's `run` metadata with JSON values parsed back ({} if there is none)."""
         out: dict[str, Any] = {}

@@ -7,8 +7,9 @@ Sections (select with --only):
   wall time from the launcher's SIGKILL (its `faults` entry) to each surviving agent logging the
   victim's departure from its graph (`peer_events`, via the liveliness token): per neighbour, and per
   kill the last neighbour to notice.
-- `loss`: mission success with `--loss 0.1 --delay-ms 50` against a clean run on the same seeds (expert
-  planner, forest-d10-n8, sim time). The faulty runs take a shorter `--tick-deadline` (default 1 s) so
+- `loss`: mission success with `--loss 0.1 --delay-ms 50` against a clean run on the same seeds
+  (forest-d10-n8, sim time; `--planner expert` by default, or `learned`: the shipped model as swarm.py
+  flies it). The faulty runs take a shorter `--tick-deadline` (default 1 s) so
   that a lost scan or trajectory costs one such wait instead of ten seconds; the clean runs keep the
   world's default (10 s), which they never reach.
 
@@ -144,13 +145,13 @@ def kill_to_drop(out: Path, runs: int, insecure: bool) -> dict:
     }
 
 
-def loss_vs_clean(out: Path, seeds: list[int], tick_deadline: float) -> dict:
+def loss_vs_clean(out: Path, seeds: list[int], tick_deadline: float, planner: str = "expert") -> dict:
     scenario = str(ROOT / "scenarios" / "forest-d10-n8.yaml")
     rows = []
     for seed in seeds:
         faulty = ["--loss", "0.1", "--delay-ms", "50", "--tick-deadline", str(tick_deadline)]
         for label, faults in (("clean", []), ("loss 0.1 + delay 50 ms", faulty)):
-            common = ["--scenario", scenario, "--planner", "expert", "--sim-time", "--seed", str(seed)]
+            common = ["--scenario", scenario, "--planner", planner, "--sim-time", "--seed", str(seed)]
             result, wall = run_swarm(out / "loss", *common, *faults)
             agents = result["agents"]
             answers = [a["answered"] / max(1, a["asked"]) for a in result["answers"].values()]
@@ -180,7 +181,7 @@ def loss_vs_clean(out: Path, seeds: list[int], tick_deadline: float) -> dict:
         }
     return {
         "scenario": "forest-d10-n8",
-        "planner": "expert",
+        "planner": planner,
         "tick_deadline_s": tick_deadline,
         "seeds": seeds,
         "runs": rows,
@@ -204,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--out", default=None, help="keep the runs under this folder (default: a temporary one)"
     )
+    parser.add_argument("--planner", choices=("expert", "learned"), default="expert", help="loss: who flies")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     sections = args.only or ["kill", "loss"]
@@ -214,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
             figures["kill"] = kill_to_drop(out, args.kill_runs, args.insecure)
         if "loss" in sections:
             seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
-            figures["loss"] = loss_vs_clean(out, seeds, args.tick_deadline)
+            figures["loss"] = loss_vs_clean(out, seeds, args.tick_deadline, args.planner)
     if args.json:
         print(json.dumps(figures, indent=2))
         return 0
@@ -230,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
     if "loss" in figures:
         f = figures["loss"]
         print(
-            f"expert, {f['scenario']}, sim time, seeds {f['seeds']} (faulty runs: --tick-deadline"
+            f"{f['planner']}, {f['scenario']}, sim time, seeds {f['seeds']} (faulty runs: --tick-deadline"
             f" {f['tick_deadline_s']} s):"
         )
         for r in f["runs"]:

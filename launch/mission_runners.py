@@ -108,7 +108,7 @@ def fly_distributed(job: Job, work: Path, quiet: bool = True) -> Row:
     run_out = work / "runs" / f"{stem}-{mission.planner}-seed{mission.seed}"
     argv = [
         sys.executable, str(ROOT / "launch" / "swarm.py"), "--scenario", str(scenario_file),
-        "--seed", str(mission.seed), "--sim-time", "--out", str(run_out), *job.swarm_flags,
+        "--seed", str(mission.seed), "--sim-time", "--no-record", "--out", str(run_out), *job.swarm_flags,
         *(["--quiet"] if quiet else []),
     ]  # fmt: skip
     done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True)

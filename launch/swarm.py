@@ -393,11 +393,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--record",
         action=argparse.BooleanOptionalAction,
-        default=False,
+        default=True,
         help=f"write every swarm/** message of the run into {RECORDING_NAME} in the run folder"
-        " (comms/recording.py; replay: launch/replay.py, plots: launch/plot.py). Off by default until"
-        " its cost on the 16-drone real-time run is measured: about 10%% of a 4-drone sim-time run's"
-        " wall and CPU time, and some 150-250 MB for a 16-drone forest minute (comms/README.md)",
+        " (comms/recording.py; replay: launch/replay.py, plots: launch/plot.py). On by default: on the"
+        " 16-drone real-time run it changed no real-time figure beyond run-to-run noise"
+        " (launch/record_bench.py); the file is about 0.5 MB a second there, more in a forest"
+        " (comms/README.md). --no-record turns it off",
     )
     parser.add_argument(
         "--insecure",

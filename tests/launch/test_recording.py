@@ -59,6 +59,8 @@ def test_recording_holds_every_message_the_result_file_counts(recorded_run):
             sent - sum(1 for msg in rec.messages if msg.key == keys.scan(int(agent)))
             == stats["messages"]["sent"]
         )
+    compared = rec.against_result(result)  # the same figures, as the benchmark reports them
+    assert len(compared) == 2 + len(m["agents"]) and all(a == b for a, b in compared.values()), compared
     assert by_class["kill"] == 1  # the launcher's notice before it killed agent 1
     killed = [msg for _, msg in rec.of_kind("event", keys.WORLD_EVENTS) if msg["kind"] == "killed"]
     assert [e["agent"] for e in killed] == [1]
