@@ -3,7 +3,9 @@
 Roles: `presence` (hold a liveliness token), `echo` (re-publish layer messages), `load` (publish raw
 payloads at a rate to everyone, and listen to everyone), `stamp` / `bus-stamp` / `tcp-stamp` (send
 monotonic-clock timestamps for the latency benchmark: raw Zenoh, through the Bus, plain TCP), `spoof`
-(an intruder: well-formed trajectories for agent `--id` that would freeze it, for the security tests).
+(an intruder: well-formed trajectories for agent `--id` that would freeze it, for the security tests),
+`garbage` (`--count` malformed messages, round-robin over agent `--id`'s traj and layer keys and the
+world's clock, for the robustness tests).
 Each prints "ready" once set up, then runs until killed.
 """
 
@@ -181,6 +183,65 @@ def role_spoof(opts: ZenohOptions, ns: argparse.Namespace) -> None:
     bus.close()
 
 
+def garbage_payloads() -> list[bytes]:
+    """Malformed messages of every sort a receiver must refuse: not msgpack, truncated msgpack, msgpack
+    that is not a map, a map without the schema's fields, a wrong schema version, arrays with a lying
+    shape, NaNs where numbers must be finite."""
+    import msgpack
+
+    nan_points = {"dtype": "<f4", "shape": [10, 3], "data": struct.pack("<30f", *([float("nan")] * 30))}
+    lying = {"dtype": "<f8", "shape": [10, 3], "data": b"\x00" * 16}
+    return [
+        b"\xc1\xff\x00 not msgpack",
+        msgpack.packb({"v": 1, "tick": 3, "control_points": lying})[:-5],
+        msgpack.packb([1, 2, 3]),
+        msgpack.packb({"hello": "world"}),
+        msgpack.packb({"v": 999, "tick": 1}),
+        msgpack.packb(
+            {"v": 1, "tick": 1, "t0": 0.0, "duration": 1.0, "control_points": lying, "status": "ok"}
+        ),  # fmt: skip
+        msgpack.packb(
+            {
+                "v": 1,
+                "tick": -1,
+                "t0": float("nan"),
+                "duration": 1.0,
+                "control_points": nan_points,
+                "status": "ok",
+            }
+        ),  # fmt: skip
+        b"",
+    ]
+
+
+def role_garbage(opts: ZenohOptions, ns: argparse.Namespace) -> None:
+    """Once the world's clock runs (so that the run's processes are listening), put `count` malformed
+    messages at `hz`, cycling through garbage_payloads() and the keys; prints how many it sent on stderr
+    at the end."""
+    bus = Bus(opts, f"garbage-{ns.id}")
+    clock = bus.mailbox("clock", keys.WORLD_CLOCK)
+    targets = [
+        keys.traj(ns.id),
+        *(keys.layer(ns.id, k) for k in range(1, keys.N_LAYERS + 1)),
+        keys.WORLD_CLOCK,
+    ]
+    payloads = garbage_payloads()
+    _ready()
+    deadline = time.monotonic() + 60.0
+    while clock.get(keys.WORLD_CLOCK) is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    sent = [0]
+
+    def send(i: int) -> None:
+        bus.publish_raw(targets[i % len(targets)], payloads[i % len(payloads)])
+        sent[0] += 1
+
+    _paced(ns.hz, ns.count, send)
+    time.sleep(0.5)
+    print(f"garbage: sent {sent[0]}", file=sys.stderr, flush=True)
+    bus.close()
+
+
 ROLES = {
     "presence": role_presence,
     "echo": role_echo,
@@ -189,6 +250,7 @@ ROLES = {
     "bus-stamp": role_bus_stamp,
     "tcp-stamp": role_tcp_stamp,
     "spoof": role_spoof,
+    "garbage": role_garbage,
 }
 
 

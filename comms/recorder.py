@@ -2,8 +2,8 @@
 
 The format is `comms/recording.py`'s (verbatim msgpack wire bytes, one channel per key). The recorder
 neither decodes nor validates: it keeps what travelled, invalid messages included, so a replay is the
-run as the subscribers saw it. `launch/swarm.py --record` runs one inside the launcher; any run can
-also be recorded from outside:
+run as the subscribers saw it. `launch/swarm.py` runs one inside the launcher (unless `--no-record`);
+any run can also be recorded from outside:
 
     python -m comms.recorder --config RUN/monitor.json5 --out run.mcap --until-result
 

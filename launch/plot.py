@@ -10,9 +10,9 @@ Writes into RUN_FOLDER/plots/:
   drone-drone contact is a centre distance under 2d, an obstacle breach a surface distance under 2d,
   an obstacle contact under d), collisions, kills and losses marked on the time axis.
 
-The run must have been recorded (`launch/swarm.py --record`: result.json alone holds no per-tick
-positions). Distances use the world's own formulas (world/collisions.py) on the recorded obstacle
-poses, so they agree with the result file's minimum distances at tick resolution.
+The run must have been recorded (launch/swarm.py records by default, not with `--no-record`: result.json
+alone holds no per-tick positions). Distances use the world's own formulas (world/collisions.py) on the
+recorded obstacle poses, so they agree with the result file's minimum distances at tick resolution.
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def find_recording(run: str | Path) -> Path:
         if not path.is_file():
             raise RecordingError(
                 f"{run} holds no {RECORDING_NAME}: per-tick positions come only from a recording"
-                " (run the swarm with launch/swarm.py --record)"
+                " (launch/swarm.py records unless --no-record)"
             )
         return path
     if not run.exists():

@@ -3,7 +3,7 @@
 Starts a Zenoh router on loopback (or joins one with --connect), prints its endpoint, waits for a
 subscriber (a monitor, a viewer: `python launch/monitor.py --connect ENDPOINT`), then publishes every
 recorded message on its key with its recorded bytes, in order, with the recorded timing divided by
---speed. Monitors see it as a live run. Recordings come from `launch/swarm.py --record`
+--speed. Monitors see it as a live run. Recordings come from `launch/swarm.py` (by default)
 (format: comms/recording.py; the player: comms/replay.py).
 
 `--viz [--save out.rrd]` shows the recording in Rerun instead (the optional extra: pip install -e .[viz]):

@@ -109,3 +109,45 @@ def test_an_intruder_with_the_monitor_config_cannot_steer_a_drone(tmp_path, inse
         assert reached == [True, True, True, False] and intruded, text
     else:
         assert reached == [True, True, True, True] and result["success"] and not intruded, text
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("insecure", [False, True], ids=["secured", "insecure"])
+def test_ten_thousand_malformed_messages_crash_nothing(tmp_path, insecure):
+    """10^4 malformed messages (comms/probe.py garbage_payloads: not msgpack, truncated, wrong schema,
+    lying array shapes, NaNs) from an outside client with the monitor's credentials, on drone 3's traj
+    and layer keys and the world's clock, during a live run: secured, the router refuses them (nobody
+    counts one); insecure, they reach the world and the agents, which count them and fly on."""
+    swarm = start_swarm(tmp_path / "runs", "--timeout", "15", *(["--insecure"] if insecure else []))
+    lines: list[str] = []
+    flood = None
+    try:
+        _, monitor = read_until_attach(swarm, lines)
+        flood = probe.spawn(
+            "garbage", ZenohOptions(config_path=str(monitor)), "--id", "3", "--hz", "5000", "--count", "10000"
+        )
+        text, result = finish(swarm, lines)
+        flood.wait(timeout=60)
+        sent = probe.stderr_of(flood)
+    finally:
+        if flood is not None:
+            probe.stop(flood)
+        if swarm.poll() is None:
+            os.killpg(swarm.pid, signal.SIGKILL)
+            swarm.wait()
+    assert "garbage: sent 10000" in sent, sent
+    assert result["success"], text  # every drone reached its goal
+    processes = result["processes"]
+    assert all(p["exit_code"] == 0 for p in processes.values()), processes  # zero crashes
+    m = result["measurements"]
+    counted = m["messages"]["world"]["dropped_invalid"] + sum(
+        a["messages"]["dropped_invalid"] for a in m["agents"].values()
+    )
+    handler_errors = m["messages"]["world"]["handler_errors"] + sum(
+        a["messages"]["handler_errors"] for a in m["agents"].values()
+    )
+    assert handler_errors == 0
+    if insecure:
+        assert counted > 0, m  # they got in, and were counted, not acted on
+    else:
+        assert counted == 0, m  # refused at the router
