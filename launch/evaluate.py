@@ -379,6 +379,19 @@ def main(argv: list[str] | None = None) -> int:
         " 'local' to start one here; the optional extra: pip install -e '.[cluster]')",
     )
     parser.add_argument(
+        "--condition",
+        action="append",
+        metavar="N@DENSITY",
+        help="with --protocol: fly only this condition of the protocol (repeatable), e.g. 8@0.1",
+    )
+    parser.add_argument(
+        "--max-missions",
+        type=int,
+        default=None,
+        help="with --protocol: fly at most this many of the missions not yet done (seed-major), then"
+        " summarise the CSV; run again to go on",
+    )
+    parser.add_argument(
         "--distributed",
         action="store_true",
         help="with --protocol: fly each mission through the real processes (launch/swarm.py --sim-time,"
@@ -391,8 +404,8 @@ def main(argv: list[str] | None = None) -> int:
         return main_from_args(args)
     if args.planners is not None:
         parser.error("--planners needs --protocol")
-    if args.ray is not None or args.distributed:
-        parser.error("--ray and --distributed need --protocol")
+    if args.ray is not None or args.distributed or args.condition or args.max_missions is not None:
+        parser.error("--ray, --distributed, --condition and --max-missions need --protocol")
     if args.scenario is None:
         parser.error("the following arguments are required: --scenario")
     if len(args.scenario) > 1:

@@ -153,6 +153,17 @@ def derive_scenario(base: Scenario, condition: Condition, timeout_s: float | Non
     return scenario
 
 
+def parse_condition(text: str) -> Condition:
+    """'8@0.1' -> Condition(8, 0.1): N drones at that obstacle density (a fraction)."""
+    n, sep, density = text.partition("@")
+    try:
+        if not sep:
+            raise ValueError
+        return Condition(int(n), float(density))
+    except ValueError:
+        raise StudyError(f"--condition takes N@DENSITY (e.g. 8@0.1), got {text!r}") from None
+
+
 def split_missions(missions: int, n_scenes: int) -> list[int]:
     """Missions per scene: an even split, the remainder to the first scenes."""
     return [missions // n_scenes + (i < missions % n_scenes) for i in range(n_scenes)]
@@ -740,10 +751,14 @@ def run_study(
     quiet: bool = False,
     ray_address: str | None = None,
     distributed: bool = False,
+    conditions: Sequence[Condition] | None = None,
+    max_missions: int | None = None,
 ) -> dict[str, Any]:
     """Fly every mission of `protocol` not yet in `out_dir`/missions.csv, then write the summary and
     the panels over every row of the CSV. Missions fly in a local pool of `workers` processes, as Ray
-    tasks (`ray_address`), or through the real processes one at a time (`distributed`).
+    tasks (`ray_address`), or through the real processes one at a time (`distributed`). `conditions`
+    keeps only those of the protocol's; `max_missions` flies at most that many of the pending missions
+    (seed-major, so a slice holds a few of every condition) and summarises what the CSV holds.
     Returns {'flown', 'skipped', 'csv', 'summary', 'panels'}.
     Raises StudyError / ScenarioError / FileNotFoundError before any flight for a bad request, and
     MissionError (rows so far kept) when a mission fails."""
@@ -759,6 +774,15 @@ def run_study(
     if len(set(names)) != len(names):
         raise StudyError(f"two scenario files share a name ({', '.join(names)}); rows are keyed by it")
     missions = plan_missions(protocol, scenes, specs, options, timeout_s)
+    if conditions is not None:
+        unknown = [c for c in conditions if c not in protocol.conditions()]
+        if unknown:
+            names = ", ".join(f"{c.n_agents}@{c.density:g}" for c in protocol.conditions())
+            raise StudyError(
+                f"condition(s) {', '.join(f'{c.n_agents}@{c.density:g}' for c in unknown)} are not in the"
+                f" {protocol.name} protocol's: {names}"
+            )
+        missions = [m for m in missions if m.condition in set(conditions)]
     for scene in scenes:  # every planner built once per scene before anything flies
         probe = derive_scenario(scene, Condition(protocol.base_n, protocol.base_density))
         for spec in specs:
@@ -767,6 +791,10 @@ def run_study(
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path = out_dir / "missions.csv"
     todo = pending(missions, read_rows(csv_path))
+    left_for_later = 0
+    if max_missions is not None:
+        left_for_later = max(0, len(todo) - max_missions)
+        todo = todo[:max_missions]
     if not quiet:
         print(
             f"study {protocol.name}: {len(missions)} missions, {len(missions) - len(todo)} already in"
@@ -819,7 +847,8 @@ def run_study(
     panels = plot_panels(summary, out_dir, protocol)
     return {
         "flown": len(jobs),
-        "skipped": len(missions) - len(jobs),
+        "skipped": len(missions) - len(jobs) - left_for_later,
+        "left_for_later": left_for_later,
         "csv": csv_path,
         "summary": summary,
         "summary_files": [summary_csv, summary_md],
@@ -874,6 +903,8 @@ def main_from_args(args: argparse.Namespace) -> int:
             workers=args.workers if args.workers is not None else (os.cpu_count() or 1),
             ray_address=args.ray,
             distributed=args.distributed,
+            conditions=[parse_condition(c) for c in args.condition] if args.condition else None,
+            max_missions=args.max_missions,
         )
     except (
         StudyError,
@@ -885,8 +916,10 @@ def main_from_args(args: argparse.Namespace) -> int:
     ) as err:
         print(f"evaluate: {err}", file=sys.stderr)
         return 2
+    later = report["left_for_later"]
     print(
-        f"flew {report['flown']} missions, skipped {report['skipped']} already done;"
+        f"flew {report['flown']} missions, skipped {report['skipped']} already done"
+        f"{f', left {later} for a later run' if later else ''};"
         f" {report['csv']}, {', '.join(str(p) for p in report['summary_files'])},"
         f" {', '.join(str(p) for p in report['panels'])}"
     )

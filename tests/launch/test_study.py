@@ -243,3 +243,21 @@ def test_the_process_pool_flies_and_reports_a_failing_mission_by_name(tmp_path):
     with pytest.raises(MissionError, match=r"forest-d10-n8 direct N=0 density=0.05 seed 1000: ScenarioError"):
         run_study(empty, ["direct"], out, workers=2, quiet=True)
     assert len(read_rows(out / "missions.csv")) == 1
+
+
+def test_a_study_flies_in_slices_and_only_the_conditions_asked(tmp_path, monkeypatch):
+    flown: list = []
+    monkeypatch.setattr(mission_runners, "fly_in_process", _fake_flight(flown))
+    two = Protocol("two", (2,), (0.05, 0.1), base_n=2, base_density=0.05, missions=2, timeout_s=0.3)
+    out = tmp_path / "study"
+    first = run_study(two, ["direct"], out, quiet=True, max_missions=3)
+    assert first["flown"] == 3 and first["left_for_later"] == 1 and len(read_rows(out / "missions.csv")) == 3
+    second = run_study(two, ["direct"], out, quiet=True, max_missions=3)
+    assert second["flown"] == 1 and second["skipped"] == 3 and second["left_for_later"] == 0
+    asked = [study.parse_condition("2@0.1")]
+    only = run_study(two, ["direct"], tmp_path / "only", quiet=True, conditions=asked)
+    assert only["flown"] == 2 and {k[3] for k in flown[-2:]} == {0.1}
+    with pytest.raises(StudyError, match=r"4@0.05 are not in the two protocol's: 2@0.05, 2@0.1"):
+        run_study(two, ["direct"], tmp_path / "x", quiet=True, conditions=[study.parse_condition("4@0.05")])
+    with pytest.raises(StudyError, match="N@DENSITY"):
+        study.parse_condition("8")
