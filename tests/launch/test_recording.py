@@ -162,7 +162,7 @@ def test_bad_input_names_what_is_wrong(tmp_path):
     plot = subprocess.run(
         [sys.executable, str(PLOT), str(tmp_path)], capture_output=True, text=True, timeout=60
     )
-    assert plot.returncode == 2 and "holds no run.mcap" in plot.stderr and "--record" in plot.stderr
+    assert plot.returncode == 2 and "holds no run.mcap" in plot.stderr and "--no-record" in plot.stderr
 
 
 def test_injected_faults_become_shaded_spans_until_their_end():
