@@ -797,8 +797,10 @@ def run_study(
         todo = todo[:max_missions]
     if not quiet:
         print(
-            f"study {protocol.name}: {len(missions)} missions, {len(missions) - len(todo)} already in"
-            f" {csv_path.name}, {len(todo)} to fly with {max(1, min(workers, len(todo)))} worker(s)",
+            f"study {protocol.name}: {len(missions)} missions, {len(missions) - len(todo) - left_for_later}"
+            f" already in {csv_path.name}, {len(todo)} to fly with {max(1, min(workers, len(todo)))}"
+            " worker(s)"
+            + (f", {left_for_later} left for a later run (--max-missions)" if left_for_later else ""),
             file=sys.stderr,
             flush=True,
         )
