@@ -397,7 +397,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help=f"write every swarm/** message of the run into {RECORDING_NAME} in the run folder"
         " (comms/recording.py; replay: launch/replay.py, plots: launch/plot.py). On by default: on the"
         " 16-drone real-time run it changed no real-time figure beyond run-to-run noise"
-        " (launch/record_bench.py); the file is about 0.5 MB a second there, more in a forest"
+        " (launch/realtime_bench.py); the file is about 0.5 MB a second there, more in a forest"
         " (comms/README.md). --no-record turns it off",
     )
     parser.add_argument(

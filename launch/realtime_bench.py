@@ -1,11 +1,14 @@
-"""`python launch/record_bench.py [--n 16] [--planners direct,learned] [--trials 2]`: what recording costs.
+"""`python launch/realtime_bench.py --compare record|security [--n 16] [--planners direct,learned]`: what
+an option of the default run costs in real time.
 
-The default swarm (real time, the default scene) flown with `--no-record` and `--record`, alternating,
-`--trials` times per planner, one swarm at a time: per run the scan ticks answered in time (min and mean
-over agents), planning latency p50/p99, the world's LiDAR round p99, the launcher's wall time, and for a
-recorded run its size and message count, and whether the recording's counts equal the result file's
-(comms/README.md "Recordings"). Prints a table and the with/without ratios; `--json` prints the figures.
-Run it on a quiet machine: the two cores are the resource being measured.
+The default swarm (real time, the default scene) flown without and with the option, alternating,
+`--trials` times per planner, one swarm at a time. `record`: `--no-record` against `--record` (for a
+recorded run also its size, message count, and whether the recording's counts equal the result file's,
+comms/README.md "Recordings"). `security`: `--insecure` (peers, no access control) against the default
+secured run (clients of the router, ACL). Per run: the scan ticks answered in time (min and mean over
+agents), planning latency p50/p99, the world's LiDAR round p99, the launcher's wall time. Prints a line per
+run and the with/without ratios; `--json` prints the figures. Run it on a quiet machine: the two cores
+are the resource being measured.
 """
 
 from __future__ import annotations
@@ -28,15 +31,23 @@ import numpy as np
 from comms.recording import read_recording
 from launch.fault_bench import run_swarm
 
+# Per comparison: the flags of the run without the option, and of the run with it.
+COMPARISONS = {
+    "record": (("--no-record",), ("--record",)),
+    "security": (("--insecure", "--no-record"), ("--no-record",)),
+}
 
-def one_run(out: Path, n: int, planner: str, record: bool, timeout_s: float) -> dict[str, Any]:
-    flags = ["--n", str(n), "--planner", planner, "--timeout", str(timeout_s)]
-    result, wall = run_swarm(out, *flags, "--record" if record else "--no-record")
+
+def one_run(out: Path, n: int, planner: str, flags: tuple[str, ...], timeout_s: float) -> dict[str, Any]:
+    record = "--record" in flags
+    common = ["--n", str(n), "--planner", planner, "--timeout", str(timeout_s)]
+    result, wall = run_swarm(out, *common, *flags)
     answers = [a["answered"] / max(1, a["asked"]) for a in result["answers"].values()]
     m = result["measurements"]
     row: dict[str, Any] = {
         "planner": planner,
-        "record": record,
+        "flags": " ".join(flags),
+        "with": None,  # set by the caller
         "answered_min": min(answers),
         "answered_mean": float(np.mean(answers)),
         "plan_p50_ms": (m.get("planning_latency_ms") or {}).get("p50"),
@@ -62,10 +73,11 @@ def one_run(out: Path, n: int, planner: str, record: bool, timeout_s: float) -> 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="launch/record_bench.py",
+        prog="launch/realtime_bench.py",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    parser.add_argument("--compare", choices=sorted(COMPARISONS), required=True)
     parser.add_argument("--n", type=int, default=16)
     parser.add_argument("--planners", default="direct,learned")
     parser.add_argument("--trials", type=int, default=2, help="pairs (without, with) per planner")
@@ -74,13 +86,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     rows = []
-    with tempfile.TemporaryDirectory(prefix="record-bench-") as tmp:
+    without, with_option = COMPARISONS[args.compare]
+    with tempfile.TemporaryDirectory(prefix="realtime-bench-") as tmp:
         out = Path(args.out) if args.out else Path(tmp)
         for planner in [p.strip() for p in args.planners.split(",") if p.strip()]:
             for trial in range(args.trials):
-                for record in (False, True):
-                    row = one_run(out / f"{planner}-{trial}-{'rec' if record else 'norec'}", args.n, planner,
-                                  record, args.timeout)  # fmt: skip
+                for on, flags in ((False, without), (True, with_option)):
+                    run_out = out / f"{args.compare}-{planner}-{trial}-{'with' if on else 'without'}"
+                    row = one_run(run_out, args.n, planner, flags, args.timeout)
+                    row["with"] = on
                     rows.append(row)
                     if not args.json:
                         print(_line(row), flush=True)
@@ -88,12 +102,15 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(rows, indent=2))
         return 0
     for planner in dict.fromkeys(r["planner"] for r in rows):
-        off = [r for r in rows if r["planner"] == planner and not r["record"]]
-        on = [r for r in rows if r["planner"] == planner and r["record"]]
+        off = [r for r in rows if r["planner"] == planner and not r["with"]]
+        on = [r for r in rows if r["planner"] == planner and r["with"]]
         for key in ("answered_mean", "plan_p50_ms", "lidar_p99_ms"):
             a = np.mean([r[key] for r in off if r[key] is not None])
             b = np.mean([r[key] for r in on if r[key] is not None])
-            print(f"{planner}: {key} without {a:.3g}, with {b:.3g}: ratio {b / a:.2f}")
+            print(
+                f"{planner}: {key} without {a:.3g} ({' '.join(without)}), with {b:.3g}"
+                f" ({' '.join(with_option)}): ratio {b / a:.2f}"
+            )
     return 0
 
 
@@ -102,12 +119,12 @@ def _line(r: dict[str, Any]) -> str:
         return float("nan") if r[key] is None else r[key]
 
     text = (
-        f"{r['planner']:>8} {'--record' if r['record'] else '--no-record':>11}: answered min"
+        f"{r['planner']:>8} {r['flags']:>22}: answered min"
         f" {r['answered_min']:.0%} mean {r['answered_mean']:.0%}, plan p50 {ms('plan_p50_ms'):.2f}"
         f" p99 {ms('plan_p99_ms'):.1f} ms, LiDAR p99 {ms('lidar_p99_ms'):.1f} ms,"
         f" reached {r['reached']}/{r['n']} by {r['t_end']:.1f} s, wall {r['wall_s']:.0f} s"
     )
-    if r["record"]:
+    if "recording_mb" in r:
         mismatches = "" if r["counts_equal"] else f" {r['count_mismatches']}"
         text += (
             f"; run.mcap {r['recording_mb']:.1f} MB, {r['recording_messages']} messages, counts equal the"
