@@ -798,8 +798,8 @@ def run_study(
     if not quiet:
         print(
             f"study {protocol.name}: {len(missions)} missions, {len(missions) - len(todo) - left_for_later}"
-            f" already in {csv_path.name}, {len(todo)} to fly with {max(1, min(workers, len(todo)))}"
-            " worker(s)"
+            f" already in {csv_path.name}, {len(todo)} to fly"
+            f" {_where(workers, len(todo), ray_address, distributed)}"
             + (f", {left_for_later} left for a later run (--max-missions)" if left_for_later else ""),
             file=sys.stderr,
             flush=True,
@@ -856,6 +856,14 @@ def run_study(
         "summary_files": [summary_csv, summary_md],
         "panels": panels,
     }
+
+
+def _where(workers: int, missions: int, ray_address: str | None, distributed: bool) -> str:
+    if distributed:
+        return "one at a time through the real processes (--distributed)"
+    if ray_address is not None:
+        return f"as Ray tasks ({ray_address})"
+    return f"with {max(1, min(workers, missions))} worker(s)"
 
 
 def _progress(row: dict[str, Any], i: int, total: int, start: float, quiet: bool, bar: Any) -> None:
