@@ -3,11 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import atexit
 import logging
-import os
 import sys
-import traceback
 from pathlib import Path
 from typing import NoReturn
 
@@ -15,6 +12,7 @@ from agent.corridor import add_corridor_args, corridor_from_args
 from agent.node import NodeConfig, run_agent
 from agent.planners import PLANNERS, DroneConfig, make_planner
 from agent.scan_guide import GOAL_SOURCES
+from comms.exit import run_then_exit
 from comms.session import ZenohOptions, add_zenoh_args
 from world.scenarios import ScenarioError, load_scenario
 
@@ -85,29 +83,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def main_then_exit(argv: list[str] | None = None) -> NoReturn:
-    """main(), then leave without interpreter finalization. Finalization races the native threads
-    (Zenoh's, torch's): a thread that wakes into it is unwound and aborts the process ("FATAL:
-    exception not rethrown", exit -6), and the launcher's SIGTERM can land after the handlers are
-    gone (exit -15). The bus is closed and the stats written by the time main returns."""
-    code = 1
-    try:
-        try:
-            code = main(argv)
-        except SystemExit as exc:  # argparse's errors (2), sys.exit() anywhere
-            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-            if isinstance(exc.code, str):
-                print(exc.code, file=sys.stderr)
-        atexit._run_exitfuncs()  # what interpreter exit would run (Bus.close for a forgotten bus)
-    except BaseException:
-        traceback.print_exc()
-        code = 1
-    finally:
-        try:
-            logging.shutdown()
-            sys.stdout.flush()
-            sys.stderr.flush()
-        finally:
-            os._exit(code if isinstance(code, int) else 1)
+    """main(), then leave without interpreter finalization (comms/exit.py says why). The bus is closed
+    and the stats written by the time main returns."""
+    run_then_exit(lambda: main(argv))
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ import zenoh
 
 from comms import keys
 from comms.bus import _drain
+from comms.exit import run_then_exit
 from comms.recording import RecordingWriter
 from comms.session import ZenohOptions, add_zenoh_args, open_session
 
@@ -162,4 +163,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_then_exit(main)  # no interpreter finalization: it races Zenoh's native threads

@@ -26,6 +26,7 @@ import numpy as np
 
 from comms import keys
 from comms.bus import Bus
+from comms.exit import run_then_exit
 from comms.session import ZenohOptions, add_zenoh_args
 
 
@@ -144,4 +145,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_then_exit(main)  # no interpreter finalization: it races Zenoh's native threads

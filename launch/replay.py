@@ -27,6 +27,7 @@ import sys
 import threading
 import time
 
+from comms.exit import run_then_exit
 from comms.recording import RecordingError
 from comms.replay import PACES, Player
 from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions, add_zenoh_args
@@ -167,4 +168,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_then_exit(main)  # no interpreter finalization: it races Zenoh's native threads

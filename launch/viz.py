@@ -66,6 +66,7 @@ from typing import Any
 import numpy as np
 
 from comms import keys
+from comms.exit import run_then_exit
 from comms.messages import AgentStatus, EventKind, MotionColumn, MotionKind, ObstacleShape, PlanStatus
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -874,4 +875,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_then_exit(main)  # no interpreter finalization: it races Zenoh's native threads

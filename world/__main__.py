@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from comms.bus import Bus
+from comms.exit import run_then_exit
 from comms.session import ZenohOptions, add_zenoh_args
 from world.node import WorldNode, WorldNodeConfig
 from world.scenarios import ScenarioError, expand, load_scenario
@@ -63,4 +64,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run_then_exit(main)  # no interpreter finalization: it races Zenoh's native threads
