@@ -727,7 +727,7 @@ def plot_panels(summary: Sequence[dict[str, Any]], out_dir: Path, protocol: Prot
             ax_time.set_xticks(sorted(ticks))
         for ax in (ax_rate, ax_time):
             ax.grid(alpha=0.3)
-        if planners:
+        if ax_rate.get_legend_handles_labels()[0]:  # a sweep with no lines of its own (one condition)
             ax_rate.legend(fontsize="small")
         path = out_dir / filename
         fig.savefig(path, dpi=120)
