@@ -223,13 +223,9 @@ class Recording:
                 m["world"]["sent"] - m["scans_published"],
             ),
         }
-        sent: Counter[str] = Counter()
-        for msg in self.messages:
-            parts = msg.key.split("/")
-            if len(parts) == 3 and parts[1].isdigit() and msg.kind not in (PRESENCE_KIND, "scan"):
-                sent[parts[1]] += 1
+        sent = Counter(keys.parse_agent_id(m.key) for m in self.messages if m.kind in ("traj", "layer"))
         for agent, stats in result["measurements"]["agents"].items():
-            out[f"agent {agent} (traj, layers)"] = (sent[agent], stats["messages"]["sent"])
+            out[f"agent {agent} (traj, layers)"] = (sent[int(agent)], stats["messages"]["sent"])
         return out
 
     def run_info(self) -> dict[str, Any]:

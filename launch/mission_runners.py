@@ -91,15 +91,15 @@ def run_ray(jobs: Sequence[Job], address: str) -> Iterator[Row]:
             ray.shutdown()
 
 
-def run_distributed(jobs: Sequence[Job], work: Path, quiet: bool = True) -> Iterator[Row]:
+def run_distributed(jobs: Sequence[Job], work: Path) -> Iterator[Row]:
     """Each mission through launch/swarm.py --sim-time, one at a time (a mission is already N + 2
     processes): the condition's scenario is written to `work`/scenarios, the run goes under `work`/runs,
     and the row comes from the run's result.json."""
     for job in jobs:
-        yield fly_distributed(job, work, quiet)
+        yield fly_distributed(job, work)
 
 
-def fly_distributed(job: Job, work: Path, quiet: bool = True) -> Row:
+def fly_distributed(job: Job, work: Path) -> Row:
     mission = job.mission
     stem = f"{mission.scenario.name}-n{mission.condition.n_agents}-d{mission.condition.density:g}"
     scenario_file = work / "scenarios" / f"{stem}.yaml"
@@ -108,8 +108,8 @@ def fly_distributed(job: Job, work: Path, quiet: bool = True) -> Row:
     run_out = work / "runs" / f"{stem}-{mission.planner}-seed{mission.seed}"
     argv = [
         sys.executable, str(ROOT / "launch" / "swarm.py"), "--scenario", str(scenario_file),
-        "--seed", str(mission.seed), "--sim-time", "--no-record", "--out", str(run_out), *job.swarm_flags,
-        *(["--quiet"] if quiet else []),
+        "--seed", str(mission.seed), "--sim-time", "--no-record", "--quiet", "--out", str(run_out),
+        *job.swarm_flags,
     ]  # fmt: skip
     done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True)
     results = sorted(run_out.glob("*/result.json"))

@@ -23,12 +23,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from agent.corridor import add_corridor_args, corridor_from_args
 from agent.planners.base import DroneConfig
 from agent.planners.learned import LearnedPlanner
-from agent.policy.saliency import point_saliency
+from agent.policy.saliency import scan_saliency
 from agent.trajectory import control_points_from_q
 from world.collisions import ObstacleGeometry
 from world.inprocess import run_inprocess
@@ -84,10 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         t_hit = float(record["scan"].t)
         what = f"timed out; its last tick at t = {t_hit:.2f} s, obstacle {k} the nearest"
     scan = record["scan"]
-    model = planners[agent].policy.model
-    points = torch.as_tensor(np.asarray(scan.points, np.float32) / model.config.R)
-    with torch.no_grad():
-        saliency = point_saliency(model, points).numpy()
+    saliency = scan_saliency(planners[agent].policy.model, scan.points)
     on_hit = geometry.distances(scan.position + scan.points, record["centers"])[:, k] < 0.05
     top = saliency >= np.quantile(saliency, 0.8)
     share = float(on_hit.mean())

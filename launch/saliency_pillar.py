@@ -26,16 +26,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from agent.corridor import add_corridor_args, corridor_from_args
 from agent.planners.base import DroneConfig
 from agent.planners.learned import LearnedPlanner
-from agent.policy.saliency import point_saliency
+from agent.policy.saliency import scan_saliency
 from agent.trajectory import control_points_from_q
 from world.collisions import ObstacleGeometry
 from world.inprocess import run_inprocess
-from world.scenarios import expand, load_scenario
+from world.scenarios import Obstacle, Scenario, expand, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "scenarios" / "pillar-two-drones.yaml"
@@ -55,13 +54,16 @@ class Snapshot:
     scans: dict[int, Any]
     plans: dict[int, np.ndarray]  # q per drone
     paths: dict[int, np.ndarray]  # positions flown so far per drone
+    on_pillar: dict[int, np.ndarray]  # per drone, which of its returns are the pillar's
+    on_other: dict[int, np.ndarray]  # ... and the other drone's
     saliency: dict[int, np.ndarray] | None = None
 
 
-def fly(checkpoint: Path, corridor) -> tuple[Snapshot | None, dict[str, Any], list[LearnedPlanner]]:
+def fly(
+    scenario: Scenario, checkpoint: Path, corridor
+) -> tuple[Snapshot | None, dict[str, Any], list[LearnedPlanner]]:
     """Fly the scene with one model; of the ticks where each drone senses the pillar and the other, the
     one where both are nearest the pillar."""
-    scenario = load_scenario(SCENE)
     expanded = expand(scenario)
     drone = DroneConfig.from_scenario(scenario)
     planners: list[LearnedPlanner] = []
@@ -80,12 +82,14 @@ def fly(checkpoint: Path, corridor) -> tuple[Snapshot | None, dict[str, Any], li
         if len(scans) < 2:
             return
         centers = np.asarray(world.obstacle_snapshot()["centers"], float)
+        on_pillar, on_other = {}, {}
         for i, scan in scans.items():
-            other = scans[1 - i].position
             world_points = scan.position + scan.points
-            on_pillar = geometry.distances(world_points, centers)[:, 0] < ON_SURFACE_M
-            on_other = np.linalg.norm(world_points - other, axis=1) < drone.radius + ON_SURFACE_M
-            if not (on_pillar.any() and on_other.any()):
+            on_pillar[i] = geometry.distances(world_points, centers)[:, 0] < ON_SURFACE_M
+            on_other[i] = np.linalg.norm(world_points - scans[1 - i].position, axis=1) < (
+                drone.radius + ON_SURFACE_M
+            )
+            if not (on_pillar[i].any() and on_other[i].any()):
                 return
         chosen.append(
             Snapshot(
@@ -93,6 +97,8 @@ def fly(checkpoint: Path, corridor) -> tuple[Snapshot | None, dict[str, Any], li
                 dict(scans),
                 {i: np.asarray(p.q, float) for i, p in plans.items()},
                 {i: np.array(p) for i, p in paths.items()},
+                on_pillar,
+                on_other,
             )
         )
 
@@ -107,19 +113,13 @@ def fly(checkpoint: Path, corridor) -> tuple[Snapshot | None, dict[str, Any], li
     return nearest, result, planners
 
 
-def shares(snapshot: Snapshot, drone: DroneConfig) -> dict[int, dict[str, float]]:
+def shares(snapshot: Snapshot) -> dict[int, dict[str, float]]:
     """Per drone: the saliency's mean, and the fraction of its mass on the pillar and on the other drone
     beside their fraction of the points."""
     out = {}
-    pillar = load_scenario(SCENE).obstacles[0]
-    for i, scan in snapshot.scans.items():
+    for i in snapshot.scans:
         s = snapshot.saliency[i]
-        world_points = scan.position + scan.points
-        radial = np.linalg.norm(world_points[:, :2] - np.asarray(pillar.center)[:2], axis=1)
-        on_pillar = np.abs(radial - pillar.radius) < ON_SURFACE_M
-        on_other = np.linalg.norm(world_points - snapshot.scans[1 - i].position, axis=1) < (
-            drone.radius + ON_SURFACE_M
-        )
+        on_pillar, on_other = snapshot.on_pillar[i], snapshot.on_other[i]
         total = max(float(s.sum()), 1e-12)
         out[i] = {
             "mean": float(s.mean()),
@@ -148,10 +148,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"saliency_pillar: model {label!r}: {path} not found", file=sys.stderr)
             return 2
     corridor = corridor_from_args(args)
-    drone = DroneConfig.from_scenario(load_scenario(SCENE))
+    scenario = load_scenario(SCENE)
+    drone = DroneConfig.from_scenario(scenario)
     panels = []
     for label, path in models:
-        snapshot, result, planners = fly(Path(path), corridor)
+        snapshot, result, planners = fly(scenario, Path(path), corridor)
         outcome = ", ".join(f"drone {a['id']} {a['status']}" for a in result["agents"])
         if snapshot is None:
             print(
@@ -159,13 +160,10 @@ def main(argv: list[str] | None = None) -> int:
                 f" ({outcome})"
             )
             return 1
-        snapshot.saliency = {}
-        for i, scan in snapshot.scans.items():
-            model = planners[i].policy.model
-            points = torch.as_tensor(np.asarray(scan.points, np.float32) / model.config.R)
-            with torch.no_grad():
-                snapshot.saliency[i] = point_saliency(model, points).numpy()
-        for i, s in shares(snapshot, drone).items():
+        snapshot.saliency = {
+            i: scan_saliency(planners[i].policy.model, scan.points) for i, scan in snapshot.scans.items()
+        }
+        for i, s in shares(snapshot).items():
             print(
                 f"saliency_pillar: {label}, tick {snapshot.tick}, drone {i}: saliency mean {s['mean']:.2f};"
                 f" pillar {100 * s['pillar_mass']:.0f} % of it on {100 * s['pillar_points']:.0f} % of the"
@@ -173,17 +171,16 @@ def main(argv: list[str] | None = None) -> int:
             )
         print(f"saliency_pillar: {label}: {outcome}")
         panels.append((label, snapshot, outcome))
-    _draw(args.out, panels, drone)
+    _draw(args.out, panels, drone, scenario.obstacles[0])
     print(f"saliency_pillar: {args.out}")
     return 0
 
 
-def _draw(path: Path, panels, drone: DroneConfig) -> None:
+def _draw(path: Path, panels, drone: DroneConfig, pillar: Obstacle) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.patches import Circle
 
-    pillar = load_scenario(SCENE).obstacles[0]
     fig = Figure(figsize=(6 * len(panels), 5.5), dpi=100)
     FigureCanvasAgg(fig)
     for n, (label, snapshot, outcome) in enumerate(panels):

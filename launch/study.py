@@ -777,10 +777,10 @@ def run_study(
     if conditions is not None:
         unknown = [c for c in conditions if c not in protocol.conditions()]
         if unknown:
-            names = ", ".join(f"{c.n_agents}@{c.density:g}" for c in protocol.conditions())
+            valid = ", ".join(f"{c.n_agents}@{c.density:g}" for c in protocol.conditions())
             raise StudyError(
                 f"condition(s) {', '.join(f'{c.n_agents}@{c.density:g}' for c in unknown)} are not in the"
-                f" {protocol.name} protocol's: {names}"
+                f" {protocol.name} protocol's: {valid}"
             )
         missions = [m for m in missions if m.condition in set(conditions)]
     for scene in scenes:  # every planner built once per scene before anything flies

@@ -350,22 +350,19 @@ Saliency = Callable[[int, Mapping[str, Any]], "np.ndarray | None"]
 
 def saliency_from_checkpoint(path: str | Path) -> Saliency:
     """saliency(agent, scan message) -> (m,) values in [0, 1]: PointBackProp under the checkpoint's
-    PointNet on the scan's offsets / R, as launch/saliency_failure.py computes it. torch is imported
-    here, only when asked for."""
-    import torch
-
+    PointNet (agent/policy/saliency.py scan_saliency, as launch/saliency_failure.py computes it). torch is
+    imported here, only when asked for."""
     from agent.policy.checkpoint import load_policy
-    from agent.policy.saliency import point_saliency
+    from agent.policy.saliency import scan_saliency
 
     model = load_policy(path)
-    scale = 1.0 / float(model.config.R)
-    point_saliency(model, torch.zeros(1, 3))  # ValueError now when the encoder is not a PointNet
+    scan_saliency(model, np.zeros((1, 3)))  # ValueError now when the encoder is not a PointNet
 
     def saliency(agent: int, msg: Mapping[str, Any]) -> np.ndarray | None:
-        points = np.asarray(msg["points"], dtype=np.float32).reshape(-1, 3)
+        points = np.asarray(msg["points"]).reshape(-1, 3)
         if not len(points):
             return None
-        return point_saliency(model, torch.from_numpy(points * scale)).numpy()
+        return scan_saliency(model, points)
 
     return saliency
 

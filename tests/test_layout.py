@@ -16,9 +16,12 @@ LIBRARIES = ("agent", "world", "comms")
 def imported_modules(path: Path) -> set[str]:
     """Every module a file imports, at any depth (function-local imports and code strings run by
     benchmarks in subprocesses included: those are imports of the project too)."""
-    tree = ast.parse(path.read_text(), filename=str(path))
+    return imported_modules_of_source(path.read_text())
+
+
+def imported_modules_of_source(source: str) -> set[str]:
     names: set[str] = set()
-    for node in ast.walk(tree):
+    for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Import):
             names.update(alias.name for alias in node.names)
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
@@ -29,13 +32,6 @@ def imported_modules(path: Path) -> set[str]:
             except SyntaxError:
                 pass  # prose that mentions "import", not code
     return names
-
-
-def imported_modules_of_source(source: str) -> set[str]:
-    tree = ast.parse(source)
-    return {
-        alias.name for n in ast.walk(tree) if isinstance(n, ast.Import) for alias in n.names
-    } | {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module and n.level == 0}
 
 
 def library_files() -> list[Path]:

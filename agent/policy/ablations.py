@@ -12,7 +12,7 @@ other way: `with_dmon` is the recipe with the paper's encoder put back.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from agent.policy.config import PolicyConfig
@@ -25,6 +25,9 @@ class Ablation:
     train_options: Mapping[str, Any]  # launch/train.py options (recipe spelling) that make the model
     check: Callable[[PolicyConfig], bool]
     switch: str  # what `check` requires, for error messages
+    # Options that help that model train without making it a different model (not compared with a
+    # recipe's own when refusing an ablation it already is).
+    training_aids: Mapping[str, Any] = field(default_factory=dict)
 
 
 ABLATIONS: dict[str, Ablation] = {
@@ -56,9 +59,10 @@ ABLATIONS: dict[str, Ablation] = {
         Ablation(
             "with_dmon",
             "ours w/ DMoN",
-            {"point_encoder": "pointnet_dmon", "dmon_init_scale": 30.0},
+            {"point_encoder": "pointnet_dmon"},
             lambda c: c.point_encoder == "pointnet_dmon",
             "point_encoder='pointnet_dmon'",
+            training_aids={"dmon_init_scale": 30.0},
         ),
     )
 }
@@ -73,9 +77,8 @@ def ablated_options(name: str, options: Mapping[str, Any]) -> dict[str, Any]:
     (its model would be the recipe's own)."""
     if name not in ABLATIONS:
         raise AblationError(f"unknown ablation {name!r}; valid: {', '.join(ABLATIONS)}")
-    switch = ABLATIONS[name].train_options
-    if all(options.get(key) == value for key, value in switch.items() if key != "dmon_init_scale"):
-        raise AblationError(
-            f"the recipe already trains with {dict(switch)}: its own model is the {name!r} row"
-        )
-    return {**options, **switch}
+    ablation = ABLATIONS[name]
+    if all(options.get(key) == value for key, value in ablation.train_options.items()):
+        switch = dict(ablation.train_options)
+        raise AblationError(f"the recipe already trains with {switch}: its own model is the {name!r} row")
+    return {**options, **ablation.train_options, **ablation.training_aids}

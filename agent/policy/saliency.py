@@ -80,6 +80,13 @@ def point_saliency(
     return pointbackprop(pointnet(points, mask).intermediates, mask)
 
 
+def scan_saliency(model: PolicyNet, offsets_m: np.ndarray) -> np.ndarray:
+    """(m,) saliency of one scan as it travels (offsets from the drone in metres, (m, 3)): the points in
+    units of the model's R, as the network reads them."""
+    points = np.asarray(offsets_m, dtype=np.float32).reshape(-1, 3) / np.float32(model.config.R)
+    return point_saliency(model, torch.from_numpy(points)).numpy()
+
+
 def render_saliency_png(
     points_by_drone: Mapping[int, ArrayLike] | Sequence[ArrayLike],
     saliency_by_drone: Mapping[int, ArrayLike] | Sequence[ArrayLike],

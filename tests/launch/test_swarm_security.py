@@ -53,6 +53,34 @@ def finish(swarm: subprocess.Popen, lines: list[str], timeout: float = 120) -> t
     return text, json.loads(results[0].read_text())
 
 
+def fly_beside_probe(
+    tmp_path: Path, swarm_args: list[str], role: str, *probe_args: str, probe_ends: bool = False
+) -> tuple[str, dict, str]:
+    """A swarm run with a comms/probe.py process beside it holding the run's monitor credentials, started
+    once swarm.py prints where to attach: (swarm's output, its result, the probe's stderr). With
+    `probe_ends` the probe's own end is awaited (it sends a fixed count) before its stderr is read."""
+    swarm = start_swarm(tmp_path / "runs", *swarm_args)
+    lines: list[str] = []
+    outsider = None
+    try:
+        _, monitor = read_until_attach(swarm, lines)
+        started = time.monotonic()
+        while not monitor.is_file():  # written just before the line is printed; be safe anyway
+            assert time.monotonic() - started < 10
+            time.sleep(0.01)
+        outsider = probe.spawn(role, ZenohOptions(config_path=str(monitor)), *probe_args)
+        text, result = finish(swarm, lines)
+        if probe_ends:
+            outsider.wait(timeout=60)
+        return text, result, probe.stderr_of(outsider)
+    finally:
+        if outsider is not None:
+            probe.stop(outsider)
+        if swarm.poll() is None:
+            os.killpg(swarm.pid, signal.SIGKILL)
+            swarm.wait()
+
+
 def test_a_secured_run_completes_with_private_per_run_credentials(tmp_path):
     swarm = start_swarm(tmp_path / "runs", "--sim-time")
     lines: list[str] = []
@@ -77,27 +105,10 @@ def test_a_secured_run_completes_with_private_per_run_credentials(tmp_path):
 def test_an_intruder_with_the_monitor_config_cannot_steer_a_drone(tmp_path, insecure):
     # Real time, so that the intruder (ready about a second after the router) is in well before drone 3
     # (4 s from its goal) arrives; --timeout 8: the insecure run (drone 3 frozen) ends at 8 s, not 30.
-    swarm = start_swarm(tmp_path / "runs", "--timeout", "8", *(["--insecure"] if insecure else []))
-    lines: list[str] = []
-    intruder = None
-    try:
-        _, monitor = read_until_attach(swarm, lines)
-        started = time.monotonic()
-        while not monitor.is_file():  # written just before the line is printed; be safe anyway
-            assert time.monotonic() - started < 10
-            time.sleep(0.01)
-        intruder = probe.spawn(
-            "spoof", ZenohOptions(config_path=str(monitor)), "--id", "3", "--hz", "200", "--count", "0",
-            "--mark", "666",
-        )  # fmt: skip
-        text, result = finish(swarm, lines)
-        sent = probe.stderr_of(intruder)
-    finally:
-        if intruder is not None:
-            probe.stop(intruder)
-        if swarm.poll() is None:
-            os.killpg(swarm.pid, signal.SIGKILL)
-            swarm.wait()
+    text, result, sent = fly_beside_probe(
+        tmp_path, ["--timeout", "8", *(["--insecure"] if insecure else [])],
+        "spoof", "--id", "3", "--hz", "200", "--count", "0", "--mark", "666",
+    )  # fmt: skip
     assert "spoof: sent" in sent, sent
     reached = [a["reached"] for a in result["agents"]]
     # The world keeps each taken plan's plan_ms: the intruder's mark (666) shows whether it got in.
@@ -118,35 +129,21 @@ def test_ten_thousand_malformed_messages_crash_nothing(tmp_path, insecure):
     lying array shapes, NaNs) from an outside client with the monitor's credentials, on drone 3's traj
     and layer keys and the world's clock, during a live run: secured, the router refuses them (nobody
     counts one); insecure, they reach the world and the agents, which count them and fly on."""
-    swarm = start_swarm(tmp_path / "runs", "--timeout", "15", *(["--insecure"] if insecure else []))
-    lines: list[str] = []
-    flood = None
-    try:
-        _, monitor = read_until_attach(swarm, lines)
-        flood = probe.spawn(
-            "garbage", ZenohOptions(config_path=str(monitor)), "--id", "3", "--hz", "5000", "--count", "10000"
-        )
-        text, result = finish(swarm, lines)
-        flood.wait(timeout=60)
-        sent = probe.stderr_of(flood)
-    finally:
-        if flood is not None:
-            probe.stop(flood)
-        if swarm.poll() is None:
-            os.killpg(swarm.pid, signal.SIGKILL)
-            swarm.wait()
+    text, result, sent = fly_beside_probe(
+        tmp_path, ["--timeout", "15", *(["--insecure"] if insecure else [])],
+        "garbage", "--id", "3", "--hz", "5000", "--count", "10000", probe_ends=True,
+    )  # fmt: skip
     assert "garbage: sent 10000" in sent, sent
     assert result["success"], text  # every drone reached its goal
     processes = result["processes"]
     assert all(p["exit_code"] == 0 for p in processes.values()), processes  # zero crashes
     m = result["measurements"]
-    counted = m["messages"]["world"]["dropped_invalid"] + sum(
-        a["messages"]["dropped_invalid"] for a in m["agents"].values()
-    )
-    handler_errors = m["messages"]["world"]["handler_errors"] + sum(
-        a["messages"]["handler_errors"] for a in m["agents"].values()
-    )
-    assert handler_errors == 0
+
+    def total(counter: str) -> int:  # the world's count and every agent's
+        return m["messages"]["world"][counter] + sum(a["messages"][counter] for a in m["agents"].values())
+
+    counted = total("dropped_invalid")
+    assert total("handler_errors") == 0
     if insecure:
         assert counted > 0, m  # they got in, and were counted, not acted on
     else:
