@@ -13,6 +13,7 @@ from agent.node import NodeConfig, run_agent
 from agent.planners import PLANNERS, DroneConfig, make_planner
 from agent.scan_guide import GOAL_SOURCES
 from comms.exit import run_then_exit
+from comms.layer_routes import LAYER_ROUTES, RouteConfig
 from comms.session import ZenohOptions, add_zenoh_args
 from world.scenarios import ScenarioError, load_scenario
 
@@ -42,6 +43,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=NodeConfig.neighbour_wait_s,
         help="sim time: how long to wait for the neighbours' layer messages before planning without them",
     )
+    parser.add_argument(
+        "--layer-routes",
+        choices=LAYER_ROUTES,
+        default="neighbours",
+        help="learned: receive the layer messages of the drones near this one only (default), or of all"
+        " (one wildcard, the scheme before issue 10; a benchmark baseline); comms/layer_routes.py",
+    )
     parser.add_argument("--log-level", default="WARNING")
     add_zenoh_args(parser)
     return parser.parse_args(argv)
@@ -54,7 +62,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"agent: --id must be >= 0, got {args.id}", file=sys.stderr)
         return 2
     try:
-        config = DroneConfig.from_scenario(load_scenario(args.scenario))
+        scenario = load_scenario(args.scenario)
+        config = DroneConfig.from_scenario(scenario)
         # Sim time must repeat exactly: cold QP solves (see agent.projection.Projector).
         planner = make_planner(
             args.planner,
@@ -75,6 +84,11 @@ def main(argv: list[str] | None = None) -> int:
             sim_time=args.sim_time,
             neighbour_wait_s=args.neighbour_wait_s,
             stats_path=Path(args.stats_out) if args.stats_out else None,
+            routes=None
+            if args.layer_routes == "all"
+            else RouteConfig.for_drones(
+                config.sensing_range, config.limits.v_max, 1.0 / scenario.sensing.rate_hz
+            ),
         )
     except ValueError as err:
         print(f"agent {args.id}: {err}", file=sys.stderr)

@@ -34,11 +34,16 @@ from agent.planners import Plan, Planner, ScanInput
 from agent.trajectory import control_points_from_q
 from comms import keys
 from comms.bus import Bus
+from comms.layer_routes import LayerRoutes, RouteConfig
 from comms.messages import WIRE_QUANTUM_M
 from comms.neighbours import NeighbourTable
 from comms.session import ZenohOptions
 
 log = logging.getLogger(__name__)
+
+# Sim time with layer routes: a peer the world placed this much beyond R is waited for too (positions
+# on the wire and in the poses are the same numbers; the slack only keeps float noise from mattering).
+AWAIT_SLACK_M = 0.25
 
 
 @dataclass
@@ -90,6 +95,9 @@ class NodeConfig:
     # before), but a hung one costs one wait in all, not one per tick until its lease runs out.
     stale_after_s: float = 2.0
     stats_path: Path | None = None
+    # Layer messages from the drones near this one only (comms/layer_routes.py), routed by the world's
+    # poses; None subscribes to every drone's layers (one wildcard: the scheme before issue 10).
+    routes: RouteConfig | None = None
 
     def __post_init__(self) -> None:
         if not self.neighbour_wait_s > 0 or not self.stale_after_s > 0:
@@ -211,6 +219,7 @@ class AgentNode:
         self.planner = planner
         self.bus = bus
         self.stats = AgentStats()
+        self._started = time.monotonic()
         self.stop = threading.Event()
         self.table = NeighbourTable()
         self._lock = threading.Lock()
@@ -232,7 +241,10 @@ class AgentNode:
         # Sim time: which peers the world asked at each tick (from its poses), so a neighbour that
         # finished (reached, collided) is not waited for.
         self._flying_by_tick: dict[int, set[int]] = {}
-        if planner.uses_layers:
+        self.routes: LayerRoutes | None = None
+        if planner.uses_layers and config.routes is not None:
+            self.routes = LayerRoutes(bus, me, self._on_layer, config.routes)
+        elif planner.uses_layers:
             bus.subscribe("layer", keys.ALL_LAYERS, self._on_layer)
         # Every planner watches presence: the world's token (its death stops this agent) and the
         # peers' (a dead peer leaves the graph).
@@ -248,7 +260,11 @@ class AgentNode:
                 self._on_heard,
                 self._superseded,
             )
-        if config.sim_time and (planner.uses_layers or self.privileged is not None):
+        # Sim time: which peers the world asked, and where they were, at each tick (from its poses);
+        # layer routes follow the poses in real time too.
+        self._positions_by_tick: dict[int, dict[int, np.ndarray]] = {}
+        hears_peers = planner.uses_layers or self.privileged is not None
+        if self.routes is not None or (config.sim_time and hears_peers):
             bus.subscribe("poses", keys.WORLD_POSES, self._on_poses)
 
     # Zenoh callbacks: store only.
@@ -276,11 +292,17 @@ class AgentNode:
         )
 
     def _on_poses(self, key: str, msg: dict) -> None:
+        tick = int(msg["tick"])
+        if self.routes is not None:
+            self.routes.follow(tick, msg["ids"], msg["positions"])
         flying = {int(i) for i, status in zip(msg["ids"], msg["statuses"], strict=True) if status == "flying"}
+        positions = {int(i): p for i, p in zip(msg["ids"], msg["positions"], strict=True)}
         with self._lock:
-            self._flying_by_tick[int(msg["tick"])] = flying
-            for old in [t for t in self._flying_by_tick if t < msg["tick"] - 8]:
+            self._flying_by_tick[tick] = flying
+            self._positions_by_tick[tick] = positions
+            for old in [t for t in self._flying_by_tick if t < tick - 8]:
                 del self._flying_by_tick[old]
+                self._positions_by_tick.pop(old, None)
 
     def _on_join(self, key: str) -> None:
         if key == keys.WORLD_PRESENCE:
@@ -359,10 +381,24 @@ class AgentNode:
         alive = self._alive_peers() - self.stale_peers(tick)
         return alive if asked is None else alive & asked
 
-    def _wait_for_neighbours(self, tick: int) -> None:
+    def _awaited_peers(self, tick: int, position: np.ndarray) -> set[int]:
+        """The peers whose layer messages of tick-1 planning `tick` waits for: every expected peer, or,
+        with layer routes, those of them the world placed within R (plus a little slack) of this
+        drone's position at `tick`: the only ones the aggregation can use, and all of them routed."""
+        expected = self._expected_peers(tick - 1) - {self.config.agent_id}
+        if self.routes is None:
+            return expected
+        with self._lock:
+            where = self._positions_by_tick.get(tick - 1)
+        if where is None:  # no poses of that tick: every routed peer
+            return expected & self.routes.routed()
+        within = self.planner.config.sensing_range + AWAIT_SLACK_M
+        return {j for j in expected if j in where and np.linalg.norm(where[j] - position) <= within}
+
+    def _wait_for_neighbours(self, tick: int, position: np.ndarray) -> None:
         """Sim time: hold planning until the layer messages of tick-1 are in from every live peer the
-        world asked at tick-1 (or the deadline passes), so the unit-delay aggregation, and hence the
-        run, is deterministic."""
+        world asked at tick-1 that can be this drone's neighbour (or the deadline passes), so the
+        unit-delay aggregation, and hence the run, is deterministic."""
         if tick == 0:
             return
         deadline = time.monotonic() + self.config.neighbour_wait_s
@@ -370,7 +406,7 @@ class AgentNode:
         stale_before = self.stale_peers(tick - 1)
         while time.monotonic() < deadline and not self.stop.is_set() and not self._superseded(tick):
             heard = self.table.neighbours(me, np.zeros(3), np.inf, tick)  # every sender, any distance
-            if self._expected_peers(tick - 1) - {me} <= heard.keys():
+            if self._awaited_peers(tick, position) <= heard.keys():
                 if self.stale_peers(tick - 1) - stale_before:
                     # It ended because a peer turned stale while waited for: a wait without it all the
                     # same (later ticks no longer wait for that peer).
@@ -384,7 +420,7 @@ class AgentNode:
         me = self.config.agent_id
         started = time.perf_counter()
         if self.planner.uses_layers and self.config.sim_time:
-            self._wait_for_neighbours(scan.tick)
+            self._wait_for_neighbours(scan.tick, scan.position)
         self.stale_peers(scan.tick - 1)  # real time too: a silent peer leaves the graph (logged)
         if self.stop.is_set():
             return  # stopping (the world is gone, or a signal): no plan for a tick nobody will fly
@@ -448,6 +484,11 @@ class AgentNode:
             "planner": self.planner.name,
             **self.stats.summary(),
             "messages": self.bus.stats.as_dict(),
+            # Deliveries per second = messages.received / wall_s (the routing benchmark's figure).
+            "wall_s": time.monotonic() - self._started,
+            "layer_routes": None
+            if self.routes is None
+            else {"declared": self.routes.declared, "released": self.routes.released},
         }
         path = self.config.stats_path
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -76,6 +76,7 @@ from comms.faults import (
     merge_fault_plans,
     sim_seconds,
 )
+from comms.layer_routes import LAYER_ROUTES
 from comms.recorder import Recorder
 from comms.security import (
     HOSTS_DIR,
@@ -311,6 +312,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=float,
         default=None,
         help="expert: time budget per replan in seconds (default unlimited; the paper's baseline: 0.35)",
+    )
+    parser.add_argument(
+        "--layer-routes",
+        choices=LAYER_ROUTES,
+        default="neighbours",
+        help="learned: each agent receives the layer messages of the drones near it only (default), or of"
+        " all drones (the scheme before issue 10, for benchmarks); comms/layer_routes.py",
     )
     parser.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
     parser.add_argument("--sim-time", action="store_true", help="lockstep ticks (deterministic per seed)")
@@ -803,6 +811,8 @@ def agent_flags(args: argparse.Namespace) -> list[str]:
         flags += ["--corridor-share", str(args.corridor_share)]
     if args.goal_source is not None:
         flags += ["--goal-source", args.goal_source]
+    if args.layer_routes != "neighbours":
+        flags += ["--layer-routes", args.layer_routes]
     if args.sim_time:
         flags.append("--sim-time")
         if args.tick_deadline is not None and args.tick_deadline < 2 * NodeConfig.neighbour_wait_s:

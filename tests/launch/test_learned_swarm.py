@@ -3,13 +3,14 @@ loaded from a checkpoint the test writes; flight quality comes with training).""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from tests.launch.test_swarm import ROOT, processes_mentioning, run_swarm
+from tests.launch.test_swarm import ROOT, processes_mentioning, run_swarm, without_measurements
 
 GRID = """\
 version: 1
@@ -97,3 +98,63 @@ def test_learned_planner_rejects_a_checkpoint_for_another_drone(tmp_path, untrai
     )
     assert proc.returncode == 2
     assert "trained for another drone" in proc.stderr and "v_max" in proc.stderr
+
+
+# Two pairs of drones that never come within reach of each other (6.1 m here) and a fifth flying 2 m
+# above them from the first pair (flying across its path) towards the second (flying towards it): it
+# starts within reach of the first, leaves it and comes within reach of the second, so routes are
+# declared and released during the flight.
+TWO_PAIRS = """\
+version: 1
+name: two-pairs
+seed: 0
+dynamics: kinematic
+limits: {v_max: [3.5, 3.5, 3.5], a_max: [20.0, 20.0, 9.6], radius: 0.15, horizon: 1.0}
+sensing: {range: 4.0, rate_hz: 15, max_points: 1500}
+timeout_s: 6
+world: {generator: none}
+agents:
+  placement: explicit
+  explicit:
+    - {start: [-4.0, 0.0, 2.0], goal: [8.0, 0.0, 2.0]}
+    - {start: [-4.0, 2.0, 2.0], goal: [8.0, 2.0, 2.0]}
+    - {start: [0.0, 22.0, 2.0], goal: [0.0, 10.0, 2.0]}
+    - {start: [2.0, 22.0, 2.0], goal: [2.0, 10.0, 2.0]}
+    - {start: [0.0, -2.0, 4.0], goal: [0.0, 24.0, 4.0]}
+"""
+
+
+@pytest.mark.slow
+def test_layer_routes_leave_a_sim_time_run_unchanged(tmp_path):
+    """Sim time repeats exactly, so routing the layers of the near drones only must give the very run
+    that subscribing to everyone gives: the aggregation never used the far ones. The shipped model
+    (untrained weights would not fly the crossing drone anywhere)."""
+    scenario = tmp_path / "two-pairs.yaml"
+    scenario.write_text(TWO_PAIRS)
+    runs = {}
+    for routes in ("all", "neighbours"):
+        proc, result = run_swarm(
+            tmp_path / routes,
+            "--sim-time",
+            "--planner",
+            "learned",
+            "--scenario",
+            str(scenario),
+            "--layer-routes",
+            routes,
+            timeout=300,
+        )
+        assert proc.returncode == 0, proc.stderr + proc.stdout
+        agents = result["measurements"]["agents"]
+        assert all(stats["neighbour_wait_timeouts"] == 0 for stats in agents.values()), agents
+        runs[routes] = (result, agents)
+    (everyone, everyone_agents), (near, near_agents) = runs["all"], runs["neighbours"]
+    assert json.dumps(without_measurements(everyone), sort_keys=True) == json.dumps(
+        without_measurements(near), sort_keys=True
+    )
+    for i in near_agents:
+        assert near_agents[i]["mean_neighbours"] == everyone_agents[i]["mean_neighbours"]
+        assert near_agents[i]["messages"]["received"] < everyone_agents[i]["messages"]["received"], i
+    crossing = near_agents["4"]["layer_routes"]
+    assert crossing["declared"] >= 3 and crossing["released"] >= 1, crossing  # it met both pairs
+    assert near_agents["0"]["mean_neighbours"] > 0  # the pairs did hear each other
