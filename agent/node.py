@@ -484,8 +484,10 @@ class AgentNode:
             "planner": self.planner.name,
             **self.stats.summary(),
             "messages": self.bus.stats.as_dict(),
-            # Deliveries per second = messages.received / wall_s (the routing benchmark's figure).
+            # Deliveries per second = messages.received / wall_s, CPU share = cpu_s / wall_s (this process,
+            # all its threads): the scaling benchmark's figures (launch/realtime_bench.py).
             "wall_s": time.monotonic() - self._started,
+            "cpu_s": time.process_time(),
             "layer_routes": None
             if self.routes is None
             else {"declared": self.routes.declared, "released": self.routes.released},

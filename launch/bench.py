@@ -5,8 +5,10 @@ Sections (select with --only): projection (ProxQP vs OSQP on flight-like QP sequ
 lidar (16 drones x 1504 rays: the ray scene vs a Python mj_ray loop), world (step rate), policy (one
 learned plan, FLOPs vs sgemm rate, memory), expert (replan time, 8 drones at 10% density), tracking
 (Crazyflie mode: SE(3) controller errors on a figure-eight and on B-spline plans at 1 m/s, and the
-sim-time speed of 16 Crazyflies against the kinematic mode). Speed
-figures are not asserted by tests: run this by hand and read the ratios.
+sim-time speed of 16 Crazyflies against the kinematic mode), and only when asked, swarm (8, 16, 24 and
+32 learned agents in real time through the real processes, each size with the per-neighbour layer
+routes and with the old all-layers wildcard: launch/realtime_bench.py --compare routes). Speed figures
+are not asserted by tests: run this by hand and read the ratios.
 """
 
 from __future__ import annotations
@@ -68,6 +70,12 @@ def _sections() -> dict[str, Callable[[], dict]]:
 
         return bench_expert()
 
+    def swarm() -> dict:
+        from launch.realtime_bench import compare
+
+        rows = compare("routes", list(SWARM_SIZES), ["learned"], trials=1, timeout_s=20.0)
+        return {"runs": rows}
+
     return {
         "expert": expert,
         "projection": projection,
@@ -77,7 +85,13 @@ def _sections() -> dict[str, Callable[[], dict]]:
         "world": world,
         "policy": policy,
         "tracking": tracking,
+        "swarm": swarm,
     }
+
+
+# The swarm section flies whole swarms in real time (minutes): only with --only swarm.
+SWARM_SIZES = (8, 16, 24, 32)
+ON_REQUEST = {"swarm"}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -86,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--only", action="append", choices=sorted(sections), help="run only these sections")
     args = parser.parse_args(argv)
-    chosen = args.only or list(sections)
+    chosen = args.only or [name for name in sections if name not in ON_REQUEST]
     out: dict = {
         "machine": {
             "cpus": os.cpu_count(),

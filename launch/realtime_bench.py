@@ -1,14 +1,17 @@
-"""`python launch/realtime_bench.py --compare record|security [--n 16] [--planners direct,learned]`: what
-an option of the default run costs in real time.
+"""`python launch/realtime_bench.py --compare record|security|routes [--n 16] [--planners direct,learned]`:
+what an option of the default run costs in real time.
 
 The default swarm (real time, the default scene) flown without and with the option, alternating,
 `--trials` times per planner, one swarm at a time. `record`: `--no-record` against `--record` (for a
 recorded run also its size, message count, and whether the recording's counts equal the result file's,
 comms/README.md "Recordings"). `security`: `--insecure` (peers, no access control) against the default
-secured run (clients of the router, ACL). Per run: the scan ticks answered in time (min and mean over
-agents), planning latency p50/p99, the world's LiDAR round p99, the launcher's wall time. Prints a line per
-run and the with/without ratios; `--json` prints the figures. Run it on a quiet machine: the two cores
-are the resource being measured.
+secured run (clients of the router, ACL). `routes`: `--layer-routes all` (every agent hears every drone's
+layers, the scheme before issue 10) against the default per-neighbour routes (comms/layer_routes.py).
+`--n 8,16,24,32` sweeps the swarm size. Per run: the scan ticks answered in time (min and mean over
+agents), planning latency p50/p99, deliveries per agent per second, CPU seconds per agent per second, the
+world's CPU share and LiDAR round p99, the launcher's wall time. Prints a line per run and the
+with/without ratios; `--json` prints the figures. Run it on a quiet machine: the two cores are the
+resource being measured.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import argparse
 import json
 import sys
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +39,7 @@ from launch.fault_bench import run_swarm
 COMPARISONS = {
     "record": (("--no-record",), ("--record",)),
     "security": (("--insecure", "--no-record"), ("--no-record",)),
+    "routes": (("--layer-routes", "all", "--no-record"), ("--no-record",)),
 }
 
 
@@ -44,6 +49,7 @@ def one_run(out: Path, n: int, planner: str, flags: tuple[str, ...], timeout_s: 
     result, wall = run_swarm(out, *common, *flags)
     answers = [a["answered"] / max(1, a["asked"]) for a in result["answers"].values()]
     m = result["measurements"]
+    agents = [a for a in m.get("agents", {}).values() if a.get("wall_s")]
     row: dict[str, Any] = {
         "planner": planner,
         "flags": " ".join(flags),
@@ -53,6 +59,10 @@ def one_run(out: Path, n: int, planner: str, flags: tuple[str, ...], timeout_s: 
         "plan_p50_ms": (m.get("planning_latency_ms") or {}).get("p50"),
         "plan_p99_ms": (m.get("planning_latency_ms") or {}).get("p99"),
         "lidar_p99_ms": (m.get("lidar_round_ms") or {}).get("p99"),
+        # Per agent process: messages decoded and handed on per second, and CPU seconds per second.
+        "deliveries_per_agent_s": _mean([a["messages"]["received"] / a["wall_s"] for a in agents]),
+        "cpu_per_agent": _mean([a["cpu_s"] / a["wall_s"] for a in agents if "cpu_s" in a]),
+        "world_cpu": m["cpu_s"] / m["wall_s"] if m.get("cpu_s") and m.get("wall_s") else None,
         "reached": sum(a["reached"] for a in result["agents"]),
         "n": len(result["agents"]),
         "t_end": result["t_end"],
@@ -71,6 +81,44 @@ def one_run(out: Path, n: int, planner: str, flags: tuple[str, ...], timeout_s: 
     return row
 
 
+# The figures whose with/without ratios close the report.
+SUMMARY_KEYS = ("answered_mean", "plan_p50_ms", "deliveries_per_agent_s", "cpu_per_agent", "lidar_p99_ms")
+
+
+def compare(
+    kind: str,
+    sizes: list[int],
+    planners: list[str],
+    trials: int,
+    timeout_s: float,
+    out: Path | None = None,
+    on_row: Callable[[dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """For each size and planner, `trials` pairs of runs without and with the option of `kind`
+    (COMPARISONS), alternating; one row per run (one_run's figures and `with`)."""
+    without, with_option = COMPARISONS[kind]
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="realtime-bench-") as tmp:
+        root = out or Path(tmp)
+        for n in sizes:
+            for planner in planners:
+                for trial in range(trials):
+                    for on, flags in ((False, without), (True, with_option)):
+                        side = "with" if on else "without"
+                        row = one_run(
+                            root / f"{kind}-n{n}-{planner}-{trial}-{side}", n, planner, flags, timeout_s
+                        )
+                        row["with"] = on
+                        rows.append(row)
+                        if on_row is not None:
+                            on_row(row)
+    return rows
+
+
+def _mean(values: list[float]) -> float | None:
+    return float(np.mean(values)) if values else None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="launch/realtime_bench.py",
@@ -78,37 +126,38 @@ def main(argv: list[str] | None = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--compare", choices=sorted(COMPARISONS), required=True)
-    parser.add_argument("--n", type=int, default=16)
+    parser.add_argument("--n", default="16", help="swarm size, or sizes: 8,16,24,32")
     parser.add_argument("--planners", default="direct,learned")
     parser.add_argument("--trials", type=int, default=2, help="pairs (without, with) per planner")
     parser.add_argument("--timeout", type=float, default=20.0, help="mission timeout, sim s (default 20)")
     parser.add_argument("--out", default=None, help="keep the runs here (default: a temporary folder)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    rows = []
     without, with_option = COMPARISONS[args.compare]
-    with tempfile.TemporaryDirectory(prefix="realtime-bench-") as tmp:
-        out = Path(args.out) if args.out else Path(tmp)
-        for planner in [p.strip() for p in args.planners.split(",") if p.strip()]:
-            for trial in range(args.trials):
-                for on, flags in ((False, without), (True, with_option)):
-                    run_out = out / f"{args.compare}-{planner}-{trial}-{'with' if on else 'without'}"
-                    row = one_run(run_out, args.n, planner, flags, args.timeout)
-                    row["with"] = on
-                    rows.append(row)
-                    if not args.json:
-                        print(_line(row), flush=True)
+    try:
+        sizes = [int(n) for n in args.n.split(",")]
+    except ValueError:
+        parser.error(f"--n takes a swarm size or a comma-separated list of them, got {args.n!r}")
+    rows = compare(
+        args.compare,
+        sizes,
+        [p.strip() for p in args.planners.split(",") if p.strip()],
+        args.trials,
+        args.timeout,
+        Path(args.out) if args.out else None,
+        on_row=None if args.json else lambda row: print(_line(row), flush=True),
+    )
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
-    for planner in dict.fromkeys(r["planner"] for r in rows):
-        off = [r for r in rows if r["planner"] == planner and not r["with"]]
-        on = [r for r in rows if r["planner"] == planner and r["with"]]
-        for key in ("answered_mean", "plan_p50_ms", "lidar_p99_ms"):
-            a = np.mean([r[key] for r in off if r[key] is not None])
-            b = np.mean([r[key] for r in on if r[key] is not None])
+    for n, planner in dict.fromkeys((r["n"], r["planner"]) for r in rows):
+        off = [r for r in rows if r["planner"] == planner and r["n"] == n and not r["with"]]
+        on = [r for r in rows if r["planner"] == planner and r["n"] == n and r["with"]]
+        for key in SUMMARY_KEYS:
+            a = np.mean([r[key] for r in off if r[key] is not None] or [np.nan])
+            b = np.mean([r[key] for r in on if r[key] is not None] or [np.nan])
             print(
-                f"{planner}: {key} without {a:.3g} ({' '.join(without)}), with {b:.3g}"
+                f"N={n} {planner}: {key} without {a:.3g} ({' '.join(without)}), with {b:.3g}"
                 f" ({' '.join(with_option)}): ratio {b / a:.2f}"
             )
     return 0
@@ -119,9 +168,11 @@ def _line(r: dict[str, Any]) -> str:
         return float("nan") if r[key] is None else r[key]
 
     text = (
-        f"{r['planner']:>8} {r['flags']:>22}: answered min"
+        f"N={r['n']} {r['planner']:>8} {r['flags']:>22}: answered min"
         f" {r['answered_min']:.0%} mean {r['answered_mean']:.0%}, plan p50 {ms('plan_p50_ms'):.2f}"
-        f" p99 {ms('plan_p99_ms'):.1f} ms, LiDAR p99 {ms('lidar_p99_ms'):.1f} ms,"
+        f" p99 {ms('plan_p99_ms'):.1f} ms, deliveries {ms('deliveries_per_agent_s'):.0f}/agent/s,"
+        f" CPU {ms('cpu_per_agent'):.2f}/agent, world CPU {ms('world_cpu'):.2f},"
+        f" LiDAR p99 {ms('lidar_p99_ms'):.1f} ms,"
         f" reached {r['reached']}/{r['n']} by {r['t_end']:.1f} s, wall {r['wall_s']:.0f} s"
     )
     if "recording_mb" in r:

@@ -275,6 +275,7 @@ class WorldNode:
                 "messages": {"world": self.bus.stats.as_dict(), "scans_published": self.scans_published},
                 "lidar_round_ms": _percentiles(self.scan_round_ms),
                 "wall_s": wall_s,
+                "cpu_s": time.process_time(),  # the world process's, all threads, since it started
             },
         }
         return self.world.result(extra)
