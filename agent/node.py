@@ -11,7 +11,10 @@ Faults (comms/README.md "Faults"): a neighbour leaves this agent's graph when it
 is logged in the agent's stats (`peer_events`). In sim time no wait for neighbours outlasts its tick:
 once the world has sent a newer scan (it gave up on this tick, e.g. a message was lost) the agent plans
 with what it has. When the world's token goes (the world died, hung past
-its lease, or finished), the agent stops planning and exits cleanly (exit code 0, stats written).
+its lease, or finished) and no scan has come for `NodeConfig.world_gone_confirm_s` since, the agent stops
+planning and exits cleanly (exit code 0, stats written). The second signal is there because a token can
+lapse while its owner lives: on a starved machine a session misses its liveliness lease (seen with 16
+learned agents on 2 cores), and a world still sending scans is not gone.
 Aggregation is unit delay only: a layer message is used for the tick after the one it claims, never
 later (comms/neighbours.py), so a delayed or replayed message is never aggregated into a newer tick.
 """
@@ -24,7 +27,7 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -61,6 +64,7 @@ class AgentStats:
     # "reason": "presence" | "stale" | "message", "wall": time.time(), "tick": the newest scan's tick}.
     peer_events: list[dict] = field(default_factory=list)
     exit_reason: str = "signal"  # "signal" (SIGTERM/SIGINT) or "world_gone"
+    world_token_lapses: int = 0  # the world's token went while its scans still came (not gone)
 
     def record(self, plan: Plan, elapsed_ms: float) -> None:
         self.plans += 1
@@ -79,6 +83,7 @@ class AgentStats:
             "privileged_wait_timeouts": self.privileged_wait_timeouts,
             "peer_events": list(self.peer_events),
             "exit_reason": self.exit_reason,
+            "world_token_lapses": self.world_token_lapses,
         }
 
 
@@ -95,6 +100,9 @@ class NodeConfig:
     # before), but a hung one costs one wait in all, not one per tick until its lease runs out.
     stale_after_s: float = 2.0
     stats_path: Path | None = None
+    # The world's token gone and no scan for this long: the world is gone (module doc). Well inside the
+    # launcher's bound on exits after a world kill (launch/swarm.py WORLD_LOSS_EXIT_BOUND_S, 2 s).
+    world_gone_confirm_s: float = 0.5
     # Layer messages from the drones near this one only (comms/layer_routes.py), routed by the world's
     # poses; None subscribes to every drone's layers (one wildcard: the scheme before issue 10).
     routes: RouteConfig | None = None
@@ -105,6 +113,8 @@ class NodeConfig:
                 f"neighbour_wait_s and stale_after_s must be positive seconds, got {self.neighbour_wait_s!r}"
                 f" and {self.stale_after_s!r}"
             )
+        if not self.world_gone_confirm_s >= 0:
+            raise ValueError(f"world_gone_confirm_s must be >= 0 seconds, got {self.world_gone_confirm_s!r}")
 
 
 class PrivilegedFeed:
@@ -229,6 +239,8 @@ class AgentNode:
         self.world_gone = threading.Event()
         self.world_gone_at: float | None = None  # time.monotonic() when it was noticed
         self._world_seen = False
+        self._world_left_at: float | None = None  # its token went (monotonic s); None while present
+        self._lapse_seen = False  # scans came after the token went (counted once per departure)
         # Staleness (peers whose messages this agent consumes): when each was last heard (monotonic s),
         # and the peers now out of the graph with why.
         self._heard: dict[int, float] = {}
@@ -236,7 +248,8 @@ class AgentNode:
         self._dropped: dict[int, str] = {}
         self.privileged: PrivilegedFeed | None = None
         self._tracks_peers = planner.uses_layers or getattr(planner, "privileged", False)
-        self.scans = bus.mailbox("scan", keys.scan(me))
+        self._scan_key = keys.scan(me)
+        self.scans = bus.mailbox("scan", self._scan_key)
         bus.declare_presence(keys.presence(me))
         # Sim time: which peers the world asked at each tick (from its poses), so a neighbour that
         # finished (reached, collided) is not waited for.
@@ -306,7 +319,9 @@ class AgentNode:
 
     def _on_join(self, key: str) -> None:
         if key == keys.WORLD_PRESENCE:
-            self._world_seen = True
+            with self._lock:
+                self._world_seen = True
+                self._world_left_at = None  # back (after a lapse): present again
             return
         try:
             peer = keys.parse_agent_id(key)
@@ -322,10 +337,12 @@ class AgentNode:
 
     def _on_leave(self, key: str) -> None:
         if key == keys.WORLD_PRESENCE:
-            if self._world_seen and not self.world_gone.is_set():
-                self.world_gone_at = time.monotonic()
-                self.world_gone.set()
-                self.stop.set()
+            with self._lock:
+                if not self._world_seen or self._world_left_at is not None:
+                    return
+                self._world_left_at = time.monotonic()
+                self._lapse_seen = False
+            self._arm_world_check(self.scans.updates)
             return
         try:
             peer = keys.parse_agent_id(key)
@@ -464,10 +481,39 @@ class AgentNode:
         )
         self.stats.record(plan, elapsed_ms)
 
+    def _confirm_world_gone(self, scans_then: int) -> None:
+        """A timer's check, world_gone_confirm_s after the world's token went (or after the last check):
+        no scan since `scans_then` (the scan mailbox's count then) and still no token: the world is gone.
+        Scans still coming: the token lapsed (a starved session missed its lease); look again later."""
+        with self._lock:
+            absent = self._world_left_at is not None
+        if not absent or self.stop.is_set():
+            return
+        scans_now = self.scans.updates
+        if scans_now == scans_then:
+            self.world_gone_at = self._world_left_at
+            self.world_gone.set()
+            self.stop.set()
+            return
+        if not self._lapse_seen:
+            self._lapse_seen = True
+            self.stats.world_token_lapses += 1
+            log.warning("agent %d: the world's token went but its scans still come", self.config.agent_id)
+        self._arm_world_check(scans_now)
+
+    def _arm_world_check(self, scans_then: int) -> None:
+        timer = threading.Timer(self.config.world_gone_confirm_s, self._confirm_world_gone, (scans_then,))
+        timer.daemon = True
+        timer.start()
+
+    def _has_new_scan(self, latest: Mapping[str, dict]) -> bool:
+        msg = latest.get(self._scan_key)
+        return msg is not None and msg["tick"] > self._last_tick
+
     def run(self) -> None:
-        me = keys.scan(self.config.agent_id)
+        me = self._scan_key
         while not self.stop.is_set():
-            if not self.scans.wait(lambda latest: me in latest and latest[me]["tick"] > self._last_tick, 0.2):
+            if not self.scans.wait(self._has_new_scan, 0.2):
                 continue
             msg = self.scans.get(me)
             if msg["tick"] > self._last_tick + 1 and self._last_tick >= 0:

@@ -171,6 +171,28 @@ def test_the_worlds_departure_stops_the_node() -> None:
     assert not runner.is_alive() and node.world_gone.is_set()
 
 
+def test_a_world_token_that_lapses_while_its_scans_still_come_does_not_stop_the_node() -> None:
+    """On a starved machine the world's session can miss its liveliness lease while the world lives:
+    the token goes, its scans keep coming, and the token comes back. The agent must fly on."""
+    node, bus, _ = make_node(False, world_gone_confirm_s=0.2)
+    runner = threading.Thread(target=node.run, daemon=True)
+    runner.start()
+    bus.leave(keys.WORLD_PRESENCE)
+    for tick in range(8):  # 0.8 s of scans, four confirmation windows
+        node.scans._put(keys.scan(0), scan_msg(tick))
+        time.sleep(0.1)
+    assert runner.is_alive() and not node.world_gone.is_set()
+    bus.join(keys.WORLD_PRESENCE)  # the session reconnected: present again
+    time.sleep(0.4)
+    assert runner.is_alive() and node.stats.world_token_lapses == 1 and node.stats.plans == 8
+    # A real departure after that is still seen: no token, no scans.
+    started = time.monotonic()
+    bus.leave(keys.WORLD_PRESENCE)
+    runner.join(timeout=1.0)
+    assert not runner.is_alive() and node.world_gone.is_set()
+    assert 0.2 <= time.monotonic() - started < 1.0
+
+
 def test_a_world_token_never_seen_does_not_stop_the_node() -> None:
     bus = FakeBus()
     node = AgentNode(NodeConfig(agent_id=0), RecordingPlanner(), bus)  # type: ignore[arg-type]
