@@ -1356,6 +1356,28 @@ def finish(
     return 0
 
 
+# Real time: below these answered-in-time fractions the summary says the agents fell behind.
+BEHIND_MIN, BEHIND_MEAN = 0.97, 0.99
+
+
+def headroom_line(result: dict, worst: float, mean: float) -> str:
+    """How much of the machine the run's processes used, and whether the agents kept up with real time."""
+    m = result["measurements"]
+    agents = [a for a in m.get("agents", {}).values() if a.get("cpu_s") and a.get("wall_s")]
+    agents_cpu = sum(a["cpu_s"] / a["wall_s"] for a in agents)
+    world_cpu = m["cpu_s"] / m["wall_s"] if m.get("cpu_s") and m.get("wall_s") else 0.0
+    used = (
+        f"CPU: {len(agents)} agents {agents_cpu:.1f} cores, the world {world_cpu:.1f},"
+        f" of the machine's {os.cpu_count() or 1}"
+    )
+    if worst < BEHIND_MIN or mean < BEHIND_MEAN:
+        return (
+            f"swarm: the agents FELL BEHIND real time (answered in time min {worst:.0%}, mean {mean:.0%});"
+            f" {used}: fly fewer drones, --sim-time, or a bigger machine"
+        )
+    return f"swarm: real time kept (answered in time min {worst:.0%}, mean {mean:.0%}); {used}"
+
+
 def print_summary(result: dict, path: Path) -> None:
     agents = result["agents"]
     reached = sum(a["reached"] for a in agents)
@@ -1368,10 +1390,10 @@ def print_summary(result: dict, path: Path) -> None:
     answers = result.get("answers", {})
     if answers:
         fractions = [a["answered"] / max(1, a["asked"]) for a in answers.values()]
-        print(
-            f"swarm: scan ticks answered in time per agent: min {min(fractions):.0%}, "
-            f"mean {sum(fractions) / len(fractions):.0%}"
-        )
+        worst, mean = min(fractions), sum(fractions) / len(fractions)
+        print(f"swarm: scan ticks answered in time per agent: min {worst:.0%}, mean {mean:.0%}")
+        if result.get("mode") == "real_time":
+            print(headroom_line(result, worst, mean))
     latency = result["measurements"].get("planning_latency_ms")
     if latency:
         print(f"swarm: planning latency p50 {latency['p50']:.2f} ms, p99 {latency['p99']:.2f} ms")

@@ -345,3 +345,20 @@ def test_sim_time_run_with_loss_and_delay_records_its_faults(tmp_path):
     assert all(a["messages"]["fault_delayed"] > 0 for a in agents.values())
     answered = [a["answered"] / a["asked"] for a in result["answers"].values()]
     assert min(answered) < 1.0  # some ticks lost a scan or a traj
+
+
+def test_the_summary_says_when_agents_fall_behind_real_time():
+    from launch.swarm import headroom_line
+
+    result = {
+        "measurements": {
+            "cpu_s": 3.0,
+            "wall_s": 10.0,
+            "agents": {"0": {"cpu_s": 5.0, "wall_s": 10.0}, "1": {"cpu_s": 7.0, "wall_s": 10.0}},
+        }
+    }
+    behind = headroom_line(result, 0.9, 0.995)
+    assert "FELL BEHIND" in behind and "min 90%" in behind and "2 agents 1.2 cores, the world 0.3" in behind
+    assert "FELL BEHIND" in headroom_line(result, 0.98, 0.985)  # the mean below 99 %
+    kept = headroom_line(result, 0.98, 0.995)
+    assert kept.startswith("swarm: real time kept") and "2 agents 1.2 cores" in kept
