@@ -2,9 +2,10 @@
 
 Closest q to a guess q* (both axis-major, ego frame) subject to the initial conditions
 x0 = [0, v0, a0], |MINVO velocity vertices| <= v_max and |MINVO acceleration vertices| <= a_max
-per axis, and optionally the learned collision row g^T q <= 0. The problem is built once and only
-its vectors change per call (warm start). The learned planner and the expert both use it; the
-differentiable training layer (agent/policy/qp_layer.py) builds on the same `qp_constraints`.
+per axis, and optionally the learned collision row g^T q <= 0 and the scan corridor's planes. The
+problems are built once and only their data change per call (warm mode). The learned planner and
+the expert both use it; the differentiable training layer (agent/policy/qp_layer.py) builds on the
+same `qp_constraints`.
 """
 
 from __future__ import annotations
@@ -28,6 +29,16 @@ _INF = 1e20
 # When the scan corridor cannot hold with the limits (an obstacle came closer than the clearance
 # faster than the drone can back off), the same planes are tried with these fractions of it.
 CORRIDOR_RELAXATION = (0.5, 0.25)
+# Warm mode keeps one corridor problem per size class: room for a multiple of this many planes.
+CORRIDOR_PLANE_STEP = 4
+# A corridor plane or the learned row counts as binding when the solution is within this of it
+# (metres; the learned row: times |g|). Only the order of the solves in warm mode depends on it.
+_BINDING_TOLERANCE = 1e-4
+# A warm solution is retried cold when a multiplier above this pushes on a bound farther than the
+# slack (unit rows) from the solution (`_misplaced_multipliers`). On recorded and random flights the
+# largest such multiplier of a cold solve was 6e-8; those of the warm solves it caught, 1e-5 to 1.
+_MULTIPLIER_TOLERANCE = 1e-6
+_COMPLEMENTARITY_SLACK = 1e-3
 
 
 @dataclass(frozen=True)
@@ -121,16 +132,41 @@ def _new_qp(n: int, n_eq: int, n_in: int, eps_abs: float) -> proxsuite.proxqp.de
     return qp
 
 
-def _solve(qp: proxsuite.proxqp.dense.QP) -> np.ndarray | None:
-    """Solve warm when a previous result exists, cold otherwise; None unless solved."""
+def _misplaced_multipliers(
+    qp: proxsuite.proxqp.dense.QP, rows: tuple[np.ndarray, np.ndarray, np.ndarray]
+) -> bool:
+    """Whether a solution's inequality multipliers push on a bound it is not at: some row with
+    |z| > _MULTIPLIER_TOLERANCE whose bound on z's side (z > 0: upper) is more than
+    _COMPLEMENTARITY_SLACK away. Such a point is no optimum (complementarity fails) even with
+    small primal and dual residuals; `rows` is the problem's (C, l, u)."""
+    c, lo, hi = rows
+    z = qp.results.z
+    cx = c @ qp.results.x
+    upper = (z > _MULTIPLIER_TOLERANCE) & (hi - cx > _COMPLEMENTARITY_SLACK)
+    lower = (z < -_MULTIPLIER_TOLERANCE) & (cx - lo > _COMPLEMENTARITY_SLACK)
+    return bool(upper.any() or lower.any())
+
+
+def _solve(
+    qp: proxsuite.proxqp.dense.QP, rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+) -> np.ndarray | None:
+    """Solve warm when a previous result exists, cold otherwise; None unless solved. `rows`, the
+    problem's (C, l, u), lets a warm solution be checked (`_misplaced_multipliers`)."""
     guess = proxsuite.proxqp.InitialGuess
     solved = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
     # proxsuite 0.8 segfaults when asked to warm start a freshly initialised problem, so the first
     # solve after init is cold (NO_INITIAL_GUESS, set by _new_qp).
     qp.solve()
-    if qp.results.info.status != solved and qp.settings.initial_guess != guess.NO_INITIAL_GUESS:
+    if qp.settings.initial_guess != guess.NO_INITIAL_GUESS and (
+        qp.results.info.status != solved or (rows is not None and _misplaced_multipliers(qp, rows))
+    ):
         # Warm starts from a distant previous solution were seen reporting feasible problems as
-        # primal infeasible (about 1 in 2 on random problems); only a cold solve may say so.
+        # primal infeasible (about 1 in 2 on random problems); only a cold solve may say so. They
+        # were also seen stopping, reported solved with residuals below 1e-6, at points up to 50 %
+        # above the optimum, their multipliers on rows far from their bounds (proxsuite 0.8 does
+        # not check complementarity): about 1 in 3 limits-only solves of a recorded flight, most
+        # of them close, but 1 call in 5 of it without the corridor ended 0.1 % to 40 % above the
+        # optimum. A cold solve replaces those too.
         qp.settings.initial_guess = guess.NO_INITIAL_GUESS
         qp.solve()
     qp.settings.initial_guess = guess.WARM_START_WITH_PREVIOUS_RESULT
@@ -152,6 +188,12 @@ class Projector:
     that row (its matrix changes with g) is solved, and dropped (status FALLBACK) if infeasible.
     Every accepted solution is checked against every row, and the pinned control points are set to
     their exact values, so p(0), v(0), a(0) never jump.
+
+    With a scan corridor the problem with the limits, the corridor's rows and g is solved when the
+    limits-only optimum leaves the corridor or violates g (see `project` for the fallbacks). Warm,
+    it is one of a few persistent problems with room for the corridor's rows (`_CorridorQP`),
+    solved cold but without a fresh set-up; and when the corridor bound the previous call's
+    solution, the limits-only solve is skipped (`_project_warm_in_corridor`).
 
     `warm_start=False` solves every problem from a fresh initialisation (about 1 ms instead of 0.1):
     ProxQP's results vary in their last bits with heap alignment, and through warm starts such
@@ -178,6 +220,11 @@ class Projector:
             np.zeros(Q_SIZE), np.zeros(self._a.shape[0]), self._c, -self._bound, self._bound
         )
         self._learned_qp: proxsuite.proxqp.dense.QP | None = None
+        # Warm mode: the persistent corridor problems by their number of corridor rows, and whether
+        # the corridor (or g) bound the last corridor call's solution (then the next call starts
+        # with the full problem, `_project_warm_in_corridor`).
+        self._corridor_qps: dict[int, _CorridorQP] = {}
+        self._corridor_binds = False
 
         pinned = np.zeros(Q_SIZE, dtype=bool)
         for axis in range(N_AXES):
@@ -235,17 +282,38 @@ class Projector:
         rows: tuple[np.ndarray, np.ndarray],
         g: np.ndarray | None,
     ) -> np.ndarray | None:
-        """The limits, the corridor's rows and (if given) the learned row in one problem; its size
-        changes with the corridor, so it is set up afresh (cold) every call."""
-        c, lo, hi = [self._c, rows[0]], [-self._bound, np.full(rows[1].shape, -_INF)], [self._bound, rows[1]]
-        if g is not None:
-            c.append(g[None, :] / max(float(np.linalg.norm(g)), 1e-12))
-            lo.append(np.array([-_INF]))
-            hi.append(np.array([0.0]))
-        qp = self._init_qp(-q_star, b / self._eq_norms, np.vstack(c), np.concatenate(lo), np.concatenate(hi))
+        """The limits, the corridor's rows and (if given) the learned row in one problem. Its size
+        changes with the corridor: with `warm_start=False` it is set up afresh (cold) every call;
+        warm, a persistent problem with room for the corridor takes its rows (`_CorridorQP`)."""
+        if self.warm_start:
+            qp = self._warm_corridor_qp(rows[0].shape[0]).load(-q_star, b / self._eq_norms, rows, g)
+        else:
+            c, lo, hi = (
+                [self._c, rows[0]],
+                [-self._bound, np.full(rows[1].shape, -_INF)],
+                [self._bound, rows[1]],
+            )
+            if g is not None:
+                c.append(g[None, :] / max(float(np.linalg.norm(g)), 1e-12))
+                lo.append(np.array([-_INF]))
+                hi.append(np.array([0.0]))
+            qp = self._init_qp(
+                -q_star, b / self._eq_norms, np.vstack(c), np.concatenate(lo), np.concatenate(hi)
+            )
         q = self._accept(_solve(qp), q_pinned, g, rows)
         self.last_iterations += int(qp.results.info.iter)
         return q
+
+    def _warm_corridor_qp(self, n_rows: int) -> _CorridorQP:
+        """The persistent problem for a corridor of `n_rows` rows: the one with room for the next
+        multiple of CORRIDOR_PLANE_STEP planes, built when first needed (a corridor of the default
+        24 planes at most makes at most 6)."""
+        step = CORRIDOR_PLANE_STEP * (self.spline.n_control - 3)
+        slots = max(1, -(-n_rows // step)) * step
+        qp = self._corridor_qps.get(slots)
+        if qp is None:
+            qp = self._corridor_qps[slots] = _CorridorQP(self._a, self._c, self._bound, slots, self._eps_abs)
+        return qp
 
     def _init_qp(self, g: np.ndarray, b: np.ndarray, c: np.ndarray, lo: np.ndarray, hi: np.ndarray):
         qp = _new_qp(Q_SIZE, self._a.shape[0], c.shape[0], self._eps_abs)
@@ -258,8 +326,8 @@ class Projector:
             qp.update(g=-q_star, b=b / self._eq_norms)
         else:
             qp = self._init_qp(-q_star, b / self._eq_norms, self._c, -self._bound, self._bound)
-        q = self._accept(_solve(qp), q_pinned)
-        self.last_iterations = int(qp.results.info.iter)
+        q = self._accept(_solve(qp, (self._c, -self._bound, self._bound)), q_pinned)
+        self.last_iterations += int(qp.results.info.iter)
         if q is not None:
             return q
         # Reliable path: eliminated, per-axis, cold.
@@ -276,13 +344,13 @@ class Projector:
     ) -> np.ndarray | None:
         scale = max(float(np.linalg.norm(g)), 1e-12)
         c = np.vstack([self._c, g[None, :] / scale])
+        lo, hi = np.append(-self._bound, -_INF), np.append(self._bound, 0.0)
         qp = self._learned_qp
         if qp is not None and self.warm_start:
             qp.update(g=-q_star, b=b / self._eq_norms, C=c)
         else:
-            lo, hi = np.append(-self._bound, -_INF), np.append(self._bound, 0.0)
             qp = self._learned_qp = self._init_qp(-q_star, b / self._eq_norms, c, lo, hi)
-        q = self._accept(_solve(qp), q_pinned, g)
+        q = self._accept(_solve(qp, (c, lo, hi)), q_pinned, g)
         self.last_iterations += int(qp.results.info.iter)
         return q
 
@@ -308,6 +376,9 @@ class Projector:
         if g is not None:
             g = _check_vector("g", g, Q_SIZE)
         b, q_pinned = self._pinned_values(v0, a0)
+        self.last_iterations = 0
+        if self.warm_start and self._corridor_binds and corridor is not None and corridor.n_planes > 0:
+            return self._project_warm_in_corridor(q_star, b, q_pinned, g, corridor)
 
         q = self._solve_limits(q_star, b, q_pinned)
         if q is None:
@@ -323,6 +394,33 @@ class Projector:
         log.debug("QP with the learned row infeasible; dropping the row")
         return Projection(q, PlanStatus.FALLBACK, self.last_iterations)
 
+    def _project_warm_in_corridor(
+        self,
+        q_star: np.ndarray,
+        b: np.ndarray,
+        q_pinned: np.ndarray,
+        g: np.ndarray | None,
+        corridor: Corridor,
+    ) -> Projection:
+        """Warm mode, when the corridor (or g) bound the last corridor call's solution: the full
+        problem first, skipping the limits-only solve, whose optimum would most likely be outside
+        (adding constraints that the limits-only optimum satisfies leaves it optimal, so both orders
+        give the same optimum). If the full problem fails, the usual sequence takes over (without
+        solving it again), so the statuses are those of `_project_in_corridor`."""
+        rows = self.corridor_rows(corridor)
+        q = self._solve_corridor(q_star, b, q_pinned, rows, g)
+        if q is not None:
+            near = (rows[0] @ q - rows[1]).max() > -_BINDING_TOLERANCE
+            self._corridor_binds = bool(near) or (
+                g is not None and float(g @ q) > -_BINDING_TOLERANCE * float(np.linalg.norm(g))
+            )
+            return Projection(q, PlanStatus.OK, self.last_iterations)
+        q_limits = self._solve_limits(q_star, b, q_pinned)
+        if q_limits is None:
+            log.debug("QP with limits only infeasible; braking")
+            return Projection(self._braking.solve(q_pinned), PlanStatus.BRAKING, self.last_iterations)
+        return self._project_in_corridor(q_limits, q_star, b, q_pinned, g, corridor, rows)
+
     def _project_in_corridor(
         self,
         q_limits: np.ndarray,
@@ -331,14 +429,19 @@ class Projector:
         q_pinned: np.ndarray,
         g: np.ndarray | None,
         corridor: Corridor,
+        tried: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> Projection:
-        rows = self.corridor_rows(corridor)
+        """`tried`: the corridor's rows when the full problem with them already failed this call."""
+        rows = self.corridor_rows(corridor) if tried is None else tried
         inside = float((rows[0] @ q_limits - rows[1]).max()) <= 0.0
-        if inside and (g is None or float(g @ q_limits) <= 0.0):
+        binds = not (inside and (g is None or float(g @ q_limits) <= 0.0))
+        self._corridor_binds = binds
+        if not binds:
             return Projection(q_limits, PlanStatus.OK, self.last_iterations)
-        q = self._solve_corridor(q_star, b, q_pinned, rows, g)
-        if q is not None:
-            return Projection(q, PlanStatus.OK, self.last_iterations)
+        if tried is None:
+            q = self._solve_corridor(q_star, b, q_pinned, rows, g)
+            if q is not None:
+                return Projection(q, PlanStatus.OK, self.last_iterations)
         if g is not None:
             q = self._solve_corridor(q_star, b, q_pinned, rows, None)
             if q is not None:
@@ -350,6 +453,60 @@ class Projector:
                 return Projection(q, PlanStatus.FALLBACK, self.last_iterations)
         log.debug("QP inside the scan corridor infeasible; braking")
         return Projection(self._braking.solve(q_pinned), PlanStatus.BRAKING, self.last_iterations)
+
+
+class _CorridorQP:
+    """Warm mode's persistent corridor problem with room for `slots` corridor rows: the limits rows,
+    then the slots, then one slot for the learned row; a slot not used by this call's corridor (or
+    without g) is a zero row with the bounds +-_INF, which never binds (0 is always inside).
+
+    proxsuite clips bounds beyond +-1e20 to +-1e20 when it sets a problem up, but not when a cold
+    retry reloads it (dense solve, "dirty" path), so the bounds are _INF itself, never np.inf. A zero
+    row gets the unit scale from the Ruiz equilibration (it skips rows of norm 0).
+
+    Every solve is cold (NO_INITIAL_GUESS, set before `update` so that it resets the previous
+    iterates and proximal parameters): on the recorded flights, warm starts from the previous
+    tick's corridor solution (another corridor, another ego frame) took more iterations than cold
+    solves (22 against 14 on average) and several times stopped, reported solved, well above the
+    optimum. What this saves over a fresh problem is the set-up: the allocation and, above all,
+    the Ruiz equilibration (most of the ~0.5 ms `init`): it is computed once, at construction, on
+    the limits rows alone (the slots zero), and kept (`update_preconditioner=False`); any positive
+    diagonal scaling is valid, and the corridor's rows are unit rows like the limits'."""
+
+    def __init__(self, a: np.ndarray, c: np.ndarray, bound: np.ndarray, slots: int, eps_abs: float) -> None:
+        self._n_limits, self._used = c.shape[0], 0
+        n_in = c.shape[0] + slots + 1
+        self._c = np.zeros((n_in, Q_SIZE))
+        self._c[: c.shape[0]] = c
+        lo = np.full(n_in, -_INF)
+        lo[: c.shape[0]] = -bound
+        self._hi = np.full(n_in, _INF)
+        self._hi[: c.shape[0]] = bound
+        self.qp = _new_qp(Q_SIZE, a.shape[0], n_in, eps_abs)
+        self.qp.init(np.eye(Q_SIZE), np.zeros(Q_SIZE), a, np.zeros(a.shape[0]), self._c, lo, self._hi)
+
+    def load(
+        self, cost: np.ndarray, b: np.ndarray, rows: tuple[np.ndarray, np.ndarray], g: np.ndarray | None
+    ) -> proxsuite.proxqp.dense.QP:
+        """Set this call's linear cost, equality right-hand side (both scaled as the problem's rows),
+        corridor rows and learned row; the problem is then ready for a cold `_solve`."""
+        start, n_rows = self._n_limits, rows[0].shape[0]
+        c, hi = self._c, self._hi
+        c[start : start + n_rows] = rows[0]
+        hi[start : start + n_rows] = rows[1]
+        if self._used > n_rows:  # slots the previous corridor used and this one leaves empty
+            c[start + n_rows : start + self._used] = 0.0
+            hi[start + n_rows : start + self._used] = _INF
+        self._used = n_rows
+        if g is not None:
+            c[-1] = g / max(float(np.linalg.norm(g)), 1e-12)
+            hi[-1] = 0.0
+        else:
+            c[-1] = 0.0
+            hi[-1] = _INF
+        self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+        self.qp.update(g=cost, b=b, C=c, u=hi, update_preconditioner=False)
+        return self.qp
 
 
 class _AxisQP:
