@@ -12,12 +12,18 @@ Memoryless by design: the local goal is a function of (scan, goal offset) alone,
 features can be computed again from any stored sample and agree with what the runtime computes.
 Unknown space (beyond R, behind what the scan hit) counts as free; the cost beyond the grid is the
 straight distance to the goal. Guidance only: keeping clear is the corridor's and the QP's job.
+
+Fast and bit-exact: the guide's output is a trained network's input, so the speed-ups below
+(_cells_near, _in_sight, _shortest_paths, the array voxel memory) give the very same floats as the
+straightforward version (kept as the reference in agent/scan_guide_bench.py, which times it
+against this one: `python -m agent.scan_guide_bench`; tests/agent/test_scan_guide_speed.py).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -110,6 +116,57 @@ def _grid(cells_per_side: int, resolution: float) -> tuple[np.ndarray, ...]:
     return centres, np.concatenate(src), np.concatenate(dst), np.concatenate(length), surface
 
 
+# Row width of _Tables' neighbour table: a cell's 13 neighbours of higher index, padded to 16 so
+# that a row's flags are two 8-byte words (_shortest_paths counts them with a multiply).
+_ROW = 16
+
+
+@dataclass(frozen=True, eq=False)
+class _Tables:
+    """What every search over one grid shares (_tables caches it): the centres, and each cell's
+    neighbours of higher index (one direction of each edge, as _grid's src < dst) in ascending
+    order, the order csr_matrix sorts a row's entries into."""
+
+    n: int
+    resolution: float
+    centres: np.ndarray  # (C, 3), _grid's
+    norms: np.ndarray  # (C,) np.linalg.norm(centres, axis=1)
+    surface: np.ndarray  # (C,) bool, _grid's
+    offsets: np.ndarray  # (_ROW,) neighbour = cell + offset (linear index; 0 for the padding)
+    inside: np.ndarray  # (C, _ROW) bool: that neighbour exists (in the grid, not padding)
+    cols: np.ndarray  # (C * _ROW,) int32, the neighbour's index
+    lengths: np.ndarray  # (C * _ROW,) the edge's length, bit for bit _grid's
+
+
+@lru_cache(maxsize=4)
+def _tables(cells_per_side: int, resolution: float) -> _Tables:
+    n = cells_per_side
+    centres, _, _, _, surface = _grid(n, resolution)
+    forward = sorted(
+        (off for off in itertools.product((-1, 0, 1), repeat=3) if off > (0, 0, 0)),
+        key=lambda off: (off[0] * n + off[1]) * n + off[2],
+    )
+    ijk = np.stack(np.unravel_index(np.arange(n**3), (n,) * 3), axis=1)
+    inside = np.zeros((n**3, _ROW), bool)
+    offsets = np.zeros(_ROW, np.int64)
+    lengths = np.zeros(_ROW)
+    for k, off in enumerate(forward):
+        inside[:, k] = np.all((ijk + off >= 0) & (ijk + off < n), axis=1)
+        offsets[k] = (off[0] * n + off[1]) * n + off[2]
+        lengths[k] = resolution * float(np.linalg.norm(off))  # as _grid computes it
+    return _Tables(
+        n=n,
+        resolution=resolution,
+        centres=centres,
+        norms=np.linalg.norm(centres, axis=1),
+        surface=surface,
+        offsets=offsets,
+        inside=inside,
+        cols=(np.arange(n**3)[:, None] + offsets).astype(np.int32).reshape(-1),
+        lengths=np.tile(lengths, n**3),
+    )
+
+
 class ScanGuide:
     """One drone's guide over time, called once per tick: scan_local_goal plus two memories. The
     hysteresis of `config.keep_route` remembers the last route's exit; the stuck check blocks where
@@ -166,37 +223,79 @@ class ScanGuide:
     def _remember(self, points: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """This tick's returns plus the remembered voxels' centres within the grid's reach (ego
         frame). Voxels are keyed in the goal's frame (world axes, origin at the goal), which stays
-        fixed while the drone moves."""
+        fixed while the drone moves.
+
+        The memory is a table of voxels in the order they were first hit (since they were last
+        forgotten), which is the order the remembered points come out in (the kd-tree the guide
+        builds on them depends on it), plus the same keys sorted, to look this tick's up."""
         c = self.config
         pts = np.asarray(points, float).reshape(-1, 3)
         pts = pts[np.isfinite(pts).all(axis=1)]
         if c.memory_calls <= 0:
             return pts
         self._tick += 1
-        keys = np.unique(np.floor((pts - goal) / c.memory_voxel_m).astype(np.int64), axis=0)
-        for key in map(tuple, keys):
-            hits, _ = self._voxels.get(key, (0, 0))
-            self._voxels[key] = (hits + 1, self._tick)
-        oldest = self._tick - c.memory_calls
-        self._voxels = {k: v for k, v in self._voxels.items() if v[1] > oldest}
+        codes = np.unique(_pack(np.floor((pts - goal) / c.memory_voxel_m).astype(np.int64)))
+        at = np.searchsorted(self._sorted, codes)
+        seen = at < len(self._sorted)
+        seen[seen] = self._sorted[at[seen]] == codes[seen]
+        slot = self._slot[at[seen]]
+        self._hits[slot] += 1
+        self._last[slot] = self._tick
+        fresh = codes[~seen]  # sorted, as the dict of old took them in
+        count = len(self._codes)
+        self._codes = np.concatenate([self._codes, fresh])
+        self._hits = np.concatenate([self._hits, np.ones(len(fresh), np.int64)])
+        self._last = np.concatenate([self._last, np.full(len(fresh), self._tick, np.int64)])
+        self._sorted = np.insert(self._sorted, at[~seen], fresh)
+        self._slot = np.insert(self._slot, at[~seen], np.arange(count, count + len(fresh)))
+        alive = self._last > self._tick - c.memory_calls
+        if not alive.all():
+            renumber = np.cumsum(alive) - 1
+            stays = alive[self._slot]
+            self._sorted, self._slot = self._sorted[stays], renumber[self._slot[stays]]
+            self._codes, self._hits, self._last = self._codes[alive], self._hits[alive], self._last[alive]
         # Hit this tick (last == now): in this tick's returns already.
-        kept = [k for k, (hits, last) in self._voxels.items() if hits >= c.memory_hits and last != self._tick]
-        if not kept:
+        kept = (self._hits >= c.memory_hits) & (self._last != self._tick)
+        if not kept.any():
             return pts
-        remembered = (np.array(kept, float) + 0.5) * c.memory_voxel_m + goal
+        remembered = (_unpack(self._codes[kept]).astype(float) + 0.5) * c.memory_voxel_m + goal
         reach = self.sensing_range + 2 * c.resolution_m + c.clearance_m
         remembered = remembered[np.all(np.abs(remembered) <= reach, axis=1)]
         return np.vstack([pts, remembered])
 
     def reset(self) -> None:
         """Forget everything (a new flight)."""
-        self._voxels: dict[tuple[int, int, int], tuple[int, int]] = {}  # key -> (ticks hit, last tick hit)
+        # The voxel memory (_remember): per voxel in first-hit order its key (_pack), the ticks it
+        # was hit in and the last one; and the keys sorted with each one's place in that order.
+        self._codes = np.zeros(0, np.int64)
+        self._hits = np.zeros(0, np.int64)
+        self._last = np.zeros(0, np.int64)
+        self._sorted = np.zeros(0, np.int64)
+        self._slot = np.zeros(0, np.int64)
         self._tick = 0
         self._exit_from_goal: np.ndarray | None = None
         self._target_from_goal: np.ndarray | None = None
         self._blocked: list[np.ndarray] = []  # per blocked route, (k, 3) points minus the goal
         self._best, self._since = np.inf, 0
         self.blocks = 0  # routes blocked so far (a diagnostic)
+
+
+# A voxel key (3 int64) packed into one int64, 21 bits an axis, so that keys sort as the rows of
+# np.unique(keys, axis=0) do (lexicographically): +-2^20 voxels, 200 km at 0.2 m.
+_KEY_BITS = 21
+_KEY_HALF = 1 << (_KEY_BITS - 1)
+
+
+def _pack(keys: np.ndarray) -> np.ndarray:
+    if keys.size and (keys.min() < -_KEY_HALF or keys.max() >= _KEY_HALF):
+        raise ValueError(f"ScanGuide memory: a return {_KEY_HALF} voxels or more from the goal")
+    k = keys + _KEY_HALF
+    return (k[:, 0] << (2 * _KEY_BITS)) | (k[:, 1] << _KEY_BITS) | k[:, 2]
+
+
+def _unpack(codes: np.ndarray) -> np.ndarray:
+    mask = (1 << _KEY_BITS) - 1
+    return np.stack([codes >> (2 * _KEY_BITS), (codes >> _KEY_BITS) & mask, codes & mask], axis=1) - _KEY_HALF
 
 
 def guide_for(goal_source: str, sensing_range: float, clearance_m: float | None = None) -> ScanGuide | None:
@@ -255,37 +354,28 @@ def _guide(
     view = config.clearance_m + 0.5 * config.resolution_m
 
     def in_sight(targets: np.ndarray) -> np.ndarray:
-        return _segments_clear(tree, np.zeros(3), targets, keep) & _segments_clear(
-            tree, np.zeros(3), targets, view, skip_m=0.5
-        )
+        return _in_sight(tree, targets, keep, view)
 
     if in_sight(straight[None])[0]:
         return straight, None
 
     res = config.resolution_m
     n = 2 * int(np.ceil(sensing_range / res)) + 3  # R + one cell each way, odd: the drone is a centre
-    centres, src, dst, length, surface = _grid(n, res)
-    gap = tree.query(centres, distance_upper_bound=config.clearance_m + 0.5 * res)[0]
-    free = ~np.isfinite(gap)
+    grid = _tables(n, res)
+    centres, surface = grid.centres, grid.surface
+    free = ~_cells_near(pts, config.clearance_m + 0.5 * res, grid, lambda: tree)
     if blocked is not None and len(blocked):
-        near = cKDTree(blocked).query(centres, distance_upper_bound=config.block_radius_m)[0]
-        spared = (np.linalg.norm(centres, axis=1) <= 0.75) | (np.linalg.norm(centres - goal, axis=1) <= 1.0)
-        free &= ~np.isfinite(near) | spared
+        blocked = np.asarray(blocked, float).reshape(-1, 3)
+        near = _cells_near(blocked, config.block_radius_m, grid, lambda: cKDTree(blocked))
+        spared = (grid.norms <= 0.75) | (np.linalg.norm(centres - goal, axis=1) <= 1.0)
+        free &= ~near | spared
     start = len(centres) // 2
     free[start] = False  # the drone joins the grid only through the cells below
-    ok = free[src] & free[dst]
     # The drone's first step: to each free cell within 1 m it sees with the clearance (so never
     # through the thin wall of returns a drone closer than the clearance may face).
-    first = np.flatnonzero(free & (np.linalg.norm(centres, axis=1) <= 1.0))
+    first = np.flatnonzero(free & (grid.norms <= 1.0))
     first = first[_segments_clear(tree, np.zeros(3), centres[first], keep)]
-    graph = csr_matrix(
-        (
-            np.concatenate([length[ok], np.linalg.norm(centres[first], axis=1)]),
-            (np.concatenate([src[ok], np.full(first.size, start)]), np.concatenate([dst[ok], first])),
-        ),
-        shape=(len(centres),) * 2,
-    )
-    cost, pred = dijkstra(graph, directed=False, indices=start, return_predecessors=True)
+    cost, pred = _shortest_paths(grid, free, start, first, np.linalg.norm(centres[first], axis=1))
 
     # Where the path leaves the known grid: a surface cell (then straight to the goal through
     # unknown space), or the goal's own cell when the goal lies inside the grid.
@@ -348,3 +438,133 @@ def _segments_clear(
         samples[near] = 1e6
     d = tree.query(samples.reshape(-1, 3), distance_upper_bound=keep)[0].reshape(len(targets), -1)
     return ~np.isfinite(d).any(axis=1)  # finite: a point nearer than `keep`
+
+
+def _in_sight(
+    tree: cKDTree, targets: np.ndarray, keep: float, view: float, skip_m: float = 0.5
+) -> np.ndarray:
+    """(K,) what `_segments_clear(tree, 0, targets, keep) & _segments_clear(tree, 0, targets, view,
+    skip_m)` says, from one query of the samples instead of two (keep < view). The query at `view`
+    gives each sample's nearest distance d when below view: d >= view is what the second call finds
+    (its samples within skip_m of the drone aside: it moves them to 1e6, where no point is), d < keep
+    what the first finds, but for a d within a rounding error of keep (cKDTree compares squares),
+    which the first call's own query decides."""
+    a = np.zeros(3)
+    if (
+        len(targets) == 0
+        or not (0 < keep < view)
+        or np.any(np.abs(tree.maxes) > 1e5)
+        or np.any(np.abs(tree.mins) > 1e5)
+    ):
+        return _segments_clear(tree, a, targets, keep) & _segments_clear(
+            tree, a, targets, view, skip_m=skip_m
+        )
+    # The samples, exactly as _segments_clear makes them.
+    length = float(np.linalg.norm(targets - a, axis=1).max())
+    steps = max(2, int(np.ceil(length / 0.1)) + 1)
+    u = np.linspace(0.0, 1.0, steps)[1:]
+    samples = a + u[None, :, None] * (targets - a)[:, None, :]
+    skipped = np.linalg.norm(samples - a, axis=-1) <= skip_m
+    d = tree.query(samples.reshape(-1, 3), distance_upper_bound=view)[0].reshape(len(targets), -1)
+    seen = ~(np.isfinite(d) & ~skipped).any(axis=1)
+    bound = keep * keep
+    tol = 1e-9 * max(1.0, bound)
+    d2 = d * d
+    too_close = d2 < bound - tol
+    tie = np.abs(d2 - bound) <= tol
+    if tie.any():
+        too_close[tie] = np.isfinite(tree.query(samples[tie], distance_upper_bound=keep)[0])
+    return seen & ~too_close.any(axis=1)
+
+
+# _cells_near's box distances are computed _STENCIL_CHUNK at a time (about 0.5 MB, cache-sized); past
+# _STENCIL_MAX of them in all (8000 points at 0.85 m and 0.5 m cells) the tree's query is as fast.
+_STENCIL_CHUNK = 1 << 16
+_STENCIL_MAX = 1 << 19
+
+
+def _cells_near(points: np.ndarray, radius: float, grid: _Tables, tree: Callable[[], cKDTree]) -> np.ndarray:
+    """(C,) bool: which cells have one of `points` strictly nearer than `radius`: exactly what
+    `np.isfinite(tree().query(grid.centres, distance_upper_bound=radius)[0])` says, at a fraction of
+    its cost. The squared distances from each point to the k^3 cells of the box around it that holds
+    every cell within the radius are computed here at once; a cell within a rounding error of the
+    bound (cKDTree's arithmetic may differ from this one in the last bits) is left to the tree."""
+    n, res, half = grid.n, grid.resolution, grid.n // 2
+    reach = radius + 1e-6  # a hair more, so that rounding cannot leave a cell out of the box
+    k = int(2 * reach // res) + 1  # the box's cells per axis
+    # A point farther than `reach` beyond the grid's outer centres along an axis is near no cell.
+    points = points[np.all(np.abs(points) <= half * res + reach, axis=1)]
+    if len(points) * k**3 > _STENCIL_MAX:
+        return np.isfinite(tree().query(grid.centres, distance_upper_bound=radius)[0])
+    bound = radius * radius
+    tol = 1e-9 * max(1.0, bound)  # orders of magnitude above the rounding error of either
+    # Cell indices on a grid padded by k each side, where every box fits; cropped below.
+    w = n + 2 * k
+    box = ((np.arange(k)[:, None, None] * w + np.arange(k)[None, :, None]) * w + np.arange(k)).reshape(-1)
+    padded = np.zeros(w**3, bool)
+    ties = []
+    step = max(1, _STENCIL_CHUNK // k**3)
+    for at in range(0, len(points), step):
+        p = np.ascontiguousarray(points[at : at + step].T)  # (3, m): the long axis last (numpy's inner loops)
+        m = p.shape[1]
+        lo = np.ceil((p - reach) / res)  # (3, m) the box's first cell, in cells from the centre
+        # The centres' coordinates exactly as _grid computes them: (integer index - half) * res.
+        d = (lo[:, None, :] + np.arange(k, dtype=float)[:, None]) * res - p[:, None, :]  # (3, k, m)
+        d2 = d * d
+        total = ((d2[0][:, None, None, :] + d2[1][None, :, None, :]) + d2[2][None, None, :, :]).reshape(-1, m)
+        first = lo.astype(np.int64) + half + k
+        base = (first[0] * w + first[1]) * w + first[2]
+        hit = np.flatnonzero(total <= bound + tol)  # (box cell, point) pairs, flat
+        sure = total.reshape(-1).take(hit) < bound - tol
+        if not sure.all():  # a distance within tol of the bound
+            ties.append(box[hit[~sure] // m] + base[hit[~sure] % m])
+            hit = hit[sure]
+        which = hit // m
+        padded[box[which] + base[hit - which * m]] = True
+    near = padded.reshape(w, w, w)[k : k + n, k : k + n, k : k + n].reshape(-1)
+    if ties:
+        ijk = np.stack(np.unravel_index(np.concatenate(ties), (w, w, w))) - k
+        ijk = ijk[:, np.all((ijk >= 0) & (ijk < n), axis=0)]  # padding cells are no cells
+        cell = np.unique((ijk[0] * n + ijk[1]) * n + ijk[2])
+        cell = cell[~near[cell]]
+        if cell.size:
+            near[cell] = np.isfinite(tree().query(grid.centres[cell], distance_upper_bound=radius)[0])
+    return near
+
+
+def _shortest_paths(
+    grid: _Tables, free: np.ndarray, start: int, first: np.ndarray, first_length: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """scipy's dijkstra (cost, predecessor) from `start` over the undirected graph of _grid's edges
+    between free cells plus the edges (start, first) of length `first_length`, on the very CSR
+    matrix (indptr, indices, data) that csr_matrix((data, (row, col))) builds from that edge list
+    (rows of ascending columns), so the same search and ties: masked out of _tables' fixed neighbour
+    table instead of sorted. `free[start]` must be False (the start's row is its `first` edges)."""
+    c = grid.n**3
+    pad = int(grid.offsets.max())
+    free_pad = np.zeros(c + pad + 1, bool)
+    free_pad[:c] = free
+    window = np.lib.stride_tricks.sliding_window_view(free_pad, pad + 1)[:c]  # window[i, o]: free[i + o]
+    edge = np.ascontiguousarray(window[:, grid.offsets])  # (C, _ROW): is that neighbour free
+    edge &= grid.inside
+    edge &= free[:, None]
+    kept = np.flatnonzero(edge)
+    # Entries per row: a row's _ROW flags are two words of 0/1 bytes; times 0x0101... sums the
+    # bytes into the top one.
+    words = edge.view(np.uint64)
+    ones, top = np.uint64(0x0101010101010101), np.uint64(56)
+    count = (((words[:, 0] * ones) >> top) + ((words[:, 1] * ones) >> top)).astype(np.int64)
+    count[start] += len(first)
+    indptr = np.zeros(c + 1, np.int32)  # the index dtype csr_matrix picks at this size
+    indptr[1:] = np.cumsum(count)
+    at = int(indptr[start])  # where the start's row goes (its grid edges are all masked out)
+    indices = np.empty(len(kept) + len(first), np.int32)
+    data = np.empty(len(kept) + len(first))
+    grid.cols.take(kept[:at], out=indices[:at])
+    grid.lengths.take(kept[:at], out=data[:at])
+    indices[at : at + len(first)] = first
+    data[at : at + len(first)] = first_length
+    grid.cols.take(kept[at:], out=indices[at + len(first) :])
+    grid.lengths.take(kept[at:], out=data[at + len(first) :])
+    graph = csr_matrix((data, indices, indptr), shape=(c, c))
+    return dijkstra(graph, directed=False, indices=start, return_predecessors=True)
