@@ -5,7 +5,8 @@ Sections (select with --only): projection (ProxQP vs OSQP on flight-like QP sequ
 lidar (16 drones x 1504 rays: the ray scene vs a Python mj_ray loop), world (step rate), policy (one
 learned plan, FLOPs vs sgemm rate, memory), expert (replan time, 8 drones at 10% density), tracking
 (Crazyflie mode: SE(3) controller errors on a figure-eight and on B-spline plans at 1 m/s, and the
-sim-time speed of 16 Crazyflies against the kinematic mode), and only when asked, swarm (8, 16, 24 and
+sim-time speed of 16 Crazyflies against the kinematic mode), shipped (the shipped model's whole plan,
+scan guide and corridor QP included, 16 drones in process), and only when asked, swarm (8, 16, 24 and
 32 learned agents in real time through the real processes, each size with the per-neighbour layer
 routes and with the old all-layers wildcard: launch/realtime_bench.py --compare routes). Speed figures
 are not asserted by tests: run this by hand and read the ratios.
@@ -70,6 +71,9 @@ def _sections() -> dict[str, Callable[[], dict]]:
 
         return bench_expert()
 
+    def shipped() -> dict:
+        return bench_shipped_plan()
+
     def swarm() -> dict:
         from launch.realtime_bench import compare
 
@@ -85,8 +89,31 @@ def _sections() -> dict[str, Callable[[], dict]]:
         "world": world,
         "policy": policy,
         "tracking": tracking,
+        "shipped": shipped,
         "swarm": swarm,
     }
+
+
+def bench_shipped_plan(ticks: int = 60) -> dict:
+    """The shipped model's whole plan as `swarm.py --n 16` runs it (scan guide, network, corridor QP in
+    real-time warm mode) on the default scene's 16 drones, in process (one core, no Zenoh): the plan
+    latency percentiles over `ticks` ticks, and the wall time."""
+    from agent.corridor import CorridorConfig
+    from agent.planners import DroneConfig, make_planner
+    from launch.swarm import DEFAULT_CORRIDOR_M, DEFAULT_CORRIDOR_SHARE, ROOT, SHIPPED_MODEL
+    from world.inprocess import run_inprocess
+    from world.scenarios import expand, load_scenario
+
+    scenario = load_scenario(ROOT / "scenarios" / "default.yaml")
+    config = DroneConfig.from_scenario(scenario)
+    corridor = CorridorConfig(DEFAULT_CORRIDOR_M, share=DEFAULT_CORRIDOR_SHARE)
+
+    def planner(agent_id: int) -> object:
+        return make_planner("learned", config, checkpoint=SHIPPED_MODEL, warm_start=True, corridor=corridor)
+
+    result = run_inprocess(expand(scenario, n_agents=16), planner, max_ticks=ticks)
+    m = result["measurements"]
+    return {"scene": "default, 16 drones", "ticks": ticks, "plan_ms": m["plan_ms"], "wall_s": m["wall_s"]}
 
 
 # The swarm section flies whole swarms in real time (minutes): only with --only swarm.
