@@ -34,6 +34,8 @@ from agent.projection import (
     Limits,
     Projection,
     Projector,
+    _AxisQP,
+    _BrakingSolver,
     _check_vector,
     qp_constraints,
 )
@@ -42,14 +44,13 @@ from agent.trajectory import (
     Q_SIZE,
     BSpline,
     control_points_from_q,
-    per_axis_rows,
     q_from_control_points,
 )
 from comms.messages import PlanStatus
 
 log = logging.getLogger(__name__)
 
-# ---- verbatim copy of agent/projection.py (d2463a6) from _new_qp on; Projector renamed ----------
+# ---- verbatim copy of agent/projection.py (d2463a6) from _new_qp to _AxisQP; Projector renamed ------
 
 
 def _new_qp(n: int, n_eq: int, n_in: int, eps_abs: float) -> proxsuite.proxqp.dense.QP:
@@ -296,60 +297,7 @@ class LegacyProjector:
         return Projection(self._braking.solve(q_pinned), PlanStatus.BRAKING, self.last_iterations)
 
 
-class _AxisQP:
-    """One axis of the limits-only problem with that axis's pinned control points eliminated:
-    7 variables, the axis's velocity and acceleration rows, bounds shifted by the pinned points."""
-
-    def __init__(self, c: np.ndarray, bound: np.ndarray, axis: int, n_control: int, eps_abs: float) -> None:
-        cols = np.arange(axis * n_control, (axis + 1) * n_control)
-        self._rows = np.flatnonzero(np.abs(c[:, cols]).sum(axis=1) > 0)
-        self._pinned_cols, self._free_cols = cols[:3], cols[3:]
-        self._c_pinned = c[np.ix_(self._rows, self._pinned_cols)]
-        self._c_free = np.ascontiguousarray(c[np.ix_(self._rows, self._free_cols)])
-        self._bound = bound[self._rows]
-        self._eps_abs = eps_abs
-        self.iterations = 0
-
-    def solve(self, q_star: np.ndarray, q_pinned_all: np.ndarray, out: np.ndarray) -> bool:
-        """Write this axis's free control points into `out` (axis-major q); False if infeasible."""
-        shift = self._c_pinned @ out[self._pinned_cols]
-        qp = _new_qp(self._free_cols.size, 0, self._rows.size, self._eps_abs)
-        qp.init(
-            np.eye(self._free_cols.size),
-            -q_star[self._free_cols],
-            None,
-            None,
-            self._c_free,
-            -self._bound - shift,
-            self._bound - shift,
-        )
-        x = _solve(qp)
-        self.iterations = int(qp.results.info.iter)
-        if x is None:
-            return False
-        out[self._free_cols] = x
-        return True
-
-
-class _BrakingSolver:
-    """Braking trajectory: the pinned control points keep p(0) = 0, v(0), a(0) exactly; the free ones
-    minimise the squared MINVO velocity and acceleration vertices, so the drone slows down smoothly.
-    A linear least squares, so it exists for every finite v0, a0 (it may exceed the limits: the
-    status says so)."""
-
-    def __init__(self, spline: BSpline, pinned: np.ndarray, free: np.ndarray) -> None:
-        vel = per_axis_rows(spline.minvo_velocity_map().reshape(-1, spline.n_control))
-        acc = per_axis_rows(spline.minvo_acceleration_map().reshape(-1, spline.n_control))
-        rows = np.vstack([vel, spline.segment_duration * acc])
-        self._pinned, self._free = pinned, free
-        self._free_rows, self._pinned_rows = rows[:, free], rows[:, pinned]
-        self._solver = np.linalg.pinv(self._free_rows)
-
-    def solve(self, q_pinned: np.ndarray) -> np.ndarray:
-        q = np.empty(Q_SIZE)
-        q[self._pinned] = q_pinned
-        q[self._free] = -self._solver @ (self._pinned_rows @ q_pinned)
-        return q
+# _AxisQP and _BrakingSolver did not change: the legacy class uses agent/projection.py's.
 
 
 # ---- end of the copy ------------------------------------------------------------------------------
