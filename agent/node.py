@@ -308,6 +308,8 @@ class AgentNode:
         tick = int(msg["tick"])
         if self.routes is not None:
             self.routes.follow(tick, msg["ids"], msg["positions"])
+        if not self.config.sim_time:
+            return  # the per-tick tables below only serve sim time's waits
         flying = {int(i) for i, status in zip(msg["ids"], msg["statuses"], strict=True) if status == "flying"}
         positions = {int(i): p for i, p in zip(msg["ids"], msg["positions"], strict=True)}
         with self._lock:
