@@ -1,15 +1,15 @@
 """`python launch/bench.py --json`: measured figures, each beside its baseline from the same run.
 
-Sections (select with --only): projection (ProxQP vs OSQP on flight-like QP sequences), codec
-(scan message encode+decode), zenoh (put-to-callback latency between two processes vs a TCP echo),
-lidar (16 drones x 1504 rays: the ray scene vs a Python mj_ray loop), world (step rate), policy (one
-learned plan, FLOPs vs sgemm rate, memory), expert (replan time, 8 drones at 10% density), tracking
-(Crazyflie mode: SE(3) controller errors on a figure-eight and on B-spline plans at 1 m/s, and the
-sim-time speed of 16 Crazyflies against the kinematic mode), shipped (the shipped model's whole plan,
-scan guide and corridor QP included, 16 drones in process), and only when asked, swarm (8, 16, 24 and
-32 learned agents in real time through the real processes, each size with the per-neighbour layer
-routes and with the old all-layers wildcard: launch/realtime_bench.py --compare routes). Speed figures
-are not asserted by tests: run this by hand and read the ratios.
+Sections (select with --only): projection (ProxQP vs OSQP on flight-like QP sequences), codec (scan message
+encode+decode), zenoh (put-to-callback latency between two processes vs a TCP echo), lidar (16 drones x 1504
+rays: the ray scene vs a Python mj_ray loop), world (step rate), policy (one learned plan at 1500 points and
+at the default scene's median scan, FLOPs vs sgemm rate, memory), expert (replan time, 8 drones at 10%
+density), tracking (Crazyflie mode: SE(3) controller errors on a figure-eight and on B-spline plans at 1
+m/s, and the sim-time speed of 16 Crazyflies against the kinematic mode), shipped (the shipped model's whole
+plan, scan guide and corridor QP included, 16 drones in process), and only when asked, swarm (8, 16, 24 and
+32 learned agents in real time through the real processes, each size with the per-neighbour layer routes and
+with the old all-layers wildcard: launch/realtime_bench.py --compare routes). Speed figures are not asserted
+by tests: run this by hand and read the ratios.
 """
 
 from __future__ import annotations
@@ -62,9 +62,25 @@ def _sections() -> dict[str, Callable[[], dict]]:
         return bench_tracking()
 
     def policy() -> dict:
-        from agent.policy.benchmarks import bench_memory, bench_policy
+        import numpy as np
 
-        return {"plan": bench_policy(), "memory": bench_memory()}
+        from agent.policy.benchmarks import bench_memory, bench_policy
+        from world.benchmarks import scan_point_counts
+
+        # The must-show's second point count: what the default scene's LiDAR returns (median).
+        counts = scan_point_counts()
+        real = int(np.median(counts))
+        return {
+            "plan": bench_policy(),
+            "real_scan_points": {
+                "median": real,
+                "p10": float(np.percentile(counts, 10)),
+                "p90": float(np.percentile(counts, 90)),
+                "scans": len(counts),
+            },
+            "plan_at_real_scan": bench_policy(n_points=real),
+            "memory": bench_memory(),
+        }
 
     def expert() -> dict:
         from agent.expert.benchmarks import bench_expert
@@ -100,16 +116,19 @@ def bench_shipped_plan(ticks: int = 60) -> dict:
     latency percentiles over `ticks` ticks, and the wall time."""
     from agent.corridor import CorridorConfig
     from agent.planners import DroneConfig, make_planner
-    from launch.swarm import DEFAULT_CORRIDOR_M, DEFAULT_CORRIDOR_SHARE, ROOT, SHIPPED_MODEL
+    from launch.swarm import DEFAULT_CORRIDOR_M, DEFAULT_CORRIDOR_SHARE, ROOT, shipped_model_for
     from world.inprocess import run_inprocess
     from world.scenarios import expand, load_scenario
 
     scenario = load_scenario(ROOT / "scenarios" / "default.yaml")
     config = DroneConfig.from_scenario(scenario)
     corridor = CorridorConfig(DEFAULT_CORRIDOR_M, share=DEFAULT_CORRIDOR_SHARE)
+    checkpoint, no_model = shipped_model_for(scenario)
+    if checkpoint is None:
+        raise RuntimeError(f"bench --only shipped: {no_model}")
 
     def planner(agent_id: int) -> object:
-        return make_planner("learned", config, checkpoint=SHIPPED_MODEL, warm_start=True, corridor=corridor)
+        return make_planner("learned", config, checkpoint=checkpoint, warm_start=True, corridor=corridor)
 
     result = run_inprocess(expand(scenario, n_agents=16), planner, max_ticks=ticks)
     m = result["measurements"]

@@ -107,10 +107,13 @@ faults from the scenario file and from flags (the file's faults: block, comms/RE
   loss model (loss, loss_burst, gilbert_elliott together); --partition, --kill and --stop add to the
   file's partitions, kill and stop lists. --no-scenario-faults ignores the file's block."""
 DEFAULT_SCENARIO = ROOT / "scenarios" / "default.yaml"
-# The shipped model (models/README.md): the learned planner flies it by default wherever the scenario's
-# limits are the ones it was trained for; elsewhere the default is the `direct` test planner.
 VIEWER_START_S = 30.0  # how long --viz waits for the viewer to subscribe before the world starts
-SHIPPED_MODEL = ROOT / "models" / "forest-d10-n8.pt"
+# The shipped models (models/README.md): the learned planner flies by default the first one trained for
+# the scenario's drone (limits, horizon, range); where none is, the default is the `direct` test planner.
+SHIPPED_MODELS = (
+    ROOT / "models" / "forest-d10-n8.pt",  # the kinematic quadrotor's limits (every kinematic scene)
+    ROOT / "models" / "forest-d10-n8-crazyflie.pt",  # the Crazyflie 2's (the *-crazyflie scenes)
+)
 # The learned planner flies inside its scan corridor by default (models/README.md: the network alone
 # does not keep clear of trunks); `--corridor off` flies the paper's projection alone.
 DEFAULT_CORRIDOR_M = 0.3
@@ -471,14 +474,12 @@ class Progress:
         )
 
 
-def shipped_model_mismatch(scenario: object) -> str | None:
-    """None when the shipped model exists and was trained for the scenario's drone (limits, horizon,
-    range); else why not, in words."""
-    if not SHIPPED_MODEL.is_file():
-        return f"no trained model ships yet ({SHIPPED_MODEL.relative_to(ROOT)} is absent)"
+def limits_mismatch(checkpoint: Path, scenario: object) -> str | None:
+    """None when `checkpoint` was trained for the scenario's drone (limits, horizon, range); else the
+    differences, in words."""
     from agent.policy.checkpoint import load_checkpoint  # torch, only when a model is there
 
-    trained = load_checkpoint(SHIPPED_MODEL).config
+    trained = load_checkpoint(checkpoint).config
     lim, sensing = scenario.limits, scenario.sensing  # type: ignore[attr-defined]
     pairs = {
         "v_max": (trained.v_max, tuple(map(float, lim.v_max))),
@@ -487,7 +488,22 @@ def shipped_model_mismatch(scenario: object) -> str | None:
         "range": (trained.R, float(sensing.range)),
     }
     off = [f"{k} {theirs} vs {ours}" for k, (theirs, ours) in pairs.items() if theirs != ours]
-    return f"it was trained for other limits: {', '.join(off)}" if off else None
+    return ", ".join(off) if off else None
+
+
+def shipped_model_for(scenario: object) -> tuple[Path | None, str | None]:
+    """(the first shipped model trained for the scenario's drone, None), or (None, why there is none)."""
+    present = [path for path in SHIPPED_MODELS if path.is_file()]
+    if not present:
+        absent = ", ".join(str(path.relative_to(ROOT)) for path in SHIPPED_MODELS)
+        return None, f"no trained model ships yet ({absent}: absent)"
+    reasons = []
+    for path in present:
+        off = limits_mismatch(path, scenario)
+        if off is None:
+            return path, None
+        reasons.append(f"{path.relative_to(ROOT)} was trained for other limits: {off}")
+    return None, "; ".join(reasons)
 
 
 def run_dir_for(out: str, scenario_name: str) -> Path:
@@ -545,16 +561,16 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
-    shipped_fits = shipped_model_mismatch(scenario)
+    shipped, no_shipped = shipped_model_for(scenario)
     if args.planner is None:
-        args.planner = "learned" if shipped_fits is None else "direct"
+        args.planner = "learned" if shipped is not None else "direct"
         if args.planner == "direct":
-            print(f"swarm: not flying the learned planner by default: {shipped_fits}")
+            print(f"swarm: not flying the learned planner by default: {no_shipped}")
     if args.planner == "learned" and not args.checkpoint:
-        if shipped_fits is not None:
-            print(f"swarm: --planner learned needs --checkpoint PATH: {shipped_fits}", file=sys.stderr)
+        if shipped is None:
+            print(f"swarm: --planner learned needs --checkpoint PATH: {no_shipped}", file=sys.stderr)
             return 2
-        args.checkpoint = str(SHIPPED_MODEL)
+        args.checkpoint = str(shipped)
     try:
         args.corridor = corridor_clearance(args.corridor, args.planner)
         if args.corridor is not None:

@@ -48,6 +48,23 @@ def commit_straight(world: World, i: int, speed: float, horizon: float) -> None:
     world.commit(i, world.t, cp, horizon)
 
 
+def scan_point_counts(
+    n_agents: int = 16, ticks: int = 45, scenario: str | Path = DEFAULT_SCENARIO
+) -> list[int]:
+    """Returns per scan of the drones of `scenario` flying straight at their goals at half their
+    v_max for `ticks` ticks (3 s at 15 Hz): the point count a real scan hands the planner, for the
+    policy benchmark. A drone that collides drops out (it has no scan)."""
+    world = _world(n_agents, scenario)
+    speed = 0.5 * float(np.min(world.scenario.limits.v_max))
+    counts: list[int] = []
+    for _ in range(ticks):
+        for i in range(n_agents):
+            commit_straight(world, i, speed, world.scenario.limits.horizon)
+        world.advance()
+        counts += [len(p) for p in world.scans(list(range(n_agents))).values() if len(p)]
+    return counts
+
+
 def bench_lidar(n_agents: int = 16, rounds: int = 40, loop_rounds: int = 4) -> dict:
     """ms per round of scans of all drones (p50), in the default scenario with the drones flown
     1 s in (so that they see obstacles and each other): the world's path (the ray scene on 2

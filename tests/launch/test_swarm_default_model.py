@@ -19,28 +19,34 @@ from world.scenarios import load_scenario
 ROOT = Path(__file__).resolve().parents[2]
 
 
+SMALL = {"n_points": 64, "pointnet_widths": (8, 16, 32), "tnet_widths": (8, 16)}
+
+
 @pytest.fixture()
 def shipped(tmp_path, monkeypatch):
-    path = tmp_path / "models" / "forest-d10-n8.pt"
-    monkeypatch.setattr(swarm, "SHIPPED_MODEL", path)
+    """Two shipped-model paths under a temporary root, the kinematic one first (as swarm.py lists them)."""
+    paths = (tmp_path / "models" / "kinematic.pt", tmp_path / "models" / "crazyflie.pt")
+    monkeypatch.setattr(swarm, "SHIPPED_MODELS", paths)
     monkeypatch.setattr(swarm, "ROOT", tmp_path)
-    return path
+    return paths
 
 
 def test_no_shipped_model_means_the_direct_default(shipped):
-    reason = swarm.shipped_model_mismatch(load_scenario(ROOT / "scenarios" / "default.yaml"))
-    assert reason is not None and "no trained model ships yet" in reason
+    path, reason = swarm.shipped_model_for(load_scenario(ROOT / "scenarios" / "default.yaml"))
+    assert path is None and "no trained model ships yet" in reason
 
 
-def test_the_shipped_model_fits_scenes_of_its_limits_only(shipped):
-    small = default_config().replace(n_points=64, pointnet_widths=(8, 16, 32), tnet_widths=(8, 16))
-    save_checkpoint(shipped, PolicyNet(small))
-    assert swarm.shipped_model_mismatch(load_scenario(ROOT / "scenarios" / "default.yaml")) is None
-    crazyflie = load_scenario(ROOT / "scenarios" / "forest-d10-n8-crazyflie.yaml")
-    reason = swarm.shipped_model_mismatch(crazyflie)
-    assert reason is not None and "v_max" in reason and "horizon" in reason
-    save_checkpoint(shipped, PolicyNet(crazyflie_config().replace(n_points=64)))
-    assert swarm.shipped_model_mismatch(crazyflie) is None
+def test_each_scene_gets_the_shipped_model_of_its_limits(shipped):
+    kinematic, crazyflie = shipped
+    default = load_scenario(ROOT / "scenarios" / "default.yaml")
+    cf_scene = load_scenario(ROOT / "scenarios" / "forest-d10-n8-crazyflie.yaml")
+    save_checkpoint(kinematic, PolicyNet(default_config().replace(**SMALL)))
+    assert swarm.shipped_model_for(default) == (kinematic, None)
+    path, reason = swarm.shipped_model_for(cf_scene)  # only the kinematic model ships so far
+    assert path is None and "models/kinematic.pt" in reason and "v_max" in reason and "horizon" in reason
+    save_checkpoint(crazyflie, PolicyNet(crazyflie_config().replace(**SMALL)))
+    assert swarm.shipped_model_for(cf_scene) == (crazyflie, None)
+    assert swarm.shipped_model_for(default) == (kinematic, None)
 
 
 def test_the_corridor_defaults_on_for_the_learned_planner_only():

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from world.benchmarks import bench_lidar, bench_world_step
+from world.benchmarks import bench_lidar, bench_world_step, scan_point_counts
 
 
 def test_bench_lidar_reports_every_path():
@@ -16,3 +16,9 @@ def test_bench_lidar_reports_every_path():
 def test_bench_world_step_reports_real_time_factor():
     r = bench_world_step(n_agents=4, ticks=10)
     assert r["ticks"] == 10 and r["x_real_time"] > 0
+
+
+def test_scan_point_counts_are_real_returns_within_the_cap():
+    counts = scan_point_counts(n_agents=4, ticks=3)
+    assert 0 < len(counts) <= 12  # one per drone with returns per tick
+    assert all(0 < c <= 1500 for c in counts)  # the scenario's max_points
