@@ -44,6 +44,7 @@ _TRAIN_KEYS = {
     "dmon_weight", "init", "eval_seeds", "eval_every", "eval_workers", "threads", "point_encoder",
     "dmon_init_scale", "q_residual", "q_scale", "kaiming",
     "no_acceleration_input", "eval_corridor", "eval_corridor_share", "goal_source", "q_base", "q_goal_fade_m",
+    "guide_clearance",
     "no_gnn", "no_constraint",
 }  # fmt: skip
 _PATH_KEYS = {"out", "dagger", "init", "data"}  # relative to the work folder

@@ -193,6 +193,7 @@ def policy_config_from_args(args: argparse.Namespace, meta: dict[str, Any]) -> P
         q_scale=args.q_scale,
         use_acceleration=not args.no_acceleration_input,
         goal_source=args.goal_source,
+        guide_clearance_m=args.guide_clearance,
         gnn=not args.no_gnn,
         use_constraint=not args.no_constraint,
     )
@@ -267,6 +268,14 @@ def build_parser() -> argparse.ArgumentParser:
         choices=GOAL_SOURCES,
         help="the goal feature: the goal on the R-sphere (the paper's) or the scan guide's local goal"
         " (agent/scan_guide.py, where the sensed expert's labels head)",
+    )
+    parser.add_argument(
+        "--guide-clearance",
+        type=float,
+        default=None,
+        metavar="M",
+        help="the scan guide's standoff from every return for the goal feature (default: the guide's, 0.6 m;"
+        " match it to the corridor you fly: clearance / share)",
     )
     parser.add_argument(
         "--kaiming", action="store_true", help="He initialisation of the ReLU layers (model.kaiming_init_)"

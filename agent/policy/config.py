@@ -118,6 +118,10 @@ class PolicyConfig:
     # One of GOAL_SOURCES. "scan_guide": the network's goal input is the scan guide's local goal, the
     # point the data-collection expert's sensed guide also heads for (docs/NOTES.md, issue 9).
     goal_source: str = "straight"
+    # The scan guide's standoff from every return (ScanGuideConfig.clearance_m) for the goal feature;
+    # None: the guide's default, 0.6 m, the standoff of the kinematic drone's corridor (0.3 m at share
+    # 0.5). The Crazyflie model uses 0.4 m, its corridor's (0.2 m, twice its 0.1 m radius, at share 0.5).
+    guide_clearance_m: float | None = None
     # PointNet++ ablation ("PointNet++ with max pooling"): one set abstraction then a global one.
     pointnet2_centroids: int = 128
     pointnet2_radius: float = 0.2  # ball-query radius, units of R
@@ -157,6 +161,8 @@ class PolicyConfig:
         if not (math.isfinite(self.q_goal_fade_m) and self.q_goal_fade_m >= 0):
             raise ConfigError(f"PolicyConfig.q_goal_fade_m must be >= 0 metres, got {self.q_goal_fade_m!r}")
         set_(self, "q_goal_fade_m", float(self.q_goal_fade_m))
+        if self.guide_clearance_m is not None:
+            set_(self, "guide_clearance_m", _positive_float("guide_clearance_m", self.guide_clearance_m))
         if self.q_base not in Q_BASES:
             raise ConfigError(f"PolicyConfig.q_base {self.q_base!r} is not one of {', '.join(Q_BASES)}")
         if self.goal_source not in GOAL_SOURCES:

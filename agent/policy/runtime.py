@@ -96,7 +96,9 @@ class LearnedPolicy:
         if goal_source is not None:
             self.config = self.config.replace(goal_source=goal_source)
         # The goal feature's guide (features.goal_targets is its training-side twin), one per drone.
-        self.guide = guide_for(self.config.goal_source, self.config.R)
+        self.guide = guide_for(
+            self.config.goal_source, self.config.R, clearance_m=self.config.guide_clearance_m
+        )
 
     @property
     def message_shape(self) -> tuple[int, int]:

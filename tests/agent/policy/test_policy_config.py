@@ -52,6 +52,8 @@ def test_crazyflie_setting() -> None:
         ({"gnn": "yes"}, "gnn"),
         ({"use_constraint": 1}, "use_constraint"),
         ({"attention_slope": 1.5}, "attention_slope"),
+        ({"guide_clearance_m": 0.0}, "guide_clearance_m"),
+        ({"guide_clearance_m": float("inf")}, "guide_clearance_m"),
     ],
 )
 def test_bad_fields_are_rejected_by_name(changes: dict, field: str) -> None:
@@ -80,3 +82,30 @@ def test_dict_round_trip_and_unknown_keys() -> None:
     assert PolicyConfig.from_dict(d) == c
     with pytest.raises(ConfigError, match="n_pionts"):
         PolicyConfig.from_dict({**d, "n_pionts": 10})
+
+
+def test_the_guide_clearance_reaches_both_sides_of_the_goal_feature() -> None:
+    """The runtime's guide and the training features' guide keep the config's standoff (the two must
+    agree, or a model flies a feature it was not trained on); None keeps the guide's default."""
+    import numpy as np
+
+    from agent.policy.features import goal_targets
+    from agent.policy.model import PolicyNet
+    from agent.policy.runtime import LearnedPolicy
+    from agent.scan_guide import ScanGuideConfig
+
+    small = {"n_points": 64, "pointnet_widths": (8, 16, 32), "tnet_widths": (8, 16)}
+    for clearance, expected in ((None, ScanGuideConfig().clearance_m), (0.4, 0.4)):
+        cfg = default_config().replace(goal_source="scan_memory", guide_clearance_m=clearance, **small)
+        assert LearnedPolicy.from_model(PolicyNet(cfg)).guide.config.clearance_m == expected
+    # A wall 1.5 m ahead with a 0.9 m square hole on the line: the two standoffs aim differently.
+    wall = np.array([[1.5, y, z] for y in np.arange(-3, 3.01, 0.05) for z in np.arange(-3, 3.01, 0.05)
+                     if abs(y) > 0.45 or abs(z) > 0.45])  # fmt: skip
+    goal = np.array([[8.0, 0.0, 0.0]])
+    aims = {
+        c: goal_targets(
+            [wall], goal, default_config().replace(goal_source="scan_guide", guide_clearance_m=c)
+        )[0]
+        for c in (None, 0.4)
+    }
+    assert not np.allclose(aims[None], aims[0.4])
