@@ -76,3 +76,22 @@ def test_the_default_run_flies_the_shipped_model(tmp_path):
     (result,) = (tmp_path / "runs").glob("*/result.json")
     agents = json.loads(result.read_text())["measurements"]["agents"]
     assert {stats["planner"] for stats in agents.values()} == {"learned"}
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (ROOT / "models" / "forest-d10-n8-crazyflie.pt").is_file(), reason="no model ships")
+def test_a_crazyflie_scene_flies_the_crazyflie_model(tmp_path):
+    """On a Crazyflie scene the default is the model trained for the Crazyflie's limits (Crazyflie
+    physics, the learned planner in every agent process)."""
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "launch" / "swarm.py"), "--n", "2", "--sim-time", "--timeout", "1",
+         "--scenario", str(ROOT / "scenarios" / "forest-d10-n8-crazyflie.yaml"),
+         "--out", str(tmp_path / "runs"), "--quiet"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "planner 'learned', model models/forest-d10-n8-crazyflie.pt" in done.stdout
+    (result,) = (tmp_path / "runs").glob("*/result.json")
+    doc = json.loads(result.read_text())
+    assert {stats["planner"] for stats in doc["measurements"]["agents"].values()} == {"learned"}
+    assert all("tracking_rms_m" in agent for agent in doc["agents"])  # flown by Crazyflie physics
