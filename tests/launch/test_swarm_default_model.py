@@ -61,17 +61,23 @@ def test_the_corridor_defaults_on_for_the_learned_planner_only():
         swarm.corridor_clearance("0.3", "expert")
 
 
+def fly_two_drones_for_a_second(tmp_path: Path, *extra: str) -> subprocess.CompletedProcess:
+    """`swarm.py` with no --planner, 2 drones, 1 s of sim time, into tmp_path/runs; must exit 0."""
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "launch" / "swarm.py"), "--n", "2", "--sim-time", "--timeout", "1",
+         *extra, "--out", str(tmp_path / "runs"), "--quiet"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
+    return done
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not (ROOT / "models" / "forest-d10-n8.pt").is_file(), reason="no model ships")
 def test_the_default_run_flies_the_shipped_model(tmp_path):
     """`swarm.py` with no --planner (what `make run` does) flies the learned planner on the shipped
     model, inside its corridor, and says so."""
-    done = subprocess.run(
-        [sys.executable, str(ROOT / "launch" / "swarm.py"), "--n", "2", "--sim-time", "--timeout", "1",
-         "--out", str(tmp_path / "runs"), "--quiet"],
-        capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stdout + done.stderr
+    done = fly_two_drones_for_a_second(tmp_path)
     assert "planner 'learned', model models/forest-d10-n8.pt, scan corridor 0.3 m, share 0.5" in done.stdout
     (result,) = (tmp_path / "runs").glob("*/result.json")
     agents = json.loads(result.read_text())["measurements"]["agents"]
@@ -83,13 +89,9 @@ def test_the_default_run_flies_the_shipped_model(tmp_path):
 def test_a_crazyflie_scene_flies_the_crazyflie_model(tmp_path):
     """On a Crazyflie scene the default is the model trained for the Crazyflie's limits (Crazyflie
     physics, the learned planner in every agent process)."""
-    done = subprocess.run(
-        [sys.executable, str(ROOT / "launch" / "swarm.py"), "--n", "2", "--sim-time", "--timeout", "1",
-         "--scenario", str(ROOT / "scenarios" / "forest-d10-n8-crazyflie.yaml"),
-         "--out", str(tmp_path / "runs"), "--quiet"],
-        capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stdout + done.stderr
+    done = fly_two_drones_for_a_second(
+        tmp_path, "--scenario", str(ROOT / "scenarios" / "forest-d10-n8-crazyflie.yaml")
+    )
     assert "planner 'learned', model models/forest-d10-n8-crazyflie.pt" in done.stdout
     (result,) = (tmp_path / "runs").glob("*/result.json")
     doc = json.loads(result.read_text())
