@@ -120,7 +120,8 @@ class PolicyConfig:
     goal_source: str = "straight"
     # The scan guide's standoff from every return (ScanGuideConfig.clearance_m) for the goal feature;
     # None: the guide's default, 0.6 m, the standoff of the kinematic drone's corridor (0.3 m at share
-    # 0.5). The Crazyflie model uses 0.4 m, its corridor's (0.2 m, twice its 0.1 m radius, at share 0.5).
+    # 0.5). A corridor sized for the Crazyflie (0.2 m, twice its 0.1 m radius, at share 0.5) wants 0.4 m
+    # (measured with `direct`, docs/NOTES.md tenth session; no model trained with it yet).
     guide_clearance_m: float | None = None
     # PointNet++ ablation ("PointNet++ with max pooling"): one set abstraction then a global one.
     pointnet2_centroids: int = 128
