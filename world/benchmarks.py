@@ -51,8 +51,8 @@ def commit_straight(world: World, i: int, speed: float, horizon: float) -> None:
 def scan_point_counts(
     n_agents: int = 16, ticks: int = 45, scenario: str | Path = DEFAULT_SCENARIO
 ) -> list[int]:
-    """Returns per scan of the drones of `scenario` flying straight at their goals at half their
-    v_max for `ticks` ticks (3 s at 15 Hz): the point count a real scan hands the planner, for the
+    """The number of returns in each scan of `scenario`'s drones flying straight at their goals at half
+    their v_max for `ticks` ticks (3 s at 15 Hz): the point count a real scan hands the planner, for the
     policy benchmark. A drone that collides drops out (it has no scan)."""
     world = _world(n_agents, scenario)
     speed = 0.5 * float(np.min(world.scenario.limits.v_max))
