@@ -116,13 +116,13 @@ def bench_shipped_plan(ticks: int = 60) -> dict:
     latency percentiles over `ticks` ticks, and the wall time."""
     from agent.corridor import CorridorConfig
     from agent.planners import DroneConfig, make_planner
-    from launch.swarm import DEFAULT_CORRIDOR_M, DEFAULT_CORRIDOR_SHARE, ROOT, shipped_model_for
+    from launch.swarm import DEFAULT_CORRIDOR_SHARE, ROOT, default_corridor_m, shipped_model_for
     from world.inprocess import run_inprocess
     from world.scenarios import expand, load_scenario
 
     scenario = load_scenario(ROOT / "scenarios" / "default.yaml")
     config = DroneConfig.from_scenario(scenario)
-    corridor = CorridorConfig(DEFAULT_CORRIDOR_M, share=DEFAULT_CORRIDOR_SHARE)
+    corridor = CorridorConfig(default_corridor_m(scenario.limits.radius), share=DEFAULT_CORRIDOR_SHARE)
     checkpoint, no_model = shipped_model_for(scenario)
     if checkpoint is None:
         raise RuntimeError(f"bench --only shipped: {no_model}")

@@ -115,8 +115,12 @@ SHIPPED_MODELS = (
     ROOT / "models" / "forest-d10-n8-crazyflie.pt",  # the Crazyflie 2's (the *-crazyflie scenes)
 )
 # The learned planner flies inside its scan corridor by default (models/README.md: the network alone
-# does not keep clear of trunks); `--corridor off` flies the paper's projection alone.
-DEFAULT_CORRIDOR_M = 0.3
+# does not keep clear of trunks); `--corridor off` flies the paper's projection alone. The clearance is
+# this many drone radii (limits.radius): 0.3 m for the kinematic drone (0.15 m), 0.2 m for the
+# Crazyflie (0.1 m). Measured with the Crazyflie model on its test seeds: at 0.3 m six missions of 20
+# timed out in gaps the corridor would not let the drone into, at 0.2 m fewer
+# (models/forest-d10-n8-crazyflie.md).
+DEFAULT_CORRIDOR_RADII = 2.0
 # Claiming half of each return's distance: measured on forest-d10-n8's test seeds it cut the learned
 # planner's collisions with moving obstacles (docs/NOTES.md, "Issue 9 (fourth session)").
 DEFAULT_CORRIDOR_SHARE = 0.5
@@ -293,7 +297,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=None,
         metavar="CLEARANCE_M|off",
         help="learned/direct: keep each plan inside the drone's scan corridor with this clearance"
-        f" (agent/corridor.py; default {DEFAULT_CORRIDOR_M} m for the learned planner, off for direct)",
+        f" (agent/corridor.py; default {DEFAULT_CORRIDOR_RADII:g} drone radii for the learned planner:"
+        " 0.3 m on the kinematic scenes, 0.2 m on the Crazyflie ones; off for direct)",
     )
     parser.add_argument(
         "--corridor-share",
@@ -572,7 +577,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         args.checkpoint = str(shipped)
     try:
-        args.corridor = corridor_clearance(args.corridor, args.planner)
+        args.corridor = corridor_clearance(args.corridor, args.planner, scenario.limits.radius)
         if args.corridor is not None:
             CorridorConfig(args.corridor, share=args.corridor_share)  # refuse a bad share here
     except ValueError as err:
@@ -999,10 +1004,16 @@ def close_recorder(recorder: Recorder, wait: bool) -> dict:
     }
 
 
-def corridor_clearance(value: str | None, planner: str) -> float | None:
-    """--corridor as given (metres or 'off') or the planner's default; None means off."""
+def default_corridor_m(drone_radius: float) -> float:
+    """The learned planner's default corridor clearance for drones of this radius (m)."""
+    return round(DEFAULT_CORRIDOR_RADII * drone_radius, 6)
+
+
+def corridor_clearance(value: str | None, planner: str, drone_radius: float) -> float | None:
+    """--corridor as given (metres or 'off') or the planner's default for drones of `drone_radius`;
+    None means off."""
     if value is None:
-        return DEFAULT_CORRIDOR_M if planner == "learned" else None
+        return default_corridor_m(drone_radius) if planner == "learned" else None
     if value.strip().lower() == "off":
         return None
     try:

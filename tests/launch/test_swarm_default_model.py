@@ -49,16 +49,20 @@ def test_each_scene_gets_the_shipped_model_of_its_limits(shipped):
     assert swarm.shipped_model_for(default) == (kinematic, None)
 
 
-def test_the_corridor_defaults_on_for_the_learned_planner_only():
-    assert swarm.corridor_clearance(None, "learned") == swarm.DEFAULT_CORRIDOR_M
-    assert swarm.corridor_clearance(None, "direct") is None
-    assert swarm.corridor_clearance("off", "learned") is None
-    assert swarm.corridor_clearance("0.4", "direct") == 0.4
+def test_the_corridor_defaults_on_for_the_learned_planner_only_sized_to_the_drone():
+    kinematic = load_scenario(ROOT / "scenarios" / "default.yaml").limits.radius
+    crazyflie = load_scenario(ROOT / "scenarios" / "forest-d10-n8-crazyflie.yaml").limits.radius
+    # The corridors the kinematic and the Crazyflie models were measured in.
+    assert swarm.corridor_clearance(None, "learned", kinematic) == 0.3
+    assert swarm.corridor_clearance(None, "learned", crazyflie) == 0.2
+    assert swarm.corridor_clearance(None, "direct", kinematic) is None
+    assert swarm.corridor_clearance("off", "learned", kinematic) is None
+    assert swarm.corridor_clearance("0.4", "direct", kinematic) == 0.4
     for bad, match in (("-1", "positive"), ("wide", "metres or 'off'")):
         with pytest.raises(ValueError, match=match):
-            swarm.corridor_clearance(bad, "learned")
+            swarm.corridor_clearance(bad, "learned", kinematic)
     with pytest.raises(ValueError, match="not 'expert'"):
-        swarm.corridor_clearance("0.3", "expert")
+        swarm.corridor_clearance("0.3", "expert", kinematic)
 
 
 def fly_two_drones_for_a_second(tmp_path: Path, *extra: str) -> subprocess.CompletedProcess:
@@ -92,7 +96,7 @@ def test_a_crazyflie_scene_flies_the_crazyflie_model(tmp_path):
     done = fly_two_drones_for_a_second(
         tmp_path, "--scenario", str(ROOT / "scenarios" / "forest-d10-n8-crazyflie.yaml")
     )
-    assert "planner 'learned', model models/forest-d10-n8-crazyflie.pt" in done.stdout
+    assert "planner 'learned', model models/forest-d10-n8-crazyflie.pt, scan corridor 0.2 m" in done.stdout
     (result,) = (tmp_path / "runs").glob("*/result.json")
     doc = json.loads(result.read_text())
     assert {stats["planner"] for stats in doc["measurements"]["agents"].values()} == {"learned"}
