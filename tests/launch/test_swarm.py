@@ -288,9 +288,13 @@ def test_monitor_attaches_to_a_running_swarm(tmp_path, crossing):
 def test_planner_choices_are_checked_before_any_process_starts(tmp_path, crossing):
     proc, _ = run_swarm(tmp_path, "--scenario", str(crossing), "--planner", "magic", timeout=60)
     assert proc.returncode == 2 and "valid planners: direct, expert, learned" in proc.stderr
-    # The shipped model was trained for other limits than the Crazyflie's: there it needs a checkpoint.
-    crazyflie = ROOT / "scenarios" / "forest-d10-n8-crazyflie.yaml"
-    proc, _ = run_swarm(tmp_path, "--scenario", str(crazyflie), "--planner", "learned", timeout=60)
+    # A drone no shipped model was trained for (the Crazyflie scene at twice its speed limit): there
+    # the learned planner needs a checkpoint.
+    text = (ROOT / "scenarios" / "forest-d10-n8-crazyflie.yaml").read_text()
+    assert "v_max: [1.0, 1.0, 1.0]" in text
+    faster = tmp_path / "fast-crazyflie.yaml"
+    faster.write_text(text.replace("v_max: [1.0, 1.0, 1.0]", "v_max: [2.0, 2.0, 2.0]"))
+    proc, _ = run_swarm(tmp_path, "--scenario", str(faster), "--planner", "learned", timeout=60)
     assert proc.returncode == 2 and "needs --checkpoint" in proc.stderr and "v_max" in proc.stderr
     assert not (tmp_path / "runs").exists()
 
