@@ -35,6 +35,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="direct: aim straight at the goal (default) or at the scan guide's local goal"
         " (agent/scan_guide.py); learned: the checkpoint's unless given",
     )
+    parser.add_argument(
+        "--guide-every",
+        type=int,
+        default=1,
+        metavar="K",
+        help="direct/learned with a scan guide: search its route on one tick in K (this drone at phase"
+        " id %% K), keeping the last target in between; saves CPU (default 1: every tick)",
+    )
     parser.add_argument("--sim-time", action="store_true", help="lockstep with the world's ticks")
     parser.add_argument("--stats-out", default=None, help="write this agent's own stats (JSON) at exit")
     parser.add_argument(
@@ -61,6 +69,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.id < 0:
         print(f"agent: --id must be >= 0, got {args.id}", file=sys.stderr)
         return 2
+    if args.guide_every < 1:
+        print(
+            f"agent {args.id}: --guide-every must be >= 1 (ticks per route search), got {args.guide_every}",
+            file=sys.stderr,
+        )
+        return 2
     try:
         scenario = load_scenario(args.scenario)
         config = DroneConfig.from_scenario(scenario)
@@ -74,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
             budget_s=args.budget_s,
             corridor=corridor_from_args(args),
             goal_source=args.goal_source,
+            guide_every=args.guide_every,
         )
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"agent {args.id}: {err}", file=sys.stderr)

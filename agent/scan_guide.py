@@ -64,7 +64,16 @@ class ScanGuideConfig:
     (behind a trunk, or passed): voxels of memory_voxel_m hit in at least memory_hits ticks, so a
     drone flying through leaves no trail, while a trunk or a trefoil's swept region is kept. Why:
     a memoryless grid forgets a trunk the moment another one hides it, and the route it picks
-    swings with each tick's occlusions."""
+    swings with each tick's occlusions.
+    route_every, route_phase: ScanGuide searches the grid on one call in route_every (those where
+    calls since reset + route_phase is a multiple of it, and always on the first) and in between
+    returns its last target, the same world point; the memories are kept every call, and a route
+    the stuck check has just blocked is searched again at once. Why: CPU. The search is the costly
+    part of a guide call and the route changes slowly, so a route searched at a lower rate than the
+    local planner runs (as robotics planners commonly do) frees CPU where many drones share a few
+    cores; the phase (a drone's id modulo route_every) staggers the drones so that they do not all
+    search on the same tick. 1: every call, bit for bit the guide without the option. Runtime only:
+    the training features (agent/policy/features.py) search every tick."""
 
     clearance_m: float = 0.6
     resolution_m: float = 0.5
@@ -76,6 +85,8 @@ class ScanGuideConfig:
     memory_calls: int = 0
     memory_voxel_m: float = 0.2
     memory_hits: int = 3
+    route_every: int = 1
+    route_phase: int = 0
 
     def __post_init__(self) -> None:
         for name in ("clearance_m", "resolution_m", "memory_voxel_m"):
@@ -88,9 +99,11 @@ class ScanGuideConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"ScanGuideConfig.{name} must be >= 0, got {value}")
-        for name in ("stuck_calls", "max_blocked", "memory_hits"):
+        for name in ("stuck_calls", "max_blocked", "memory_hits", "route_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"ScanGuideConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if int(self.route_phase) < 0:
+            raise ValueError(f"ScanGuideConfig.route_phase must be >= 0, got {self.route_phase}")
 
 
 @lru_cache(maxsize=4)
@@ -182,6 +195,7 @@ class ScanGuide:
         c = self.config
         goal = np.asarray(goal_rel, float).reshape(3)
         distance = float(np.linalg.norm(goal))
+        blocks = self.blocks
         if distance < self._best - c.stuck_progress_m:
             self._best, self._since = distance, 0
         else:
@@ -198,6 +212,13 @@ class ScanGuide:
             self._blocked = [*self._blocked, route - goal][-c.max_blocked :]
             self.blocks += 1
             self._best, self._since = distance, 0
+        calls, self._calls = self._calls, self._calls + 1
+        # config.route_every: between searches the last target stands (kept as an offset from the
+        # goal, so it is the same world point); a route just blocked is searched again at once.
+        skip = (calls + c.route_phase) % c.route_every != 0 and self.blocks == blocks
+        if skip and self._target_from_goal is not None:
+            self._remember(points, goal)  # the memory sees every tick, as with a search each tick
+            return self._target_from_goal + goal
         prefer = None if self._exit_from_goal is None else self._exit_from_goal + goal
         blocked = np.vstack([np.zeros((0, 3)), *self._blocked]) + goal
         points = self._remember(points, goal)
@@ -277,6 +298,7 @@ class ScanGuide:
         self._target_from_goal: np.ndarray | None = None
         self._blocked: list[np.ndarray] = []  # per blocked route, (k, 3) points minus the goal
         self._best, self._since = np.inf, 0
+        self._calls = 0  # calls since the reset (config.route_every)
         self.blocks = 0  # routes blocked so far (a diagnostic)
 
 
@@ -298,14 +320,26 @@ def _unpack(codes: np.ndarray) -> np.ndarray:
     return np.stack([codes >> (2 * _KEY_BITS), (codes >> _KEY_BITS) & mask, codes & mask], axis=1) - _KEY_HALF
 
 
-def guide_for(goal_source: str, sensing_range: float, clearance_m: float | None = None) -> ScanGuide | None:
+def guide_for(
+    goal_source: str,
+    sensing_range: float,
+    clearance_m: float | None = None,
+    route_every: int = 1,
+    route_phase: int = 0,
+) -> ScanGuide | None:
     """The guide a goal source names (None for "straight"); clearance_m: the path's standoff
-    (default ScanGuideConfig's). ValueError for an unknown source."""
+    (default ScanGuideConfig's); route_every, route_phase: how often it searches its route
+    (ScanGuideConfig's). ValueError for an unknown source or a bad rate, "straight" included."""
     if goal_source not in GOAL_SOURCES:
         raise ValueError(f"goal_source must be one of {', '.join(GOAL_SOURCES)}, got {goal_source!r}")
+    # Built first so a bad rate is refused whatever the source.
+    config = ScanGuideConfig(
+        memory_calls=MEMORY_CALLS if goal_source == "scan_memory" else 0,
+        route_every=route_every,
+        route_phase=route_phase,
+    )
     if goal_source == "straight":
         return None
-    config = ScanGuideConfig(memory_calls=MEMORY_CALLS if goal_source == "scan_memory" else 0)
     if clearance_m is not None:
         config = dataclasses.replace(config, clearance_m=clearance_m)
     return ScanGuide(sensing_range, config)

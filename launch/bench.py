@@ -88,7 +88,8 @@ def _sections() -> dict[str, Callable[[], dict]]:
         return bench_expert()
 
     def shipped() -> dict:
-        return bench_shipped_plan()
+        # Beside each other in one run: the guide's route every tick (the default) and on one in 3.
+        return {"every_tick": bench_shipped_plan(), "guide_every_3": bench_shipped_plan(guide_every=3)}
 
     def swarm() -> dict:
         from launch.realtime_bench import compare
@@ -110,10 +111,10 @@ def _sections() -> dict[str, Callable[[], dict]]:
     }
 
 
-def bench_shipped_plan(ticks: int = 60) -> dict:
+def bench_shipped_plan(ticks: int = 60, guide_every: int = 1) -> dict:
     """The shipped model's whole plan as `swarm.py --n 16` runs it (scan guide, network, corridor QP in
     real-time warm mode) on the default scene's 16 drones, in process (one core, no Zenoh): the plan
-    latency percentiles over `ticks` ticks, and the wall time."""
+    latency percentiles over `ticks` ticks, and the wall time. guide_every: `--guide-every`."""
     from agent.corridor import CorridorConfig
     from agent.planners import DroneConfig, make_planner
     from launch.swarm import DEFAULT_CORRIDOR_SHARE, ROOT, default_corridor_m, shipped_model_for
@@ -128,11 +129,25 @@ def bench_shipped_plan(ticks: int = 60) -> dict:
         raise RuntimeError(f"bench --only shipped: {no_model}")
 
     def planner(agent_id: int) -> object:
-        return make_planner("learned", config, checkpoint=checkpoint, warm_start=True, corridor=corridor)
+        return make_planner(
+            "learned",
+            config,
+            checkpoint=checkpoint,
+            warm_start=True,
+            corridor=corridor,
+            agent_id=agent_id,
+            guide_every=guide_every,
+        )
 
     result = run_inprocess(expand(scenario, n_agents=16), planner, max_ticks=ticks)
     m = result["measurements"]
-    return {"scene": "default, 16 drones", "ticks": ticks, "plan_ms": m["plan_ms"], "wall_s": m["wall_s"]}
+    return {
+        "scene": "default, 16 drones",
+        "ticks": ticks,
+        "guide_every": guide_every,
+        "plan_ms": m["plan_ms"],
+        "wall_s": m["wall_s"],
+    }
 
 
 # The swarm section flies whole swarms in real time (minutes): only with --only swarm.

@@ -124,7 +124,9 @@ def _planner_for(
     corridor: CorridorConfig | None,
     goal_source: str | None,
     agent_id: int,
+    guide_every: int = 1,
 ) -> Any:
+    # guide_every after agent_id: launch/study.py binds the arguments before it positionally.
     if planner == "expert":
         return ExpertPlanner(config, agent_id, budget_s=budget_s, expert_config=expert_config)
     if planner == ExpertThroughProjection.name:
@@ -139,6 +141,7 @@ def _planner_for(
         constraint_row=constraint_row,
         corridor=corridor,
         goal_source=goal_source,
+        guide_every=guide_every,  # the phase staggers by agent_id (make_planner)
     )
 
 
@@ -218,11 +221,15 @@ def evaluate(
     corridor: CorridorConfig | None = None,
     goal_source: str | None = None,
     density: float | None = None,
+    guide_every: int = 1,
 ) -> dict[str, Any]:
     """Run every seed; returns {'scenario', 'planner', 'budget_s', 'seeds': [...], 'summary': {...}}.
-    `density`: the world generator's obstacle density instead of the file's. Raises ValueError /
-    FileNotFoundError before any flight for an unknown planner, a missing or mismatched checkpoint, or
-    a density the scenario's generator has no such setting for."""
+    `density`: the world generator's obstacle density instead of the file's; `guide_every`: direct and
+    learned search the scan guide's route on one tick in K (make_planner). Raises ValueError /
+    FileNotFoundError before any flight for an unknown planner, a missing or mismatched checkpoint, a
+    density the scenario's generator has no such setting for, or a guide_every below 1."""
+    if int(guide_every) < 1:
+        raise ValueError(f"--guide-every must be >= 1 (ticks per route search), got {guide_every}")
     scenario = load_scenario(scenario_path)
     if timeout_s is not None:
         scenario = dataclasses.replace(scenario, timeout_s=float(timeout_s))
@@ -239,8 +246,9 @@ def evaluate(
         constraint_row,
         corridor,
         goal_source,
+        guide_every=int(guide_every),
     )
-    make(0)  # fail here, not mid-sweep
+    make(0)  # fail here, not mid-sweep; run_inprocess calls make(agent_id) per drone
     jobs = [(scenario, n_agents, seed, make, out_dir) for seed in seeds]
     rows = []
     with progress_bar(len(jobs), f"{scenario.name} {planner}", "seed", quiet) as bar:
@@ -278,6 +286,7 @@ def evaluate(
         "planner": planner,
         "corridor": None if corridor is None else dataclasses.asdict(corridor),
         "goal_source": goal_source,
+        "guide_every": int(guide_every),
         "density": None if density is None else float(density),
         "n_agents": n_agents,
         "budget_s": budget_s,
@@ -358,6 +367,14 @@ def main(argv: list[str] | None = None) -> int:
         help="direct: aim straight at the goal (default) or at the scan guide's local goal"
         " (agent/scan_guide.py); learned: override the checkpoint's goal feature (diagnostic)",
     )
+    parser.add_argument(
+        "--guide-every",
+        type=int,
+        default=1,
+        metavar="K",
+        help="direct/learned with a scan guide: search its route on one tick in K (staggered by drone"
+        " id), keeping the last target in between; saves CPU (default 1: every tick)",
+    )
     add_corridor_args(parser)
     parser.add_argument(
         "--protocol",
@@ -398,6 +415,8 @@ def main(argv: list[str] | None = None) -> int:
         " one at a time) instead of in process",
     )
     args = parser.parse_args(argv)
+    if args.protocol is not None and args.guide_every != 1:
+        parser.error("--guide-every is for one scenario: the --protocol study flies every tick's guide")
     if args.protocol is not None:
         from launch.study import main_from_args  # imported here: study imports this module
 
@@ -429,6 +448,7 @@ def main(argv: list[str] | None = None) -> int:
             corridor=corridor,
             goal_source=args.goal_source,
             density=args.density,
+            guide_every=args.guide_every,
         )
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"evaluate: {err}", file=sys.stderr)
@@ -443,6 +463,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{report['scenario']} ({report['planner']}"
             f"{'' if corridor is None else f', corridor {corridor.clearance_m} m share {corridor.share}'}"
             f"{'' if args.goal_source is None else f', goal {args.goal_source}'}"
+            f"{'' if args.guide_every == 1 else f', guide route every {args.guide_every} ticks'}"
             f"{'' if args.density is None else f', density {args.density:g}'}):"
             f" success {s['successes']}/{s['missions']}"
             f" ({100 * s['success_rate']:.0f}%), drones reached {s['reached']}/{s['drones']},"

@@ -316,6 +316,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         " with --corridor 0.3 the straight line goes round trunks); learned: the checkpoint's unless given",
     )
     parser.add_argument(
+        "--guide-every",
+        type=int,
+        default=1,
+        metavar="K",
+        help="direct/learned with a scan guide: each agent searches the guide's route on one tick in K"
+        " (staggered by drone id), keeping the last target in between; saves CPU (default 1: every tick)",
+    )
+    parser.add_argument(
         "--budget-s",
         type=float,
         default=None,
@@ -551,6 +559,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.tick_deadline is not None and not args.tick_deadline > 0:
         print(f"swarm: --tick-deadline must be positive seconds, got {args.tick_deadline}", file=sys.stderr)
+        return 2
+    if args.guide_every < 1:
+        print(
+            f"swarm: --guide-every must be >= 1 (ticks per route search), got {args.guide_every}",
+            file=sys.stderr,
+        )
         return 2
     for flag, ids in (
         *((label, (spec.agent,)) for spec, label, _ in run_faults.kills),
@@ -832,6 +846,8 @@ def agent_flags(args: argparse.Namespace) -> list[str]:
         flags += ["--corridor-share", str(args.corridor_share)]
     if args.goal_source is not None:
         flags += ["--goal-source", args.goal_source]
+    if args.guide_every != 1:
+        flags += ["--guide-every", str(args.guide_every)]
     if args.layer_routes != "neighbours":
         flags += ["--layer-routes", args.layer_routes]
     if args.sim_time:

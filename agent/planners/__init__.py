@@ -27,6 +27,15 @@ __all__ = [
 ]
 
 
+def _guide_rate(options: dict[str, Any]) -> dict[str, int]:
+    """The scan guide's route rate from the `guide_every` option, its phase from `agent_id`: drones
+    search on different ticks, not all on the same one (ScanGuideConfig.route_phase)."""
+    every = 1 if options.get("guide_every") is None else int(options["guide_every"])
+    if every < 1:
+        raise ValueError(f"guide_every (ticks per scan guide route search) must be >= 1, got {every}")
+    return {"guide_every": every, "guide_phase": int(options.get("agent_id", 0)) % every}
+
+
 def _learned(config: DroneConfig, options: dict[str, Any]) -> Planner:
     from agent.planners.learned import LearnedPlanner  # torch is imported only by learned agents
 
@@ -37,6 +46,7 @@ def _learned(config: DroneConfig, options: dict[str, Any]) -> Planner:
         constraint_row=options.get("constraint_row", True),
         corridor=options.get("corridor"),
         goal_source=options.get("goal_source"),
+        **_guide_rate(options),
     )
 
 
@@ -55,6 +65,7 @@ PLANNERS: dict[str, Callable[[DroneConfig, dict[str, Any]], Planner]] = {
         warm_start=options.get("warm_start", True),
         corridor=options.get("corridor"),
         goal_source=options.get("goal_source") or "straight",
+        **_guide_rate(options),
     ),
     "learned": _learned,
     "expert": _expert,
@@ -63,10 +74,13 @@ PLANNERS: dict[str, Callable[[DroneConfig, dict[str, Any]], Planner]] = {
 
 def make_planner(name: str, config: DroneConfig, **options: Any) -> Planner:
     """Build a planner by name; unknown names raise a ValueError listing the valid ones. Options:
-        `checkpoint` (learned), `warm_start` (False in sim time: see agent.projection.Projector),
-        `agent_id` and `budget_s` (expert), `corridor` (a CorridorConfig: direct and learned keep their
-        plans inside the scan's free region, agent/corridor.py), `goal_source` ("straight" or "scan_guide":
-    what direct aims at; for learned, an override of the checkpoint's goal feature)."""
+    `checkpoint` (learned), `warm_start` (False in sim time: see agent.projection.Projector),
+    `agent_id` (expert; direct and learned: the guide's phase) and `budget_s` (expert), `corridor`
+    (a CorridorConfig: direct and learned keep their plans inside the scan's free region,
+    agent/corridor.py), `goal_source` ("straight" or "scan_guide": what direct aims at; for
+    learned, an override of the checkpoint's goal feature), `guide_every` (direct and learned: the
+    scan guide searches its route on one tick in K, drone `agent_id` at phase agent_id % K so that
+    drones search on different ticks; default 1, every tick)."""
     try:
         factory = PLANNERS[name]
     except KeyError:

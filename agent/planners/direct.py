@@ -26,16 +26,25 @@ class DirectPlanner:
         warm_start: bool = True,
         corridor: CorridorConfig | None = None,
         goal_source: str = "straight",
+        guide_every: int = 1,
+        guide_phase: int = 0,
     ) -> None:
         # "scan_guide" / "scan_memory": aim at agent/scan_guide.py's local goal around the scan's
         # returns (and, for scan_memory, the remembered ones) instead,
         # with the standoff the corridor will enforce (a guide through a gap the corridor refuses
-        # parks the drone in front of it).
+        # parks the drone in front of it). guide_every, guide_phase: the guide searches its route on
+        # one tick in guide_every (ScanGuideConfig.route_every, route_phase: a CPU saving).
         self.goal_source = goal_source
         standoff = (
             ScanGuideConfig().clearance_m if corridor is None else corridor.clearance_m / corridor.share
         )
-        self.guide = guide_for(goal_source, config.sensing_range, clearance_m=standoff)
+        self.guide = guide_for(
+            goal_source,
+            config.sensing_range,
+            clearance_m=standoff,
+            route_every=guide_every,
+            route_phase=guide_phase,
+        )
         self.config = config
         # With the scan corridor (agent/corridor.py) this is the geometric baseline the learned
         # planner is measured against: the straight line, kept inside the scan's free region.

@@ -29,6 +29,8 @@ class LearnedPlanner:
         constraint_row: bool = True,
         corridor: CorridorConfig | None = None,
         goal_source: str | None = None,
+        guide_every: int = 1,
+        guide_phase: int = 0,
     ) -> None:
         if checkpoint is None:
             raise ValueError(
@@ -37,7 +39,10 @@ class LearnedPlanner:
             )
         if not Path(checkpoint).is_file():
             raise FileNotFoundError(f"checkpoint not found: {checkpoint}")
-        self.policy = LearnedPolicy(checkpoint, goal_source=goal_source)
+        # guide_every, guide_phase: the goal feature's route search rate (LearnedPolicy says more).
+        self.policy = LearnedPolicy(
+            checkpoint, goal_source=goal_source, guide_every=guide_every, guide_phase=guide_phase
+        )
         trained = self.policy.config
         mismatched = [
             f"{name}: checkpoint {theirs}, scenario {ours}"

@@ -67,24 +67,42 @@ class LearnedPolicy:
         threads: int = 1,
         tune_allocator: bool = True,
         goal_source: str | None = None,
+        guide_every: int = 1,
+        guide_phase: int = 0,
     ) -> None:
         """goal_source: override the checkpoint's PolicyConfig.goal_source (a diagnostic: what does a
-        model trained on one goal feature do when given another?); None keeps the checkpoint's."""
+        model trained on one goal feature do when given another?); None keeps the checkpoint's.
+        guide_every, guide_phase: the goal feature's guide searches its route on one plan in
+        guide_every, at this phase (ScanGuideConfig.route_every, route_phase: a CPU saving); a runtime
+        setting, not the checkpoint's (training searches every tick). 1: every plan."""
         ckpt = load_checkpoint(checkpoint)
-        self._setup(ckpt.model, threads, tune_allocator, goal_source)
+        self._setup(ckpt.model, threads, tune_allocator, goal_source, guide_every, guide_phase)
         self.meta = ckpt.meta
         self.checkpoint_path = Path(checkpoint)
 
     @classmethod
-    def from_model(cls, model: PolicyNet, threads: int = 1, tune_allocator: bool = True) -> LearnedPolicy:
+    def from_model(
+        cls,
+        model: PolicyNet,
+        threads: int = 1,
+        tune_allocator: bool = True,
+        guide_every: int = 1,
+        guide_phase: int = 0,
+    ) -> LearnedPolicy:
         self = cls.__new__(cls)
-        self._setup(model, threads, tune_allocator)
+        self._setup(model, threads, tune_allocator, guide_every=guide_every, guide_phase=guide_phase)
         self.meta = {}
         self.checkpoint_path = None
         return self
 
     def _setup(
-        self, model: PolicyNet, threads: int, tune_allocator: bool, goal_source: str | None = None
+        self,
+        model: PolicyNet,
+        threads: int,
+        tune_allocator: bool,
+        goal_source: str | None = None,
+        guide_every: int = 1,
+        guide_phase: int = 0,
     ) -> None:
         torch.set_num_threads(threads)
         if tune_allocator and not keep_freed_heap_memory():
@@ -96,8 +114,14 @@ class LearnedPolicy:
         if goal_source is not None:
             self.config = self.config.replace(goal_source=goal_source)
         # The goal feature's guide (features.goal_targets is its training-side twin), one per drone.
+        # Its route rate is this runtime's own setting, kept out of self.config (the checkpoint's).
+        self.guide_every, self.guide_phase = int(guide_every), int(guide_phase)
         self.guide = guide_for(
-            self.config.goal_source, self.config.R, clearance_m=self.config.guide_clearance_m
+            self.config.goal_source,
+            self.config.R,
+            clearance_m=self.config.guide_clearance_m,
+            route_every=self.guide_every,
+            route_phase=self.guide_phase,
         )
 
     @property
