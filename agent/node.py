@@ -55,6 +55,9 @@ class AgentStats:
 
     plans: int = 0
     plan_ms: list[float] = field(default_factory=list)
+    # The planning thread's CPU time per plan: beside plan_ms (wall) it tells waiting for a core on a
+    # loaded machine from the plan's own cost.
+    plan_cpu_ms: list[float] = field(default_factory=list)
     statuses: dict[str, int] = field(default_factory=dict)
     skipped_scans: int = 0  # scans superseded by a newer one before planning started
     neighbours_heard: int = 0  # sum over plans of the neighbours whose messages were aggregated
@@ -66,16 +69,21 @@ class AgentStats:
     exit_reason: str = "signal"  # "signal" (SIGTERM/SIGINT) or "world_gone"
     world_token_lapses: int = 0  # the world's token went while its scans still came (not gone)
 
-    def record(self, plan: Plan, elapsed_ms: float) -> None:
+    def record(self, plan: Plan, elapsed_ms: float, cpu_ms: float) -> None:
         self.plans += 1
         self.plan_ms.append(elapsed_ms)
+        self.plan_cpu_ms.append(cpu_ms)
         self.statuses[plan.status.value] = self.statuses.get(plan.status.value, 0) + 1
 
     def summary(self) -> dict:
-        ms = np.asarray(self.plan_ms) if self.plan_ms else np.zeros(1)
+        def percentiles(values: list[float]) -> dict[str, float]:
+            ms = np.asarray(values) if values else np.zeros(1)
+            return {p: float(np.percentile(ms, q)) for p, q in (("p50", 50), ("p90", 90), ("p99", 99))}
+
         return {
             "plans": self.plans,
-            "plan_ms": {p: float(np.percentile(ms, q)) for p, q in (("p50", 50), ("p90", 90), ("p99", 99))},
+            "plan_ms": percentiles(self.plan_ms),
+            "plan_cpu_ms": {**percentiles(self.plan_cpu_ms), "mean": float(np.mean(self.plan_cpu_ms or 0.0))},
             "statuses": dict(sorted(self.statuses.items())),
             "skipped_scans": self.skipped_scans,
             "mean_neighbours": self.neighbours_heard / max(1, self.plans),
@@ -437,7 +445,7 @@ class AgentNode:
     def step(self, msg: dict) -> None:
         scan = ScanInput.from_message(msg)
         me = self.config.agent_id
-        started = time.perf_counter()
+        started, started_cpu = time.perf_counter(), time.thread_time()
         if self.planner.uses_layers and self.config.sim_time:
             self._wait_for_neighbours(scan.tick, scan.position)
         self.stale_peers(scan.tick - 1)  # real time too: a silent peer leaves the graph (logged)
@@ -481,7 +489,7 @@ class AgentNode:
                 "plan_ms": elapsed_ms,
             },
         )
-        self.stats.record(plan, elapsed_ms)
+        self.stats.record(plan, elapsed_ms, (time.thread_time() - started_cpu) * 1e3)
 
     def _confirm_world_gone(self, scans_then: int) -> None:
         """A timer's check, world_gone_confirm_s after the world's token went (or after the last check):

@@ -88,8 +88,8 @@ def _sections() -> dict[str, Callable[[], dict]]:
         return bench_expert()
 
     def shipped() -> dict:
-        # Beside each other in one run: the guide's route every tick (the default) and on one in 3.
-        return {"every_tick": bench_shipped_plan(), "guide_every_3": bench_shipped_plan(guide_every=3)}
+        # Beside each other in one run: the guide's route every tick (the default) and on one in 2.
+        return {"every_tick": bench_shipped_plan(), "guide_every_2": bench_shipped_plan(guide_every=2)}
 
     def swarm() -> dict:
         from launch.realtime_bench import compare

@@ -7,7 +7,7 @@ recorded run also its size, message count, and whether the recording's counts eq
 comms/README.md "Recordings"). `security`: `--insecure` (peers, no access control) against the default
 secured run (clients of the router, ACL). `routes`: `--layer-routes all` (every agent hears every drone's
 layers, the scheme before issue 10) against the default per-neighbour routes (comms/layer_routes.py).
-`guide`: the default against `--guide-every 3` (the scan guide's route searched on one tick in three).
+`guide`: the default against `--guide-every 2` (the scan guide's route searched on one tick in two).
 `--n 8,16,24,32` sweeps the swarm size. Per run: the scan ticks answered in time (min and mean over
 agents), planning latency p50/p99, deliveries per agent per second, CPU seconds per agent per second, the
 world's CPU share and LiDAR round p99, the launcher's wall time. Prints a line per run and the
@@ -41,8 +41,8 @@ COMPARISONS = {
     "record": (("--no-record",), ("--record",)),
     "security": (("--insecure", "--no-record"), ("--no-record",)),
     "routes": (("--layer-routes", "all", "--no-record"), ("--no-record",)),
-    # The scan guide's route searched on one tick in 3, staggered (ScanGuideConfig.route_every).
-    "guide": (("--no-record",), ("--guide-every", "3", "--no-record")),
+    # The scan guide's route searched on one tick in 2, staggered (ScanGuideConfig.route_every).
+    "guide": (("--no-record",), ("--guide-every", "2", "--no-record")),
 }
 
 
@@ -65,6 +65,8 @@ def one_run(out: Path, n: int, planner: str, flags: tuple[str, ...], timeout_s: 
         # Per agent process: messages decoded and handed on per second, and CPU seconds per second.
         "deliveries_per_agent_s": _mean([a["messages"]["received"] / a["wall_s"] for a in agents]),
         "cpu_per_agent": _mean([a["cpu_s"] / a["wall_s"] for a in agents if "cpu_s" in a]),
+        # A plan's own CPU (the planning thread's), beside plan_p50_ms (wall): the rest is waiting.
+        "plan_cpu_ms": _mean([a["plan_cpu_ms"]["mean"] for a in agents if "plan_cpu_ms" in a]),
         "world_cpu": m["cpu_s"] / m["wall_s"] if m.get("cpu_s") and m.get("wall_s") else None,
         "reached": sum(a["reached"] for a in result["agents"]),
         "n": len(result["agents"]),
@@ -85,7 +87,14 @@ def one_run(out: Path, n: int, planner: str, flags: tuple[str, ...], timeout_s: 
 
 
 # The figures whose with/without ratios close the report.
-SUMMARY_KEYS = ("answered_mean", "plan_p50_ms", "deliveries_per_agent_s", "cpu_per_agent", "lidar_p99_ms")
+SUMMARY_KEYS = (
+    "answered_mean",
+    "plan_p50_ms",
+    "plan_cpu_ms",
+    "deliveries_per_agent_s",
+    "cpu_per_agent",
+    "lidar_p99_ms",
+)
 
 
 def compare(

@@ -1440,6 +1440,11 @@ def print_summary(result: dict, path: Path) -> None:
     latency = result["measurements"].get("planning_latency_ms")
     if latency:
         print(f"swarm: planning latency p50 {latency['p50']:.2f} ms, p99 {latency['p99']:.2f} ms")
+    agent_stats = result["measurements"].get("agents", {}).values()
+    cpu = [a["plan_cpu_ms"]["mean"] for a in agent_stats if "plan_cpu_ms" in a]
+    if cpu:
+        # Beside the latency: a plan's own CPU; the difference is the wait for a core.
+        print(f"swarm: planning CPU per plan, mean over agents {sum(cpu) / len(cpu):.2f} ms")
     lidar = result["measurements"].get("lidar_round_ms")
     if lidar:
         print(f"swarm: world LiDAR round p50 {lidar['p50']:.2f} ms, p99 {lidar['p99']:.2f} ms")

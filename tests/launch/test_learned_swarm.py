@@ -69,6 +69,10 @@ def test_sixteen_learned_agents_exchange_layer_messages(tmp_path, untrained_chec
         assert stats["planner"] == "learned" and stats["plans"] > 0
         assert stats["mean_neighbours"] >= 2, stats  # messages on swarm/<id>/layer<k> were aggregated
         assert stats["neighbour_wait_timeouts"] == 0, stats
+        # The planning thread's CPU per plan: positive, and never above the plan's wall time (plus
+        # the trajectory's publication, which the CPU figure includes).
+        cpu, wall = stats["plan_cpu_ms"], stats["plan_ms"]
+        assert 0 < cpu["p50"] <= wall["p50"] + 1.0 and cpu["p99"] <= wall["p99"] + 1.0, stats
     assert all(a["answered"] == a["asked"] for a in result["answers"].values())
     assert not processes_mentioning(str(tmp_path))
 
