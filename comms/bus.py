@@ -33,10 +33,12 @@ Handler = Callable[[str, dict[str, Any]], None]
 # handler falls this far behind, Zenoh waits (back-pressure) rather than drop: a lost traj would stall a
 # sim-time tick. 1024 covers a tick's burst of 16 agents x 5 layers many times over.
 CHANNEL_CAPACITY = 1024
+# How long Bus.close waits, in all, for its delivery threads to end.
+DRAIN_JOIN_S = 2.0
 
 
-def _drain(zsub: Any, on_sample: Callable[[zenoh.Sample], None], name: str) -> None:
-    """Run `on_sample` for each sample of `zsub` on a daemon thread of our own.
+def _drain(zsub: Any, on_sample: Callable[[zenoh.Sample], None], name: str) -> threading.Thread:
+    """Run `on_sample` for each sample of `zsub` on a daemon thread of our own (returned).
 
     Why not pass the callback to Zenoh: its callback threads are non-daemon, so a session left open
     (a crash path, a forgotten close) would hang interpreter exit before any atexit hook could run.
@@ -52,7 +54,9 @@ def _drain(zsub: Any, on_sample: Callable[[zenoh.Sample], None], name: str) -> N
                 return
             on_sample(sample)
 
-    threading.Thread(target=loop, name=name, daemon=True).start()
+    thread = threading.Thread(target=loop, name=name, daemon=True)
+    thread.start()
+    return thread
 
 
 @dataclass
@@ -247,6 +251,7 @@ class Bus:
         self._tokens: dict[str, Any] = {}
         self._publishers: dict[str, Any] = {}
         self._watches: list[PresenceWatch] = []
+        self._drains: list[threading.Thread] = []  # the delivery threads (_drain), joined by close()
         self._closed = False
         self._invalid_log = _RateLimitedLog(log, log_period_s)
         self._handler_log = _RateLimitedLog(log, log_period_s)
@@ -358,7 +363,7 @@ class Bus:
             zsub = self.session.declare_subscriber(
                 key_expr, zenoh.handlers.FifoChannel(CHANNEL_CAPACITY), allowed_origin=origin
             )
-            _drain(zsub, on_sample, f"bus-{self.name}-{key_expr}")
+            self._keep_drain(_drain(zsub, on_sample, f"bus-{self.name}-{key_expr}"))
             sub = Subscription(self, zsub, gate)
             self._subs.append(sub)
         return sub
@@ -431,7 +436,7 @@ class Bus:
             zsub = self.session.liveliness().declare_subscriber(
                 key_expr, zenoh.handlers.FifoChannel(CHANNEL_CAPACITY), history=True
             )
-            _drain(zsub, on_sample, f"bus-{self.name}-presence-{key_expr}")
+            self._keep_drain(_drain(zsub, on_sample, f"bus-{self.name}-presence-{key_expr}"))
             watch.subscription = Subscription(self, zsub)
             self._subs.append(watch.subscription)
             self._watches.append(watch)
@@ -457,6 +462,11 @@ class Bus:
             if sub in self._subs:
                 self._subs.remove(sub)
 
+    def _keep_drain(self, thread: threading.Thread) -> None:
+        # Called under self._lock. Threads of subscriptions undeclared since (layer routes come and
+        # go) have ended: forget them.
+        self._drains = [t for t in self._drains if t.is_alive()] + [thread]
+
     @property
     def closed(self) -> bool:
         return self._closed
@@ -476,6 +486,15 @@ class Bus:
             except zenoh.ZError:
                 pass
         self.session.close()
+        # Wait for the delivery threads to leave Zenoh's recv (their channels are closed now). A daemon
+        # thread still inside it when the interpreter finalises is torn down mid-call, and the process
+        # aborts ("FATAL: exception not rethrown", about 1 exit in 40 on a loaded machine).
+        with self._lock:
+            drains, self._drains = self._drains, []
+        deadline = time.monotonic() + DRAIN_JOIN_S
+        for thread in drains:
+            if thread is not threading.current_thread():
+                thread.join(max(0.0, deadline - time.monotonic()))
         atexit.unregister(self.close)
 
     def __enter__(self) -> Bus:
