@@ -114,7 +114,8 @@ def _sections() -> dict[str, Callable[[], dict]]:
 def bench_shipped_plan(ticks: int = 60, guide_every: int = 1) -> dict:
     """The shipped model's whole plan as `swarm.py --n 16` runs it (scan guide, network, corridor QP in
     real-time warm mode) on the default scene's 16 drones, in process (one core, no Zenoh): the plan
-    latency percentiles over `ticks` ticks, and the wall time. guide_every: `--guide-every`."""
+    latency percentiles over `ticks` ticks, and the wall time. guide_every: `--guide-every` (real time
+    flies 2 by default, swarm.py REAL_TIME_GUIDE_EVERY)."""
     from agent.corridor import CorridorConfig
     from agent.planners import DroneConfig, make_planner
     from launch.swarm import DEFAULT_CORRIDOR_SHARE, ROOT, default_corridor_m, shipped_model_for

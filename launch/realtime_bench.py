@@ -7,7 +7,8 @@ recorded run also its size, message count, and whether the recording's counts eq
 comms/README.md "Recordings"). `security`: `--insecure` (peers, no access control) against the default
 secured run (clients of the router, ACL). `routes`: `--layer-routes all` (every agent hears every drone's
 layers, the scheme before issue 10) against the default per-neighbour routes (comms/layer_routes.py).
-`guide`: the default against `--guide-every 2` (the scan guide's route searched on one tick in two).
+`guide`: `--guide-every 1` (the scan guide's route searched every tick) against the default (the learned
+planner's route on one tick in two in real time).
 `--n 8,16,24,32` sweeps the swarm size. Per run: the scan ticks answered in time (min and mean over
 agents), planning latency p50/p99, deliveries per agent per second, CPU seconds per agent per second, the
 world's CPU share and LiDAR round p99, the launcher's wall time. Prints a line per run and the
@@ -41,8 +42,9 @@ COMPARISONS = {
     "record": (("--no-record",), ("--record",)),
     "security": (("--insecure", "--no-record"), ("--no-record",)),
     "routes": (("--layer-routes", "all", "--no-record"), ("--no-record",)),
-    # The scan guide's route searched on one tick in 2, staggered (ScanGuideConfig.route_every).
-    "guide": (("--no-record",), ("--guide-every", "2", "--no-record")),
+    # The scan guide's route searched every tick against the real-time default, one tick in 2
+    # (swarm.py REAL_TIME_GUIDE_EVERY; ScanGuideConfig.route_every).
+    "guide": (("--guide-every", "1", "--no-record"), ("--no-record",)),
 }
 
 

@@ -124,6 +124,11 @@ DEFAULT_CORRIDOR_RADII = 2.0
 # Claiming half of each return's distance: measured on forest-d10-n8's test seeds it cut the learned
 # planner's collisions with moving obstacles (docs/NOTES.md, "Issue 9 (fourth session)").
 DEFAULT_CORRIDOR_SHARE = 0.5
+# In real time the learned planner's scan guide searches its route on one tick in 2 (staggered by drone
+# id): measured on forest-d10-n8's test seeds the shipped model flew 17/20 missions either way (157/160
+# drones against 155/160), and 16 agents in real time answered 14 % of their ticks in time against 8 %
+# (docs/NOTES.md, "Eleventh session"). Sim time keeps every tick (its CPU does not change the outcome).
+REAL_TIME_GUIDE_EVERY = 2
 FORKABLE_PLANNERS = ("direct", "learned", "expert")  # launch/zygote.py knows what these import
 RECORDING_NAME = "run.mcap"  # in the run folder; format: comms/recording.py
 # Seconds to wait, after the world exits, for its result message to reach the recorder.
@@ -318,10 +323,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--guide-every",
         type=int,
-        default=1,
+        default=None,
         metavar="K",
         help="direct/learned with a scan guide: each agent searches the guide's route on one tick in K"
-        " (staggered by drone id), keeping the last target in between; saves CPU (default 1: every tick)",
+        " (staggered by drone id), keeping the last target in between; saves CPU (default:"
+        f" {REAL_TIME_GUIDE_EVERY} for the learned planner in real time, else 1: every tick)",
     )
     parser.add_argument(
         "--budget-s",
@@ -560,7 +566,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.tick_deadline is not None and not args.tick_deadline > 0:
         print(f"swarm: --tick-deadline must be positive seconds, got {args.tick_deadline}", file=sys.stderr)
         return 2
-    if args.guide_every < 1:
+    if args.guide_every is not None and args.guide_every < 1:
         print(
             f"swarm: --guide-every must be >= 1 (ticks per route search), got {args.guide_every}",
             file=sys.stderr,
@@ -590,6 +596,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"swarm: --planner learned needs --checkpoint PATH: {no_shipped}", file=sys.stderr)
             return 2
         args.checkpoint = str(shipped)
+    args.guide_every = guide_rate(args.guide_every, args.planner, args.sim_time)
     try:
         args.corridor = corridor_clearance(args.corridor, args.planner, scenario.limits.radius)
         if args.corridor is not None:
@@ -601,7 +608,8 @@ def main(argv: list[str] | None = None) -> int:
         corridor = "off" if args.corridor is None else f"{args.corridor} m, share {args.corridor_share}"
         model = Path(args.checkpoint).resolve()
         shown = model.relative_to(ROOT) if model.is_relative_to(ROOT) else model
-        print(f"swarm: planner 'learned', model {shown}, scan corridor {corridor}")
+        guide = "" if args.guide_every == 1 else f", scan guide's route every {args.guide_every} ticks"
+        print(f"swarm: planner 'learned', model {shown}, scan corridor {corridor}{guide}")
     if args.planner == "direct" and args.goal_source in ("scan_guide", "scan_memory"):
         corridor = "off" if args.corridor is None else f"{args.corridor} m, share {args.corridor_share}"
         print(
@@ -846,7 +854,7 @@ def agent_flags(args: argparse.Namespace) -> list[str]:
         flags += ["--corridor-share", str(args.corridor_share)]
     if args.goal_source is not None:
         flags += ["--goal-source", args.goal_source]
-    if args.guide_every != 1:
+    if args.guide_every not in (None, 1):
         flags += ["--guide-every", str(args.guide_every)]
     if args.layer_routes != "neighbours":
         flags += ["--layer-routes", args.layer_routes]
@@ -1023,6 +1031,14 @@ def close_recorder(recorder: Recorder, wait: bool) -> dict:
 def default_corridor_m(drone_radius: float) -> float:
     """The learned planner's default corridor clearance for drones of this radius (m)."""
     return round(DEFAULT_CORRIDOR_RADII * drone_radius, 6)
+
+
+def guide_rate(value: int | None, planner: str, sim_time: bool) -> int:
+    """--guide-every as given, or its default: REAL_TIME_GUIDE_EVERY for the learned planner in real
+    time, else every tick."""
+    if value is not None:
+        return value
+    return REAL_TIME_GUIDE_EVERY if planner == "learned" and not sim_time else 1
 
 
 def corridor_clearance(value: str | None, planner: str, drone_radius: float) -> float | None:
