@@ -388,8 +388,9 @@ class Bus:
         with self._lock:
             self.stats.handler_errors += 1
         # The traceback is what a user needs to fix their handler; rate limiting keeps it affordable.
-        self._handler_log.warning("[%s] handler for %s raised %s: %s", self.name, key, type(e).__name__, e,
-                                  exc_info=e)
+        self._handler_log.warning(
+            "[%s] handler for %s raised %s: %s", self.name, key, type(e).__name__, e, exc_info=e
+        )
 
     # --- presence --------------------------------------------------------------------------------------
 
