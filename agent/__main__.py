@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from pathlib import Path
 from typing import NoReturn
@@ -11,6 +12,7 @@ from typing import NoReturn
 from agent.corridor import add_corridor_args, corridor_from_args
 from agent.node import NodeConfig, run_agent
 from agent.planners import PLANNERS, DroneConfig, make_planner
+from agent.projection_daqp import QP_SOLVERS
 from agent.scan_guide import GOAL_SOURCES
 from comms.exit import run_then_exit
 from comms.layer_routes import LAYER_ROUTES, RouteConfig
@@ -43,6 +45,21 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="direct/learned with a scan guide: search its route on one tick in K (this drone at phase"
         " id %% K), keeping the last target in between; saves CPU (default 1: every tick)",
     )
+    parser.add_argument(
+        "--qp",
+        choices=QP_SOLVERS,
+        default="proxqp",
+        help="direct/learned: the solver of the projection, eq. (1): ProxQP (default) or DAQP, the same"
+        " problem at a fraction of the CPU (agent/projection_daqp.py)",
+    )
+    parser.add_argument(
+        "--nice",
+        type=int,
+        default=0,
+        metavar="N",
+        help="lower this process's CPU priority by N (os.nice, 0-19) before planning: on cores shared with"
+        " the world, which stands in for physics and sensors, planning must not delay its ticks (default 0)",
+    )
     parser.add_argument("--sim-time", action="store_true", help="lockstep with the world's ticks")
     parser.add_argument("--stats-out", default=None, help="write this agent's own stats (JSON) at exit")
     parser.add_argument(
@@ -69,6 +86,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.id < 0:
         print(f"agent: --id must be >= 0, got {args.id}", file=sys.stderr)
         return 2
+    if not 0 <= args.nice <= 19:
+        print(f"agent {args.id}: --nice must be 0-19 (a lower priority), got {args.nice}", file=sys.stderr)
+        return 2
     if args.guide_every < 1:
         print(
             f"agent {args.id}: --guide-every must be >= 1 (ticks per route search), got {args.guide_every}",
@@ -89,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
             corridor=corridor_from_args(args),
             goal_source=args.goal_source,
             guide_every=args.guide_every,
+            qp=args.qp,
         )
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"agent {args.id}: {err}", file=sys.stderr)
@@ -108,7 +129,26 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"agent {args.id}: {err}", file=sys.stderr)
         return 2
+    if args.nice:
+        lower_priority(args.nice)
     return run_agent(node_config, planner, ZenohOptions.from_args(args))
+
+
+AUTOGROUP = Path("/proc/self/autogroup")
+
+
+def lower_priority(steps: int) -> None:
+    """This process `steps` below the default CPU priority: os.nice for its threads (those started
+    after inherit it) and, where Linux groups processes by session for scheduling (autogroup, on by
+    default on desktop kernels), its session's group too. There a process's nice value only ranks it
+    within its group, and each agent is a session of its own (launch/zygote.py), so without the
+    group's nice the world's group gets a 1/(N + 2) share of the cores like any agent: measured with
+    16 learned agents, its LiDAR round p99 was about 100 ms against 12 ms beside cheap agents."""
+    os.nice(steps)
+    try:
+        AUTOGROUP.write_text(str(steps))
+    except OSError:  # no autogroup (a kernel without it, a container's /proc): os.nice is the ranking
+        pass
 
 
 def main_then_exit(argv: list[str] | None = None) -> NoReturn:

@@ -230,6 +230,9 @@ class Projector:
         for axis in range(N_AXES):
             pinned[axis * spline.n_control : axis * spline.n_control + 3] = True
         self._pinned = np.flatnonzero(pinned)
+        # corridor_rows' columns: [axis, i] is free control point i's coordinate on that axis.
+        free = np.arange(3, spline.n_control)
+        self._corridor_cols = np.arange(N_AXES)[:, None] * spline.n_control + free
         # Restricted to the pinned columns, A is square and triangular: q_pinned = A_p^-1 b.
         if np.abs(base.A[:, ~pinned]).max() > 1e-9:
             raise AssertionError("initial conditions must depend only on the first three control points")
@@ -267,11 +270,9 @@ class Projector:
     def corridor_rows(self, corridor: Corridor) -> tuple[np.ndarray, np.ndarray]:
         """Rows R, bounds u with R q <= u: every free control point inside every corridor plane
         (unit rows: each normal's three components on one control point's three axes)."""
-        free = np.setdiff1d(np.arange(self.spline.n_control), np.arange(3))
-        n_free, n = free.size, self.spline.n_control
+        n_free = self._corridor_cols.shape[1]
         rows = np.zeros((corridor.n_planes, n_free, Q_SIZE))
-        for axis in range(N_AXES):
-            rows[:, np.arange(n_free), axis * n + free] = corridor.normals[:, axis, None]
+        rows[:, np.arange(n_free), self._corridor_cols] = corridor.normals[:, :, None]
         return rows.reshape(-1, Q_SIZE), np.repeat(corridor.offsets, n_free)
 
     def _solve_corridor(

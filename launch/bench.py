@@ -70,8 +70,11 @@ def _sections() -> dict[str, Callable[[], dict]]:
         # The must-show's second point count: what the default scene's LiDAR returns (median).
         counts = scan_point_counts()
         real = int(np.median(counts))
+        # Each solver of the projection beside the other, in the same run (ProxQP: the design card's;
+        # DAQP: the learned planner's real-time default, agent/projection_daqp.py).
         return {
             "plan": bench_policy(),
+            "plan_daqp": bench_policy(qp="daqp"),
             "real_scan_points": {
                 "median": real,
                 "p10": float(np.percentile(counts, 10)),
@@ -79,6 +82,7 @@ def _sections() -> dict[str, Callable[[], dict]]:
                 "scans": len(counts),
             },
             "plan_at_real_scan": bench_policy(n_points=real),
+            "plan_at_real_scan_daqp": bench_policy(n_points=real, qp="daqp"),
             "memory": bench_memory(),
         }
 
@@ -88,8 +92,13 @@ def _sections() -> dict[str, Callable[[], dict]]:
         return bench_expert()
 
     def shipped() -> dict:
-        # Beside each other in one run: the guide's route every tick (the default) and on one in 2.
-        return {"every_tick": bench_shipped_plan(), "guide_every_2": bench_shipped_plan(guide_every=2)}
+        # Beside each other in one run: the guide's route every tick (sim time's default) and on one in
+        # 2, then with DAQP's projection as well (real time's default: swarm.py REAL_TIME_QP).
+        return {
+            "every_tick": bench_shipped_plan(),
+            "guide_every_2": bench_shipped_plan(guide_every=2),
+            "guide_every_2_daqp": bench_shipped_plan(guide_every=2, qp="daqp"),
+        }
 
     def swarm() -> dict:
         from launch.realtime_bench import compare
@@ -111,11 +120,11 @@ def _sections() -> dict[str, Callable[[], dict]]:
     }
 
 
-def bench_shipped_plan(ticks: int = 60, guide_every: int = 1) -> dict:
+def bench_shipped_plan(ticks: int = 60, guide_every: int = 1, qp: str = "proxqp") -> dict:
     """The shipped model's whole plan as `swarm.py --n 16` runs it (scan guide, network, corridor QP in
     real-time warm mode) on the default scene's 16 drones, in process (one core, no Zenoh): the plan
     latency percentiles over `ticks` ticks, and the wall time. guide_every: `--guide-every` (real time
-    flies 2 by default, swarm.py REAL_TIME_GUIDE_EVERY)."""
+    flies 2 by default, swarm.py REAL_TIME_GUIDE_EVERY); qp: `--qp` (real time: daqp, REAL_TIME_QP)."""
     from agent.corridor import CorridorConfig
     from agent.planners import DroneConfig, make_planner
     from launch.swarm import DEFAULT_CORRIDOR_SHARE, ROOT, default_corridor_m, shipped_model_for
@@ -138,6 +147,7 @@ def bench_shipped_plan(ticks: int = 60, guide_every: int = 1) -> dict:
             corridor=corridor,
             agent_id=agent_id,
             guide_every=guide_every,
+            qp=qp,
         )
 
     result = run_inprocess(expand(scenario, n_agents=16), planner, max_ticks=ticks)
@@ -146,6 +156,7 @@ def bench_shipped_plan(ticks: int = 60, guide_every: int = 1) -> dict:
         "scene": "default, 16 drones",
         "ticks": ticks,
         "guide_every": guide_every,
+        "qp": qp,
         "plan_ms": m["plan_ms"],
         "wall_s": m["wall_s"],
     }

@@ -38,6 +38,7 @@ from agent.planners import PLANNERS, make_planner
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput
 from agent.planners.expert import ExpertPlanner
 from agent.projection import Projector
+from agent.projection_daqp import QP_SOLVERS
 from agent.scan_guide import GOAL_SOURCES
 from agent.trajectory import control_points_from_q
 from world.inprocess import run_inprocess
@@ -125,6 +126,7 @@ def _planner_for(
     goal_source: str | None,
     agent_id: int,
     guide_every: int = 1,
+    qp: str = "proxqp",
 ) -> Any:
     # guide_every after agent_id: launch/study.py binds the arguments before it positionally.
     if planner == "expert":
@@ -142,6 +144,7 @@ def _planner_for(
         corridor=corridor,
         goal_source=goal_source,
         guide_every=guide_every,  # the phase staggers by agent_id (make_planner)
+        qp=qp,
     )
 
 
@@ -222,10 +225,12 @@ def evaluate(
     goal_source: str | None = None,
     density: float | None = None,
     guide_every: int = 1,
+    qp: str = "proxqp",
 ) -> dict[str, Any]:
     """Run every seed; returns {'scenario', 'planner', 'budget_s', 'seeds': [...], 'summary': {...}}.
     `density`: the world generator's obstacle density instead of the file's; `guide_every`: direct and
-    learned search the scan guide's route on one tick in K (make_planner). Raises ValueError /
+    learned search the scan guide's route on one tick in K (make_planner); `qp`: direct's and learned's
+    projection solver ("proxqp" or "daqp", agent/projection_daqp.py). Raises ValueError /
     FileNotFoundError before any flight for an unknown planner, a missing or mismatched checkpoint, a
     density the scenario's generator has no such setting for, or a guide_every below 1."""
     if int(guide_every) < 1:
@@ -247,6 +252,7 @@ def evaluate(
         corridor,
         goal_source,
         guide_every=int(guide_every),
+        qp=qp,
     )
     make(0)  # fail here, not mid-sweep; run_inprocess calls make(agent_id) per drone
     jobs = [(scenario, n_agents, seed, make, out_dir) for seed in seeds]
@@ -287,6 +293,7 @@ def evaluate(
         "corridor": None if corridor is None else dataclasses.asdict(corridor),
         "goal_source": goal_source,
         "guide_every": int(guide_every),
+        "qp": qp,
         "density": None if density is None else float(density),
         "n_agents": n_agents,
         "budget_s": budget_s,
@@ -375,6 +382,13 @@ def main(argv: list[str] | None = None) -> int:
         help="direct/learned with a scan guide: search its route on one tick in K (staggered by drone"
         " id), keeping the last target in between; saves CPU (default 1: every tick)",
     )
+    parser.add_argument(
+        "--qp",
+        choices=QP_SOLVERS,
+        default="proxqp",
+        help="direct/learned: the projection's QP solver, ProxQP (default) or DAQP"
+        " (agent/projection_daqp.py)",
+    )
     add_corridor_args(parser)
     parser.add_argument(
         "--protocol",
@@ -415,6 +429,8 @@ def main(argv: list[str] | None = None) -> int:
         " one at a time) instead of in process",
     )
     args = parser.parse_args(argv)
+    if args.protocol is not None and args.qp != "proxqp":
+        parser.error("--qp is for one scenario: the --protocol study solves with ProxQP")
     if args.protocol is not None and args.guide_every != 1:
         parser.error("--guide-every is for one scenario: the --protocol study flies every tick's guide")
     if args.protocol is not None:
@@ -449,6 +465,7 @@ def main(argv: list[str] | None = None) -> int:
             goal_source=args.goal_source,
             density=args.density,
             guide_every=args.guide_every,
+            qp=args.qp,
         )
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"evaluate: {err}", file=sys.stderr)
@@ -464,6 +481,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{'' if corridor is None else f', corridor {corridor.clearance_m} m share {corridor.share}'}"
             f"{'' if args.goal_source is None else f', goal {args.goal_source}'}"
             f"{'' if args.guide_every == 1 else f', guide route every {args.guide_every} ticks'}"
+            f"{'' if args.qp == 'proxqp' else f', QP {args.qp}'}"
             f"{'' if args.density is None else f', density {args.density:g}'}):"
             f" success {s['successes']}/{s['missions']}"
             f" ({100 * s['success_rate']:.0f}%), drones reached {s['reached']}/{s['drones']},"

@@ -1,5 +1,5 @@
-"""`python launch/realtime_bench.py --compare record|security|routes [--n 16] [--planners direct,learned]`:
-what an option of the default run costs in real time.
+"""`python launch/realtime_bench.py --compare record|security|routes|guide|qp [--n 16]
+[--planners direct,learned]`: what an option of the default run costs in real time.
 
 The default swarm (real time, the default scene) flown without and with the option, alternating,
 `--trials` times per planner, one swarm at a time. `record`: `--no-record` against `--record` (for a
@@ -8,7 +8,9 @@ comms/README.md "Recordings"). `security`: `--insecure` (peers, no access contro
 secured run (clients of the router, ACL). `routes`: `--layer-routes all` (every agent hears every drone's
 layers, the scheme before issue 10) against the default per-neighbour routes (comms/layer_routes.py).
 `guide`: `--guide-every 1` (the scan guide's route searched every tick) against the default (the learned
-planner's route on one tick in two in real time).
+planner's route on one tick in two in real time). `qp`: `--qp proxqp` against the default (the learned
+planner's projection by DAQP in real time, agent/projection_daqp.py). `nice`: `--agent-nice 0` (agents at
+the world's CPU priority) against the default (below it in real time).
 `--n 8,16,24,32` sweeps the swarm size. Per run: the scan ticks answered in time (min and mean over
 agents), planning latency p50/p99, deliveries per agent per second, CPU seconds per agent per second, the
 world's CPU share and LiDAR round p99, the launcher's wall time. Prints a line per run and the
@@ -45,6 +47,10 @@ COMPARISONS = {
     # The scan guide's route searched every tick against the real-time default, one tick in 2
     # (swarm.py REAL_TIME_GUIDE_EVERY; ScanGuideConfig.route_every).
     "guide": (("--guide-every", "1", "--no-record"), ("--no-record",)),
+    # The projection solved by ProxQP against the real-time default, DAQP (swarm.py REAL_TIME_QP).
+    "qp": (("--qp", "proxqp", "--no-record"), ("--no-record",)),
+    # Agents at the world's CPU priority against the real-time default below it (REAL_TIME_AGENT_NICE).
+    "nice": (("--agent-nice", "0", "--no-record"), ("--no-record",)),
 }
 
 

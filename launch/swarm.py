@@ -56,6 +56,7 @@ from typing import Any
 from agent.corridor import CorridorConfig
 from agent.node import NodeConfig
 from agent.planners import PLANNERS
+from agent.projection_daqp import QP_SOLVERS
 from agent.scan_guide import GOAL_SOURCES
 from comms import keys
 from comms.bus import Bus
@@ -129,6 +130,16 @@ DEFAULT_CORRIDOR_SHARE = 0.5
 # drones against 155/160), and 16 agents in real time answered 14 % of their ticks in time against 8 %
 # (docs/NOTES.md, "Eleventh session"). Sim time keeps every tick (its CPU does not change the outcome).
 REAL_TIME_GUIDE_EVERY = 2
+# In real time the learned planner's projection is solved by DAQP (agent/projection_daqp.py): the same
+# problem, exact where ProxQP stops at its tolerance, 5x less CPU per call on a recorded flight.
+REAL_TIME_QP = "daqp"
+# In real time the agents run 10 steps of CPU priority below the world and the launcher (the router):
+# the world stands in for physics and sensors, which no drone's computer slows down, and at equal
+# priority, with each agent a scheduling group of its own (Linux autogroup), 16 learned agents left
+# the world a 1/18 share in their bursts: its LiDAR round p99 was ~100 ms (12 ms beside cheap agents)
+# and 18 % of the ticks were answered in time; at nice 5 33 %, at 10 42 %, at 19 37 % (one run each,
+# docs/NOTES.md, twelfth session).
+REAL_TIME_AGENT_NICE = 10
 FORKABLE_PLANNERS = ("direct", "learned", "expert")  # launch/zygote.py knows what these import
 RECORDING_NAME = "run.mcap"  # in the run folder; format: comms/recording.py
 # Seconds to wait, after the world exits, for its result message to reach the recorder.
@@ -328,6 +339,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="direct/learned with a scan guide: each agent searches the guide's route on one tick in K"
         " (staggered by drone id), keeping the last target in between; saves CPU (default:"
         f" {REAL_TIME_GUIDE_EVERY} for the learned planner in real time, else 1: every tick)",
+    )
+    parser.add_argument(
+        "--agent-nice",
+        type=int,
+        default=None,
+        metavar="N",
+        help="start every agent N steps of CPU priority below the world (os.nice, 0-19), so that planning"
+        " on shared cores does not delay the world's ticks (default: "
+        f"{REAL_TIME_AGENT_NICE} in real time, 0 in sim time)",
+    )
+    parser.add_argument(
+        "--qp",
+        choices=QP_SOLVERS,
+        default=None,
+        help="direct/learned: the projection's QP solver, ProxQP or DAQP (agent/projection_daqp.py: the"
+        f" same problem at a fraction of the CPU; default: {REAL_TIME_QP} for the learned planner in real"
+        " time, else proxqp)",
     )
     parser.add_argument(
         "--budget-s",
@@ -566,6 +594,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.tick_deadline is not None and not args.tick_deadline > 0:
         print(f"swarm: --tick-deadline must be positive seconds, got {args.tick_deadline}", file=sys.stderr)
         return 2
+    if args.agent_nice is not None and not 0 <= args.agent_nice <= 19:
+        print(f"swarm: --agent-nice must be 0-19 (a lower priority), got {args.agent_nice}", file=sys.stderr)
+        return 2
     if args.guide_every is not None and args.guide_every < 1:
         print(
             f"swarm: --guide-every must be >= 1 (ticks per route search), got {args.guide_every}",
@@ -597,6 +628,8 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         args.checkpoint = str(shipped)
     args.guide_every = guide_rate(args.guide_every, args.planner, args.sim_time)
+    args.qp = qp_solver(args.qp, args.planner, args.sim_time)
+    args.agent_nice = agent_priority(args.agent_nice, args.sim_time)
     try:
         args.corridor = corridor_clearance(args.corridor, args.planner, scenario.limits.radius)
         if args.corridor is not None:
@@ -609,7 +642,7 @@ def main(argv: list[str] | None = None) -> int:
         model = Path(args.checkpoint).resolve()
         shown = model.relative_to(ROOT) if model.is_relative_to(ROOT) else model
         guide = "" if args.guide_every == 1 else f", scan guide's route every {args.guide_every} ticks"
-        print(f"swarm: planner 'learned', model {shown}, scan corridor {corridor}{guide}")
+        print(f"swarm: planner 'learned', model {shown}, scan corridor {corridor}{guide}, QP {args.qp}")
     if args.planner == "direct" and args.goal_source in ("scan_guide", "scan_memory"):
         corridor = "off" if args.corridor is None else f"{args.corridor} m, share {args.corridor_share}"
         print(
@@ -856,6 +889,10 @@ def agent_flags(args: argparse.Namespace) -> list[str]:
         flags += ["--goal-source", args.goal_source]
     if args.guide_every not in (None, 1):
         flags += ["--guide-every", str(args.guide_every)]
+    if args.qp not in (None, "proxqp"):
+        flags += ["--qp", args.qp]
+    if args.agent_nice:
+        flags += ["--nice", str(args.agent_nice)]
     if args.layer_routes != "neighbours":
         flags += ["--layer-routes", args.layer_routes]
     if args.sim_time:
@@ -1039,6 +1076,21 @@ def guide_rate(value: int | None, planner: str, sim_time: bool) -> int:
     if value is not None:
         return value
     return REAL_TIME_GUIDE_EVERY if planner == "learned" and not sim_time else 1
+
+
+def agent_priority(value: int | None, sim_time: bool) -> int:
+    """--agent-nice as given, or its default: REAL_TIME_AGENT_NICE in real time, 0 in sim time (the
+    world waits for every answer there, so nothing is gained by ranking the processes)."""
+    if value is not None:
+        return value
+    return 0 if sim_time else REAL_TIME_AGENT_NICE
+
+
+def qp_solver(value: str | None, planner: str, sim_time: bool) -> str:
+    """--qp as given, or its default: REAL_TIME_QP for the learned planner in real time, else ProxQP."""
+    if value is not None:
+        return value
+    return REAL_TIME_QP if planner == "learned" and not sim_time else "proxqp"
 
 
 def corridor_clearance(value: str | None, planner: str, drone_radius: float) -> float | None:

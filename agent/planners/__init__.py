@@ -46,6 +46,7 @@ def _learned(config: DroneConfig, options: dict[str, Any]) -> Planner:
         constraint_row=options.get("constraint_row", True),
         corridor=options.get("corridor"),
         goal_source=options.get("goal_source"),
+        qp=options.get("qp") or "proxqp",
         **_guide_rate(options),
     )
 
@@ -65,6 +66,7 @@ PLANNERS: dict[str, Callable[[DroneConfig, dict[str, Any]], Planner]] = {
         warm_start=options.get("warm_start", True),
         corridor=options.get("corridor"),
         goal_source=options.get("goal_source") or "straight",
+        qp=options.get("qp") or "proxqp",
         **_guide_rate(options),
     ),
     "learned": _learned,
@@ -80,7 +82,8 @@ def make_planner(name: str, config: DroneConfig, **options: Any) -> Planner:
     agent/corridor.py), `goal_source` ("straight" or "scan_guide": what direct aims at; for
     learned, an override of the checkpoint's goal feature), `guide_every` (direct and learned: the
     scan guide searches its route on one tick in K, drone `agent_id` at phase agent_id % K so that
-    drones search on different ticks; default 1, every tick)."""
+    drones search on different ticks; default 1, every tick), `qp` (direct and learned: the solver of
+    eq. (1), "proxqp" (default) or "daqp", agent/projection_daqp.py)."""
     try:
         factory = PLANNERS[name]
     except KeyError:

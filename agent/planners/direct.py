@@ -11,7 +11,7 @@ import numpy as np
 
 from agent.corridor import CorridorConfig, scan_corridor
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput, local_goal
-from agent.projection import Projector
+from agent.projection_daqp import make_projector
 from agent.scan_guide import ScanGuideConfig, guide_for
 from agent.trajectory import N_CONTROL_POINTS, q_from_control_points
 
@@ -28,6 +28,7 @@ class DirectPlanner:
         goal_source: str = "straight",
         guide_every: int = 1,
         guide_phase: int = 0,
+        qp: str = "proxqp",
     ) -> None:
         # "scan_guide" / "scan_memory": aim at agent/scan_guide.py's local goal around the scan's
         # returns (and, for scan_memory, the remembered ones) instead,
@@ -49,7 +50,7 @@ class DirectPlanner:
         # With the scan corridor (agent/corridor.py) this is the geometric baseline the learned
         # planner is measured against: the straight line, kept inside the scan's free region.
         self.corridor = corridor
-        self.projector = Projector(config.spline, config.limits, warm_start=warm_start)
+        self.projector = make_projector(qp, config.spline, config.limits, warm_start=warm_start)
 
     def infer(self, scan: ScanInput, neighbours: Mapping[int, np.ndarray]) -> Inference:
         goal_rel = scan.goal - scan.position

@@ -14,7 +14,7 @@ import numpy as np
 from agent.corridor import CorridorConfig, scan_corridor
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput
 from agent.policy.runtime import LearnedPolicy
-from agent.projection import Projector
+from agent.projection_daqp import make_projector
 
 
 class LearnedPlanner:
@@ -31,6 +31,7 @@ class LearnedPlanner:
         goal_source: str | None = None,
         guide_every: int = 1,
         guide_phase: int = 0,
+        qp: str = "proxqp",
     ) -> None:
         if checkpoint is None:
             raise ValueError(
@@ -65,7 +66,9 @@ class LearnedPlanner:
         # The geometric safety layer (agent/corridor.py): every free control point kept inside the
         # convex free region of this tick's scan. None: the paper's projection alone.
         self.corridor = corridor
-        self.projector = Projector(config.spline, config.limits, warm_start=warm_start)
+        # qp: the solver of eq. (1), "proxqp" or "daqp" (agent/projection_daqp.py: the same problem,
+        # a fraction of the CPU).
+        self.projector = make_projector(qp, config.spline, config.limits, warm_start=warm_start)
 
     @property
     def message_shape(self) -> tuple[int, int]:

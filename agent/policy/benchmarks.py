@@ -2,7 +2,8 @@
 plan, network FLOPs against the machine's single-thread sgemm rate, per-stage breakdown, saliency
 cost) and `bench_memory()` (PSS of a fresh agent-like process). `python -m agent.policy.benchmarks`.
 
-Weights are random (a trained network does the same arithmetic); the QP is agent/projection.py's.
+Weights are random (a trained network does the same arithmetic); the QP is agent/projection.py's (ProxQP)
+or agent/projection_daqp.py's (DAQP).
 """
 
 from __future__ import annotations
@@ -136,13 +137,16 @@ def bench_policy(
     repeats: int = 300,
     config: PolicyConfig | None = None,
     seed: int = 0,
+    qp: str = "proxqp",
 ) -> dict[str, Any]:
-    """One agent's plan (features + network + Projector QP) at n_points on one thread.
+    """One agent's plan (features + network + the QP projection) at n_points on one thread; `qp`: its
+    solver, "proxqp" (agent/projection.py) or "daqp" (agent/projection_daqp.py).
 
     Sets torch to one thread for the process (as the agent does). Times are ms; `stages` are timed
     in isolation, so they need not add up to `plan` exactly.
     """
-    from agent.projection import Limits, Projector  # numpy/proxsuite; kept out of import time
+    from agent.projection import Limits  # numpy/proxsuite/daqp; kept out of import time
+    from agent.projection_daqp import make_projector
     from agent.trajectory import BSpline
 
     cfg = (config or default_config()).replace(n_points=n_points)
@@ -152,7 +156,7 @@ def bench_policy(
     if hasattr(model.point_encoder, "tnet"):  # a non-identity T-Net, as after training
         torch.nn.init.normal_(model.point_encoder.tnet.out.weight, std=0.05)
     policy = LearnedPolicy.from_model(model, threads=1)
-    projector = Projector(BSpline(cfg.horizon), Limits(np.array(cfg.v_max), np.array(cfg.a_max)))
+    projector = make_projector(qp, BSpline(cfg.horizon), Limits(np.array(cfg.v_max), np.array(cfg.a_max)))
     L, G = cfg.n_message_layers, cfg.G
     messages = {j: rng.normal(size=(L, G)).astype(np.float32) for j in range(n_neighbours)}
     scenes = []
@@ -216,6 +220,7 @@ def bench_policy(
     return {
         "n_points": n_points,
         "n_neighbours": n_neighbours,
+        "qp": qp,
         "repeats": repeats,
         "threads": torch.get_num_threads(),
         "plan_ms": plan,  # features + network + QP, what the agent pays per scan

@@ -61,13 +61,20 @@ def save_checkpoint(
     return path
 
 
-def load_checkpoint(path: str | Path) -> Checkpoint:
-    """Read a checkpoint; FileNotFoundError if absent, CheckpointError if it is not a valid one."""
+def load_checkpoint(path: str | Path, mapped: bool = False) -> Checkpoint:
+    """Read a checkpoint; FileNotFoundError if absent, CheckpointError if it is not a valid one.
+
+    mapped: the weights stay in the file, memory-mapped (torch.load(mmap=True), then assigned to the
+    model without a copy), for inference only. Why: every process that maps the same file reads the
+    same physical pages, so N agents on one machine keep one copy of the 5.5 MB of weights in the
+    shared caches instead of N. Measured with 16 drones in one process (`bench.py --only shipped`):
+    the GNN's p50 per plan 1.0 -> 0.7-0.8 ms with one model for all (docs/NOTES.md, twelfth session).
+    The mapping is private (copy on write): a write to a weight stays in the writing process."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"policy checkpoint not found: {path}")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+        payload = torch.load(path, map_location="cpu", weights_only=True, mmap=mapped)
     except Exception as exc:  # torch raises several types for truncated or foreign files
         # torch's messages run to paragraphs; their first line says what went wrong.
         first_line = (str(exc).strip().splitlines() or [""])[0][:200]
@@ -85,7 +92,7 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
         raise CheckpointError(f"{path}: bad config in checkpoint: {exc}") from None
     model = PolicyNet(config)
     try:
-        model.load_state_dict(payload["state_dict"], strict=True)
+        model.load_state_dict(payload["state_dict"], strict=True, assign=mapped)
     except (KeyError, RuntimeError) as exc:
         raise CheckpointError(f"{path}: weights do not match the stored config: {exc}") from None
     model.eval()

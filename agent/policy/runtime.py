@@ -75,7 +75,7 @@ class LearnedPolicy:
         guide_every, guide_phase: the goal feature's guide searches its route on one plan in
         guide_every, at this phase (ScanGuideConfig.route_every, route_phase: a CPU saving); a runtime
         setting, not the checkpoint's (training searches every tick). 1: every plan."""
-        ckpt = load_checkpoint(checkpoint)
+        ckpt = load_checkpoint(checkpoint, mapped=True)  # one copy of the weights for all agents
         self._setup(ckpt.model, threads, tune_allocator, goal_source, guide_every, guide_phase)
         self.meta = ckpt.meta
         self.checkpoint_path = Path(checkpoint)

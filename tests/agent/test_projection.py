@@ -6,7 +6,8 @@ import osqp
 import pytest
 from scipy import sparse
 
-from agent.projection import Limits, Projector, qp_constraints
+from agent.projection import Limits, qp_constraints
+from agent.projection_daqp import QP_SOLVERS, make_projector
 from agent.trajectory import BSpline, control_points_from_q
 from comms.messages import PlanStatus
 
@@ -53,9 +54,10 @@ def check_feasible(q, v0, a0, g=None, slack=1e-3):
         assert g @ q <= slack * np.linalg.norm(g)
 
 
-@pytest.fixture(scope="module")
-def projector():
-    return Projector(SPLINE, LIMITS)
+@pytest.fixture(scope="module", params=QP_SOLVERS)
+def projector(request):
+    """Both solvers of eq. (1) face the same tests: ProxQP (agent/projection.py) and DAQP."""
+    return make_projector(request.param, SPLINE, LIMITS)
 
 
 def random_problem(rng, scale=2.0):

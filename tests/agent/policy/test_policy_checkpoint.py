@@ -36,6 +36,32 @@ def test_round_trip(tmp_path: Path) -> None:
     assert [p.name for p in tmp_path.iterdir()] == ["p.pt"]  # no temporary left behind
 
 
+def test_mapped_weights_are_the_files_pages_and_give_the_same_plan(tmp_path: Path) -> None:
+    """mapped=True (what every agent loads): the same outputs bit for bit, and the weights are the
+    file's own pages (a mapping of the checkpoint in /proc/self/maps), not a copy."""
+    torch.manual_seed(1)
+    net = PolicyNet(CFG)
+    path = save_checkpoint(tmp_path / "mapped.pt", net, CFG)
+    copied, mapped = load_checkpoint(path).model, load_checkpoint(path, mapped=True).model
+    msgs = {2: torch.randn(3, 5)}
+    with torch.inference_mode():
+        a, b = copied.forward_agent(_obs(), msgs), mapped.forward_agent(_obs(), msgs)
+    torch.testing.assert_close(a.q_star, b.q_star, rtol=0, atol=0)
+    torch.testing.assert_close(a.outgoing, b.outgoing, rtol=0, atol=0)
+    maps = Path("/proc/self/maps")
+    if maps.exists():
+        spans = []
+        for line in maps.read_text().splitlines():
+            fields = line.split()
+            if len(fields) >= 6 and fields[5] == str(path.resolve()):
+                lo, hi = (int(x, 16) for x in fields[0].split("-"))
+                spans.append((lo, hi))
+        assert spans, "the checkpoint is not mapped"
+        weight = mapped.traj_layers[0].graph_filter.weight
+        address = weight.untyped_storage().data_ptr()
+        assert any(lo <= address < hi for lo, hi in spans), "the weights were copied out of the mapping"
+
+
 def test_overwrite_is_atomic_replace(tmp_path: Path) -> None:
     path = tmp_path / "p.pt"
     save_checkpoint(path, PolicyNet(CFG), meta={"v": 1})

@@ -1,0 +1,62 @@
+"""--agent-nice N / the agent's --nice N: agents below the world's CPU priority in real time, their
+session's scheduling group (Linux autogroup) included; refused outside 0-19 before anything starts."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from agent.__main__ import main as agent_main
+from agent.__main__ import parse_args as agent_args
+from launch import swarm
+
+ROOT = Path(__file__).resolve().parents[2]
+DEFAULT = str(ROOT / "scenarios" / "default.yaml")
+PROBE = (
+    "import os, pathlib; from agent.__main__ import lower_priority; before = os.nice(0); lower_priority(3);"
+    " group = pathlib.Path('/proc/self/autogroup');"
+    " print(os.nice(0) - before, group.read_text().split()[-1] if group.exists() else 'none')"
+)
+
+
+def test_bad_values_are_refused_before_anything_starts(tmp_path, capsys):
+    assert agent_main(["--id", "0", "--scenario", DEFAULT, "--nice", "20"]) == 2
+    assert "--nice must be 0-19" in capsys.readouterr().err
+    assert agent_args(["--id", "0", "--scenario", DEFAULT]).nice == 0
+    out = tmp_path / "runs"
+    assert swarm.main(["--out", str(out), "--quiet", "--planner", "direct", "--agent-nice", "-1"]) == 2
+    assert "--agent-nice must be 0-19" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_lower_priority_lowers_the_process_and_its_session_group():
+    # A session of its own (as every agent is): the group's nice must not touch the test runner's.
+    proc = subprocess.run(
+        [sys.executable, "-c", PROBE], cwd=ROOT, capture_output=True, text=True, start_new_session=True
+    )
+    assert proc.returncode == 0, proc.stderr
+    steps, group = proc.stdout.split()
+    assert steps == "3"
+    if group != "none":  # a kernel with autogroup: its nice is the process's rank among sessions
+        assert group == "3"
+
+
+def test_agents_rank_below_the_world_in_real_time_only():
+    assert swarm.agent_priority(None, sim_time=False) == swarm.REAL_TIME_AGENT_NICE == 10
+    assert swarm.agent_priority(None, sim_time=True) == 0
+    assert swarm.agent_priority(4, sim_time=True) == 4  # a given value is kept
+
+
+@pytest.mark.parametrize(("argv", "expected"), [([], "10"), (["--agent-nice", "0"], None)])
+def test_swarm_passes_the_real_time_default_to_every_agent(argv, expected):
+    args = swarm.parse_args(argv)
+    args.agent_nice = swarm.agent_priority(args.agent_nice, sim_time=False)
+    flags = swarm.agent_flags(args)
+    if expected is None:
+        assert "--nice" not in flags
+    else:
+        assert flags[flags.index("--nice") + 1] == expected
+        assert agent_args(["--id", "0", "--scenario", DEFAULT, *flags]).nice == int(expected)

@@ -1,0 +1,79 @@
+"""--qp proxqp|daqp (the projection's solver, agent/projection_daqp.py): refused when unknown by the
+agent, swarm.py and evaluate.py before anything starts, passed to every agent, DAQP the learned
+planner's default in real time only; and an agent process flying with it end to end."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from agent.__main__ import parse_args as agent_args
+from agent.projection_daqp import DAQPProjector
+from launch import evaluate, swarm
+from tests.launch.test_swarm import CROSSING, processes_mentioning, run_swarm
+
+ROOT = Path(__file__).resolve().parents[2]
+DEFAULT = str(ROOT / "scenarios" / "default.yaml")
+
+
+def test_unknown_solvers_are_refused_before_anything_starts(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        agent_args(["--id", "0", "--scenario", DEFAULT, "--qp", "osqp"])
+    assert exit_.value.code == 2 and "invalid choice: 'osqp'" in capsys.readouterr().err
+    assert agent_args(["--id", "0", "--scenario", DEFAULT]).qp == "proxqp"
+    out = tmp_path / "runs"
+    with pytest.raises(SystemExit):
+        swarm.main(["--out", str(out), "--quiet", "--qp", "osqp"])
+    assert not out.exists()
+    with pytest.raises(SystemExit):
+        evaluate.main(["--scenario", DEFAULT, "--qp", "osqp"])
+    # The study solves with ProxQP: refused, not silently ignored.
+    with pytest.raises(SystemExit) as exit_:
+        evaluate.main(["--protocol", "quick", "--qp", "daqp"])
+    assert exit_.value.code == 2 and "--qp" in capsys.readouterr().err
+
+
+def test_daqp_is_the_learned_planners_default_in_real_time_only():
+    assert swarm.qp_solver(None, "learned", sim_time=False) == swarm.REAL_TIME_QP == "daqp"
+    assert swarm.qp_solver(None, "learned", sim_time=True) == "proxqp"
+    assert swarm.qp_solver(None, "direct", sim_time=False) == "proxqp"
+    assert swarm.qp_solver("proxqp", "learned", sim_time=False) == "proxqp"  # a given solver is kept
+    args = swarm.parse_args([])
+    args.qp = swarm.qp_solver(args.qp, "learned", sim_time=False)
+    flags = swarm.agent_flags(args)
+    assert flags[flags.index("--qp") + 1] == "daqp"
+    assert agent_args(["--id", "0", "--scenario", DEFAULT, *flags]).qp == "daqp"
+    # ProxQP adds nothing: agents' command lines (and remote host files) are as before.
+    args.qp = "proxqp"
+    assert "--qp" not in swarm.agent_flags(args)
+
+
+def test_evaluate_builds_every_drones_projection_with_the_solver(monkeypatch):
+    built = []
+    real = evaluate.make_planner
+
+    def recorded(*args, **kwargs):
+        planner = real(*args, **kwargs)
+        built.append(type(planner.projector))
+        return planner
+
+    monkeypatch.setattr(evaluate, "make_planner", recorded)
+    report = evaluate.evaluate(DEFAULT, [1], timeout_s=0.3, planner="direct", qp="daqp", quiet=True)
+    assert report["qp"] == "daqp"
+    assert len(built) >= 3 and set(built) == {DAQPProjector}
+
+
+@pytest.mark.slow
+def test_agents_fly_with_daqp_end_to_end(tmp_path):
+    """The flag reaches the agent processes, which fly the crossing inside the corridor with it."""
+    crossing = tmp_path / "crossing.yaml"
+    crossing.write_text(CROSSING)
+    proc, result = run_swarm(
+        tmp_path,
+        "--n", "4", "--planner", "direct", "--sim-time", "--scenario", str(crossing),
+        "--corridor", "0.3", "--goal-source", "scan_guide", "--qp", "daqp",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    assert result["success"], result["agents"]
+    assert not processes_mentioning(str(tmp_path))
