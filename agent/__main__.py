@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import os
 import sys
@@ -131,6 +132,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.nice:
         lower_priority(args.nice)
+    # What set-up built (the model, the planner's tables) into the permanent generation: a later full
+    # collection need not walk it (in process, one full collection in 960 plans took 62 ms).
+    gc.collect()
+    gc.freeze()
     return run_agent(node_config, planner, ZenohOptions.from_args(args))
 
 

@@ -21,6 +21,8 @@ import argparse
 import logging
 import pickle
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +41,7 @@ from agent.projection import (
     _check_vector,
     qp_constraints,
 )
+from agent.projection_daqp import DAQPProjector
 from agent.trajectory import (
     N_AXES,
     Q_SIZE,
@@ -361,10 +364,41 @@ def worst_violation(
     return worst
 
 
-def compare(calls: list[tuple], spline: BSpline, limits: Limits, warm_start: bool = True) -> dict:
-    """Replay `calls` through a LegacyProjector and a Projector per projector id, interleaved; in
-    warm mode also through a sim-time (cold) Projector, untimed, as the reference optimum."""
-    makers = {"old": LegacyProjector, "new": Projector}
+@contextmanager
+def recorded_calls() -> Iterator[list[tuple]]:
+    """Within the block, every Projector.project call (DAQP's projector aside) is appended to the list
+    yielded, in the recording format above (projector ids numbered in order of first call)."""
+    calls: list[tuple] = []
+    ids: dict[int, int] = {}
+    project = Projector.project
+
+    def recording(self, q_star, v0, a0, g=None, corridor=None):  # noqa: ANN001, ANN202
+        out = project(self, q_star, v0, a0, g, corridor)
+        if type(self) is Projector:
+            pid = ids.setdefault(id(self), len(ids))
+            copies = [None if x is None else np.array(x, float) for x in (q_star, v0, a0, g)]
+            calls.append((pid, *copies, corridor, out))
+        return out
+
+    Projector.project = recording
+    try:
+        yield calls
+    finally:
+        Projector.project = project
+
+
+def compare(
+    calls: list[tuple],
+    spline: BSpline,
+    limits: Limits,
+    warm_start: bool = True,
+    old: type = LegacyProjector,
+    new: type = Projector,
+) -> dict:
+    """Replay `calls` through an `old` and a `new` projector (by default LegacyProjector and
+    Projector) per projector id, interleaved; in warm mode also through a sim-time (cold) Projector,
+    untimed, as the reference optimum."""
+    makers = {"old": old, "new": new}
     projectors: dict[str, dict] = {name: {} for name in makers}
     times: dict[str, list[float]] = {name: [] for name in makers}
     statuses: dict[str, list[PlanStatus]] = {name: [] for name in makers}
@@ -456,6 +490,11 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--cold", action="store_true", help="compare the sim-time path (warm_start=False)")
     parser.add_argument("--seed", type=int, default=0, help="without --calls: the synthetic flights' seed")
+    parser.add_argument(
+        "--daqp",
+        action="store_true",
+        help="compare today's ProxQP Projector (old) with DAQP's (new, agent/projection_daqp.py)",
+    )
     args = parser.parse_args(argv)
     if args.calls is not None:
         from agent.planners.base import DroneConfig
@@ -468,7 +507,8 @@ def main(argv: list[str] | None = None) -> None:
     else:
         calls = synthetic_calls(seed=args.seed)
         spline, limits = BSpline(1.0), Limits([3.5] * 3, [20.0, 20.0, 9.6])
-    print(report(compare(calls, spline, limits, warm_start=not args.cold)))
+    pair = {"old": Projector, "new": DAQPProjector} if args.daqp else {}
+    print(report(compare(calls, spline, limits, warm_start=not args.cold, **pair)))
 
 
 if __name__ == "__main__":

@@ -4,13 +4,15 @@ agent/projection.py's Projector, at a fraction of the CPU.
 
 Why a second solver: real time on shared cores (issue 10). The problem is small and dense (30
 variables, 9 equalities, 87 limit rows, 7 rows per corridor plane, the learned row) with an
-identity Hessian, the case active-set methods are made for. On 1600 recorded calls of the shipped
-model's default-scene flight, DAQP solved the full problem in 61 us p50 against ProxQP's 1.0 ms
-(`python -m agent.projection_daqp_bench`, which replays such calls through both), and to the exact
-optimum: an active-set solution satisfies every row to rounding (1e-14 here) where ProxQP stops
-at eps_abs 1e-6, up to 0.8 % above the optimum on those calls (quadprog agreed with DAQP to 1e-15).
-Also unlike ProxQP, a solve depends only on its inputs (no state between calls, no warm start to
-misjudge), so the same call gives the same bits in real time and in sim time.
+identity Hessian, the case active-set methods are made for. Replaying the 960 projections of the
+shipped model's in-process flight (`python launch/bench.py --only shipped`, "projection_replay"):
+ProxQP's warm projector 936 us p50, this one 140 us (6.7x), the same statuses on every call, costs
+within 2e-4 of each other, the worst row violation 7e-12 here against ProxQP's 3e-4 (it stops at
+eps_abs 1e-6 on unit rows). An active-set solution satisfies its rows to rounding; on 1600 calls
+quadprog, a third solver, agreed with DAQP to 1e-15. Also unlike ProxQP, a solve depends only on
+its inputs (no state between calls, no warm start to misjudge), so the same call gives the same
+bits in real time and in sim time. `python -m agent.projection_bench --daqp` compares the two on
+seeded synthetic flights.
 
 ProxQP stays the project's QP of record (the design card names it): it is the default everywhere
 but where a run chooses DAQP (`make_planner(..., qp="daqp")`, `--qp daqp`).

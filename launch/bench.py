@@ -92,12 +92,32 @@ def _sections() -> dict[str, Callable[[], dict]]:
         return bench_expert()
 
     def shipped() -> dict:
+        import numpy as np
+
         # Beside each other in one run: the guide's route every tick (sim time's default) and on one in
         # 2, then with DAQP's projection as well (real time's default: swarm.py REAL_TIME_QP).
+        from agent.planners import DroneConfig
+        from agent.projection import Projector
+        from agent.projection_bench import compare, recorded_calls
+        from agent.projection_daqp import DAQPProjector
+        from launch.swarm import ROOT
+        from world.scenarios import load_scenario
+
+        with recorded_calls() as calls:
+            guide_every_2 = bench_shipped_plan(guide_every=2)
+        # Those very projections replayed through ProxQP's warm projector and DAQP's, interleaved.
+        config = DroneConfig.from_scenario(load_scenario(ROOT / "scenarios" / "default.yaml"))
+        replay = compare(calls, config.spline, config.limits, old=Projector, new=DAQPProjector)
+        t_proxqp, t_daqp = replay.pop("times").values()
+        replay.pop("excess_over_cold")
+        replay["proxqp_us"] = {"p50": float(np.median(t_proxqp) * 1e6), "mean": float(t_proxqp.mean() * 1e6)}
+        replay["daqp_us"] = {"p50": float(np.median(t_daqp) * 1e6), "mean": float(t_daqp.mean() * 1e6)}
+        replay["ratio_p50"] = float(np.median(t_proxqp) / np.median(t_daqp))
         return {
             "every_tick": bench_shipped_plan(),
-            "guide_every_2": bench_shipped_plan(guide_every=2),
+            "guide_every_2": guide_every_2,
             "guide_every_2_daqp": bench_shipped_plan(guide_every=2, qp="daqp"),
+            "projection_replay": replay,
         }
 
     def swarm() -> dict:

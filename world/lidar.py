@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import queue
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 
 import mujoco
@@ -282,12 +283,25 @@ class Lidar:
     def scan_many(self, data: mujoco.MjData, body_ids: list[int], threads: int = 2) -> list[np.ndarray]:
         """`scan` for several drones, on `threads` threads, each with its own scratch data:
         mj_multiRay releases the GIL, so a round of 16 scans spreads over the cores."""
+        out: list[np.ndarray] = [np.empty((0, 3), np.float32)] * len(body_ids)
+        for j, points in self.scan_each(data, body_ids, threads):
+            out[j] = points
+        return out
+
+    def scan_each(
+        self, data: mujoco.MjData, body_ids: list[int], threads: int = 2
+    ) -> Iterator[tuple[int, np.ndarray]]:
+        """scan_many's scans as each is done: (index into body_ids, points), in the order they finish,
+        so that a caller can send one while the next are cast. `data` must not change until the
+        iterator is exhausted; an error in a worker is raised here once the others are done."""
         threads = max(1, min(threads, len(body_ids)))
         while len(self._scratch) < threads:
             self._scratch.append(mujoco.MjData(self.scene.model))
         self.scene.sync(self.model, data, self._scratch[:threads])
         if threads == 1:
-            return [self._scan_synced(self._scratch[0], data, b) for b in body_ids]
+            for j, b in enumerate(body_ids):
+                yield j, self._scan_synced(self._scratch[0], data, b)
+            return
         if self._pool is None or self._pool_threads != threads:
             self._pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="lidar")
             self._pool_threads = threads
@@ -297,7 +311,7 @@ class Lidar:
         pending: queue.SimpleQueue[int] = queue.SimpleQueue()
         for j in range(len(body_ids)):
             pending.put(j)
-        out: list[np.ndarray] = [np.empty((0, 3), np.float32)] * len(body_ids)
+        done: queue.SimpleQueue[tuple[int, np.ndarray | BaseException]] = queue.SimpleQueue()
 
         def work(k: int) -> None:
             while True:
@@ -305,10 +319,23 @@ class Lidar:
                     j = pending.get_nowait()
                 except queue.Empty:
                     return
-                out[j] = self._scan_synced(self._scratch[k], data, body_ids[j])
+                try:
+                    done.put((j, self._scan_synced(self._scratch[k], data, body_ids[j])))
+                except BaseException as err:  # handed to the caller: a lost scan must not hang it
+                    done.put((j, err))
 
-        list(self._pool.map(work, range(threads)))
-        return out
+        workers = [self._pool.submit(work, k) for k in range(threads)]
+        failure: BaseException | None = None
+        for _ in range(len(body_ids)):
+            j, result = done.get()
+            if isinstance(result, BaseException):
+                failure = failure or result
+            elif failure is None:
+                yield j, result
+        for worker in workers:
+            worker.result()
+        if failure is not None:
+            raise failure
 
     def scan_world_model(self, data: mujoco.MjData, body_id: int) -> np.ndarray:
         """`scan` with one mj_multiRay on the world's own model, without the scene (benchmark)."""

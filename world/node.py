@@ -115,11 +115,13 @@ class WorldNode:
 
     def _publish_scans(self) -> None:
         w = self.world
-        flying = w.flying()
         start = time.perf_counter()
-        scans = w.scans(flying)
-        self.scan_round_ms.append((time.perf_counter() - start) * 1e3)
-        for i in flying:
+        # Each scan is sent as soon as it is cast, while the next are cast: in real time an agent's
+        # window to answer runs from its scan's arrival to the next tick, so the first drones of a
+        # round start planning up to a round earlier (a round of 16 took 8-11 ms p50 of the 67 ms
+        # tick beside 16 learned agents), and their work spreads over the round instead of starting
+        # at once. scan_round_ms: the round with its sends, from the first ray to the last scan sent.
+        for i, points in w.scans_each(w.flying()):
             s = w.state(i)
             self.bus.publish(
                 "scan",
@@ -127,7 +129,7 @@ class WorldNode:
                 {
                     "tick": w.tick,
                     "t": w.t,
-                    "points": scans[i],
+                    "points": points,
                     "position": s.position,
                     "velocity": s.velocity,
                     "acceleration": s.acceleration,
@@ -137,6 +139,7 @@ class WorldNode:
             )
             self.scans_published += 1
             self.links[i].asked += 1
+        self.scan_round_ms.append((time.perf_counter() - start) * 1e3)
 
     def _take_trajectories(self, tick: int) -> None:
         """Commit every trajectory newer than the last one taken from its agent. One answering an

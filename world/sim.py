@@ -27,6 +27,7 @@ import json
 import math
 import os
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from enum import Enum
 from functools import cached_property
@@ -328,12 +329,21 @@ class World:
         return self.lidar.scan(self.data, int(self.index.drone_body[i]))
 
     def scans(self, agents: list[int], threads: int = 2) -> dict[int, np.ndarray]:
-        """`scan` for several agents at once, spread over `threads` threads."""
+        """`scan` for several agents at once, spread over `threads` threads; keyed in `agents` order."""
+        cast = dict(self.scans_each(agents, threads))
+        return {i: cast[i] for i in agents}
+
+    def scans_each(self, agents: list[int], threads: int = 2) -> Iterator[tuple[int, np.ndarray]]:
+        """`scans`, one (agent, scan) at a time as each is cast (the world node sends each scan while
+        the next are cast): first the agents with no sensor left (empty scans), then the others in
+        the order their scans finish. Nothing may step the world until the iterator is exhausted."""
         present = [i for i in agents if self._agents[i].present]
+        for i in agents:
+            if not self._agents[i].present:
+                yield i, np.zeros((0, 3), dtype=np.float32)
         bodies = [int(self.index.drone_body[i]) for i in present]
-        out = {i: np.zeros((0, 3), dtype=np.float32) for i in agents}
-        out.update(zip(present, self.lidar.scan_many(self.data, bodies, threads), strict=True))
-        return out
+        for j, points in self.lidar.scan_each(self.data, bodies, threads):
+            yield present[j], points
 
     def obstacle_centers(self, t: float | None = None) -> np.ndarray:
         """Every obstacle's centre at time t (default now): (k, 3)."""

@@ -23,6 +23,7 @@ from agent.policy.checkpoint import load_checkpoint
 from agent.policy.config import PolicyConfig
 from agent.policy.features import build_observation
 from agent.policy.model import PolicyNet
+from agent.policy.numpy_layers import NumpyAgentLayers
 from agent.scan_guide import guide_for
 
 log = logging.getLogger(__name__)
@@ -110,6 +111,8 @@ class LearnedPolicy:
         self.model = model.eval()
         for p in self.model.parameters():
             p.requires_grad_(False)
+        # The GNN layers and heads in numpy (agent/policy/numpy_layers.py says why): PointNet stays torch.
+        self._layers = NumpyAgentLayers(self.model)
         self.config: PolicyConfig = model.config
         if goal_source is not None:
             self.config = self.config.replace(goal_source=goal_source)
@@ -129,11 +132,13 @@ class LearnedPolicy:
         """(L, G): what each neighbour must send per tick (L = 0 for "ours w/o GNN")."""
         return (self.config.n_message_layers, self.config.G)
 
-    def _accept(self, messages: Mapping[int, ArrayLike] | None) -> tuple[dict[int, torch.Tensor], int]:
-        accepted: dict[int, torch.Tensor] = {}
+    def _accept(self, messages: Mapping[int, ArrayLike] | None) -> tuple[np.ndarray, int]:
+        """The valid neighbour messages stacked (n, L, G) float32, in sender order, and how many were
+        not valid (wrong shape, not finite, not numbers)."""
+        accepted: dict[int, np.ndarray] = {}
         rejected = 0
         if not messages or self.config.n_message_layers == 0:
-            return accepted, 0
+            return np.zeros((0, *self.message_shape), np.float32), 0
         shape = self.message_shape
         for sender, value in messages.items():
             try:
@@ -144,8 +149,10 @@ class LearnedPolicy:
             if arr.shape != shape or not np.all(np.isfinite(arr)):
                 rejected += 1
                 continue
-            accepted[int(sender)] = torch.from_numpy(arr)
-        return accepted, rejected
+            accepted[int(sender)] = arr
+        if not accepted:
+            return np.zeros((0, *shape), np.float32), rejected
+        return np.stack([accepted[sender] for sender in sorted(accepted)]), rejected
 
     def plan(
         self,
@@ -165,12 +172,14 @@ class LearnedPolicy:
         obs = build_observation(scan_points, velocity, acceleration, quaternion, target, self.config)
         heard, rejected = self._accept(neighbour_messages)
         t1 = time.perf_counter()
+        # model.forward_agent, with its GNN part in numpy: the padded points cut off, then PointNet.
         with torch.inference_mode():
-            out = self.model.forward_agent(obs, heard)
+            summary = self.model.summarise_points(obs.points[obs.mask], None)
+        q, g, outgoing = self._layers(summary.traj.numpy(), summary.pooled.numpy(), obs.state.numpy(), heard)
         t2 = time.perf_counter()
-        q_star = out.q_star.numpy().astype(np.float64)
-        g = None if out.g is None else out.g.numpy().astype(np.float64)
-        outgoing = np.ascontiguousarray(out.outgoing.numpy(), dtype=np.float32)
+        q_star = q.astype(np.float64)
+        g = None if g is None else g.astype(np.float64)
+        outgoing = np.ascontiguousarray(outgoing, dtype=np.float32)
         t3 = time.perf_counter()
         timings = {"features": (t1 - t0) * 1e3, "network": (t2 - t1) * 1e3, "total": (t3 - t0) * 1e3}
         return PolicyOutput(q_star, g, outgoing, timings, obs.n_dropped, obs.n_truncated, rejected, target)

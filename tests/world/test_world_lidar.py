@@ -205,6 +205,31 @@ def test_threaded_round_equals_one_scan_at_a_time():
     assert sum(map(len, one)) > 0
 
 
+def test_scans_one_at_a_time_as_cast_are_the_rounds_scans(monkeypatch):
+    """scan_each (what the world node sends from): every drone once, the very points of a round, one
+    thread or several; and a worker's error is raised, not a hang or a missing scan."""
+    w = World(expand(load_scenario(SCENARIO_DIR / "default.yaml"), n_agents=10))
+    _place(w, _free_positions(w, 10, np.random.default_rng(3), span=4.0), np.random.default_rng(5))
+    bodies = [int(b) for b in w.index.drone_body]
+    one = [w.lidar.scan(w.data, b) for b in bodies]
+    for threads in (1, 2, 3):
+        each = list(w.lidar.scan_each(w.data, bodies, threads=threads))
+        assert sorted(j for j, _ in each) == list(range(len(bodies)))
+        assert all(np.array_equal(points, one[j]) for j, points in each)
+    agents = w.flying()
+    assert [i for i, _ in w.scans_each(agents)] != [] and list(w.scans(agents)) == agents
+    real = w.lidar._scan_synced
+
+    def failing(scratch, data, body_id):
+        if body_id == bodies[4]:
+            raise RuntimeError("ray cast failed")
+        return real(scratch, data, body_id)
+
+    monkeypatch.setattr(w.lidar, "_scan_synced", failing)
+    with pytest.raises(RuntimeError, match="ray cast failed"):
+        list(w.lidar.scan_each(w.data, bodies, threads=2))
+
+
 def test_crazyflie_mode_scans_equal_the_loop():
     w = World(expand(load_scenario(SCENARIO_DIR / "forest-d10-n8-crazyflie.yaml"), n_agents=4))
     rng = np.random.default_rng(5)

@@ -61,8 +61,11 @@ def test_plan_equals_the_network(policy_path: Path) -> None:
             ref = policy.model.forward_agent(
                 obs, {k: torch.tensor(v, dtype=torch.float32) for k, v in msgs.items()}
             )
-        np.testing.assert_allclose(out.q_star, ref.q_star.numpy(), rtol=0, atol=1e-7)
-        np.testing.assert_allclose(out.outgoing, ref.outgoing.numpy(), rtol=0, atol=1e-7)
+        # The GNN part runs in numpy (agent/policy/numpy_layers.py): torch's numbers up to summation
+        # order, within the 1e-5 of the batched and distributed forms.
+        np.testing.assert_allclose(out.q_star, ref.q_star.numpy(), rtol=0, atol=1e-5)
+        np.testing.assert_allclose(out.g, ref.g.numpy(), rtol=0, atol=1e-5)
+        np.testing.assert_allclose(out.outgoing, ref.outgoing.numpy(), rtol=0, atol=1e-5)
     finally:
         torch.set_num_threads(before)
 
