@@ -13,6 +13,7 @@ from typing import NoReturn
 from agent.corridor import add_corridor_args, corridor_from_args
 from agent.node import NodeConfig, run_agent
 from agent.planners import PLANNERS, DroneConfig, make_planner
+from agent.policy.config import GNN_LAYERS
 from agent.projection_daqp import QP_SOLVERS
 from agent.scan_guide import GOAL_SOURCES
 from comms.exit import run_then_exit
@@ -52,6 +53,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default="proxqp",
         help="direct/learned: the solver of the projection, eq. (1): ProxQP (default) or DAQP, the same"
         " problem at a fraction of the CPU (agent/projection_daqp.py)",
+    )
+    parser.add_argument(
+        "--gnn-layers",
+        choices=GNN_LAYERS,
+        default="torch",
+        help="learned: the GNN layers in torch (default, as the model cards were measured) or numpy"
+        " (the same numbers within 1e-5, less CPU: agent/policy/numpy_layers.py)",
     )
     parser.add_argument(
         "--nice",
@@ -111,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
             goal_source=args.goal_source,
             guide_every=args.guide_every,
             qp=args.qp,
+            gnn_layers=args.gnn_layers,
         )
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"agent {args.id}: {err}", file=sys.stderr)

@@ -95,7 +95,7 @@ def _sections() -> dict[str, Callable[[], dict]]:
         import numpy as np
 
         # Beside each other in one run: the guide's route every tick (sim time's default) and on one in
-        # 2, then with DAQP's projection as well (real time's default: swarm.py REAL_TIME_QP).
+        # 2, then with DAQP's projection as well, then with the GNN layers in numpy too.
         from agent.planners import DroneConfig
         from agent.projection import Projector
         from agent.projection_bench import compare, recorded_calls
@@ -117,6 +117,8 @@ def _sections() -> dict[str, Callable[[], dict]]:
             "every_tick": bench_shipped_plan(),
             "guide_every_2": guide_every_2,
             "guide_every_2_daqp": bench_shipped_plan(guide_every=2, qp="daqp"),
+            # real time's defaults, all of them (swarm.py REAL_TIME_*)
+            "guide_every_2_daqp_numpy": bench_shipped_plan(guide_every=2, qp="daqp", gnn_layers="numpy"),
             "projection_replay": replay,
         }
 
@@ -140,11 +142,14 @@ def _sections() -> dict[str, Callable[[], dict]]:
     }
 
 
-def bench_shipped_plan(ticks: int = 60, guide_every: int = 1, qp: str = "proxqp") -> dict:
+def bench_shipped_plan(
+    ticks: int = 60, guide_every: int = 1, qp: str = "proxqp", gnn_layers: str = "torch"
+) -> dict:
     """The shipped model's whole plan as `swarm.py --n 16` runs it (scan guide, network, corridor QP in
     real-time warm mode) on the default scene's 16 drones, in process (one core, no Zenoh): the plan
     latency percentiles over `ticks` ticks, and the wall time. guide_every: `--guide-every` (real time
-    flies 2 by default, swarm.py REAL_TIME_GUIDE_EVERY); qp: `--qp` (real time: daqp, REAL_TIME_QP)."""
+    flies 2 by default, swarm.py REAL_TIME_GUIDE_EVERY); qp: `--qp` (real time: daqp, REAL_TIME_QP);
+    gnn_layers: `--gnn-layers` (real time: numpy, REAL_TIME_GNN_LAYERS)."""
     from agent.corridor import CorridorConfig
     from agent.planners import DroneConfig, make_planner
     from launch.swarm import DEFAULT_CORRIDOR_SHARE, ROOT, default_corridor_m, shipped_model_for
@@ -168,6 +173,7 @@ def bench_shipped_plan(ticks: int = 60, guide_every: int = 1, qp: str = "proxqp"
             agent_id=agent_id,
             guide_every=guide_every,
             qp=qp,
+            gnn_layers=gnn_layers,
         )
 
     result = run_inprocess(expand(scenario, n_agents=16), planner, max_ticks=ticks)
@@ -177,6 +183,7 @@ def bench_shipped_plan(ticks: int = 60, guide_every: int = 1, qp: str = "proxqp"
         "ticks": ticks,
         "guide_every": guide_every,
         "qp": qp,
+        "gnn_layers": gnn_layers,
         "plan_ms": m["plan_ms"],
         "wall_s": m["wall_s"],
     }

@@ -37,6 +37,7 @@ from agent.expert.config import GUIDANCE_SCOPES, ExpertConfig
 from agent.planners import PLANNERS, make_planner
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput
 from agent.planners.expert import ExpertPlanner
+from agent.policy.config import GNN_LAYERS
 from agent.projection import Projector
 from agent.projection_daqp import QP_SOLVERS
 from agent.scan_guide import GOAL_SOURCES
@@ -127,6 +128,7 @@ def _planner_for(
     agent_id: int,
     guide_every: int = 1,
     qp: str = "proxqp",
+    gnn_layers: str = "torch",
 ) -> Any:
     # guide_every after agent_id: launch/study.py binds the arguments before it positionally.
     if planner == "expert":
@@ -145,6 +147,7 @@ def _planner_for(
         goal_source=goal_source,
         guide_every=guide_every,  # the phase staggers by agent_id (make_planner)
         qp=qp,
+        gnn_layers=gnn_layers,
     )
 
 
@@ -226,11 +229,13 @@ def evaluate(
     density: float | None = None,
     guide_every: int = 1,
     qp: str = "proxqp",
+    gnn_layers: str = "torch",
 ) -> dict[str, Any]:
     """Run every seed; returns {'scenario', 'planner', 'budget_s', 'seeds': [...], 'summary': {...}}.
     `density`: the world generator's obstacle density instead of the file's; `guide_every`: direct and
     learned search the scan guide's route on one tick in K (make_planner); `qp`: direct's and learned's
-    projection solver ("proxqp" or "daqp", agent/projection_daqp.py). Raises ValueError /
+    projection solver ("proxqp" or "daqp", agent/projection_daqp.py); `gnn_layers`: learned's GNN layers
+    ("torch" or "numpy", agent/policy/numpy_layers.py). Raises ValueError /
     FileNotFoundError before any flight for an unknown planner, a missing or mismatched checkpoint, a
     density the scenario's generator has no such setting for, or a guide_every below 1."""
     if int(guide_every) < 1:
@@ -253,6 +258,7 @@ def evaluate(
         goal_source,
         guide_every=int(guide_every),
         qp=qp,
+        gnn_layers=gnn_layers,
     )
     make(0)  # fail here, not mid-sweep; run_inprocess calls make(agent_id) per drone
     jobs = [(scenario, n_agents, seed, make, out_dir) for seed in seeds]
@@ -294,6 +300,7 @@ def evaluate(
         "goal_source": goal_source,
         "guide_every": int(guide_every),
         "qp": qp,
+        "gnn_layers": gnn_layers,
         "density": None if density is None else float(density),
         "n_agents": n_agents,
         "budget_s": budget_s,
@@ -389,6 +396,12 @@ def main(argv: list[str] | None = None) -> int:
         help="direct/learned: the projection's QP solver, ProxQP (default) or DAQP"
         " (agent/projection_daqp.py)",
     )
+    parser.add_argument(
+        "--gnn-layers",
+        choices=GNN_LAYERS,
+        default="torch",
+        help="learned: the GNN layers in torch (default) or numpy (agent/policy/numpy_layers.py)",
+    )
     add_corridor_args(parser)
     parser.add_argument(
         "--protocol",
@@ -429,8 +442,8 @@ def main(argv: list[str] | None = None) -> int:
         " one at a time) instead of in process",
     )
     args = parser.parse_args(argv)
-    if args.protocol is not None and args.qp != "proxqp":
-        parser.error("--qp is for one scenario: the --protocol study solves with ProxQP")
+    if args.protocol is not None and (args.qp != "proxqp" or args.gnn_layers != "torch"):
+        parser.error("--qp and --gnn-layers are for one scenario: the --protocol study flies the defaults")
     if args.protocol is not None and args.guide_every != 1:
         parser.error("--guide-every is for one scenario: the --protocol study flies every tick's guide")
     if args.protocol is not None:
@@ -466,6 +479,7 @@ def main(argv: list[str] | None = None) -> int:
             density=args.density,
             guide_every=args.guide_every,
             qp=args.qp,
+            gnn_layers=args.gnn_layers,
         )
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"evaluate: {err}", file=sys.stderr)
@@ -482,6 +496,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{'' if args.goal_source is None else f', goal {args.goal_source}'}"
             f"{'' if args.guide_every == 1 else f', guide route every {args.guide_every} ticks'}"
             f"{'' if args.qp == 'proxqp' else f', QP {args.qp}'}"
+            f"{'' if args.gnn_layers == 'torch' else f', GNN layers {args.gnn_layers}'}"
             f"{'' if args.density is None else f', density {args.density:g}'}):"
             f" success {s['successes']}/{s['missions']}"
             f" ({100 * s['success_rate']:.0f}%), drones reached {s['reached']}/{s['drones']},"

@@ -1,4 +1,4 @@
-"""`python launch/realtime_bench.py --compare record|security|routes|guide|qp [--n 16]
+"""`python launch/realtime_bench.py --compare record|security|routes|guide|qp|nice|layers [--n 16]
 [--planners direct,learned]`: what an option of the default run costs in real time.
 
 The default swarm (real time, the default scene) flown without and with the option, alternating,
@@ -10,7 +10,8 @@ layers, the scheme before issue 10) against the default per-neighbour routes (co
 `guide`: `--guide-every 1` (the scan guide's route searched every tick) against the default (the learned
 planner's route on one tick in two in real time). `qp`: `--qp proxqp` against the default (the learned
 planner's projection by DAQP in real time, agent/projection_daqp.py). `nice`: `--agent-nice 0` (agents at
-the world's CPU priority) against the default (below it in real time).
+the world's CPU priority) against the default (below it in real time). `layers`: `--gnn-layers torch`
+against the default (numpy in real time).
 `--n 8,16,24,32` sweeps the swarm size. Per run: the scan ticks answered in time (min and mean over
 agents), planning latency p50/p99, deliveries per agent per second, CPU seconds per agent per second, the
 world's CPU share and LiDAR round p99, the launcher's wall time. Prints a line per run and the
@@ -49,6 +50,8 @@ COMPARISONS = {
     "guide": (("--guide-every", "1", "--no-record"), ("--no-record",)),
     # The projection solved by ProxQP against the real-time default, DAQP (swarm.py REAL_TIME_QP).
     "qp": (("--qp", "proxqp", "--no-record"), ("--no-record",)),
+    # The GNN layers in torch against the real-time default, numpy (swarm.py REAL_TIME_GNN_LAYERS).
+    "layers": (("--gnn-layers", "torch", "--no-record"), ("--no-record",)),
     # Agents at the world's CPU priority against the real-time default below it (REAL_TIME_AGENT_NICE).
     "nice": (("--agent-nice", "0", "--no-record"), ("--no-record",)),
 }

@@ -56,6 +56,7 @@ from typing import Any
 from agent.corridor import CorridorConfig
 from agent.node import NodeConfig
 from agent.planners import PLANNERS
+from agent.policy.config import GNN_LAYERS
 from agent.projection_daqp import QP_SOLVERS
 from agent.scan_guide import GOAL_SOURCES
 from comms import keys
@@ -133,6 +134,9 @@ REAL_TIME_GUIDE_EVERY = 2
 # In real time the learned planner's projection is solved by DAQP (agent/projection_daqp.py): the same
 # problem, exact where ProxQP stops at its tolerance, 5x less CPU per call on a recorded flight.
 REAL_TIME_QP = "daqp"
+# In real time the learned planner's GNN layers run in numpy (agent/policy/numpy_layers.py): torch's
+# numbers within 1e-5, 0.32 against 0.55 ms isolated on one core.
+REAL_TIME_GNN_LAYERS = "numpy"
 # In real time the agents run 10 steps of CPU priority below the world and the launcher (the router):
 # the world stands in for physics and sensors, which no drone's computer slows down, and at equal
 # priority, with each agent a scheduling group of its own (Linux autogroup), 16 learned agents left
@@ -339,6 +343,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="direct/learned with a scan guide: each agent searches the guide's route on one tick in K"
         " (staggered by drone id), keeping the last target in between; saves CPU (default:"
         f" {REAL_TIME_GUIDE_EVERY} for the learned planner in real time, else 1: every tick)",
+    )
+    parser.add_argument(
+        "--gnn-layers",
+        choices=GNN_LAYERS,
+        default=None,
+        help="learned: the GNN layers in torch or numpy (agent/policy/numpy_layers.py: the same numbers"
+        f" within 1e-5, less CPU; default: {REAL_TIME_GNN_LAYERS} in real time, else torch)",
     )
     parser.add_argument(
         "--agent-nice",
@@ -629,6 +640,7 @@ def main(argv: list[str] | None = None) -> int:
         args.checkpoint = str(shipped)
     args.guide_every = guide_rate(args.guide_every, args.planner, args.sim_time)
     args.qp = qp_solver(args.qp, args.planner, args.sim_time)
+    args.gnn_layers = gnn_layers(args.gnn_layers, args.planner, args.sim_time)
     args.agent_nice = agent_priority(args.agent_nice, args.sim_time)
     try:
         args.corridor = corridor_clearance(args.corridor, args.planner, scenario.limits.radius)
@@ -642,7 +654,10 @@ def main(argv: list[str] | None = None) -> int:
         model = Path(args.checkpoint).resolve()
         shown = model.relative_to(ROOT) if model.is_relative_to(ROOT) else model
         guide = "" if args.guide_every == 1 else f", scan guide's route every {args.guide_every} ticks"
-        print(f"swarm: planner 'learned', model {shown}, scan corridor {corridor}{guide}, QP {args.qp}")
+        print(
+            f"swarm: planner 'learned', model {shown}, scan corridor {corridor}{guide}, QP {args.qp},"
+            f" GNN layers {args.gnn_layers}"
+        )
     if args.planner == "direct" and args.goal_source in ("scan_guide", "scan_memory"):
         corridor = "off" if args.corridor is None else f"{args.corridor} m, share {args.corridor_share}"
         print(
@@ -891,6 +906,8 @@ def agent_flags(args: argparse.Namespace) -> list[str]:
         flags += ["--guide-every", str(args.guide_every)]
     if args.qp not in (None, "proxqp"):
         flags += ["--qp", args.qp]
+    if args.gnn_layers not in (None, "torch"):
+        flags += ["--gnn-layers", args.gnn_layers]
     if args.agent_nice:
         flags += ["--nice", str(args.agent_nice)]
     if args.layer_routes != "neighbours":
@@ -1084,6 +1101,14 @@ def agent_priority(value: int | None, sim_time: bool) -> int:
     if value is not None:
         return value
     return 0 if sim_time else REAL_TIME_AGENT_NICE
+
+
+def gnn_layers(value: str | None, planner: str, sim_time: bool) -> str:
+    """--gnn-layers as given, or its default: REAL_TIME_GNN_LAYERS for the learned planner in real time,
+    else torch (the form the model cards were measured with)."""
+    if value is not None:
+        return value
+    return REAL_TIME_GNN_LAYERS if planner == "learned" and not sim_time else "torch"
 
 
 def qp_solver(value: str | None, planner: str, sim_time: bool) -> str:

@@ -47,6 +47,7 @@ def _learned(config: DroneConfig, options: dict[str, Any]) -> Planner:
         corridor=options.get("corridor"),
         goal_source=options.get("goal_source"),
         qp=options.get("qp") or "proxqp",
+        gnn_layers=options.get("gnn_layers") or "torch",
         **_guide_rate(options),
     )
 
@@ -83,7 +84,8 @@ def make_planner(name: str, config: DroneConfig, **options: Any) -> Planner:
     learned, an override of the checkpoint's goal feature), `guide_every` (direct and learned: the
     scan guide searches its route on one tick in K, drone `agent_id` at phase agent_id % K so that
     drones search on different ticks; default 1, every tick), `qp` (direct and learned: the solver of
-    eq. (1), "proxqp" (default) or "daqp", agent/projection_daqp.py)."""
+    eq. (1), "proxqp" (default) or "daqp", agent/projection_daqp.py), `gnn_layers` (learned: "torch",
+    the default, or "numpy", agent/policy/numpy_layers.py)."""
     try:
         factory = PLANNERS[name]
     except KeyError:

@@ -32,6 +32,7 @@ class LearnedPlanner:
         guide_every: int = 1,
         guide_phase: int = 0,
         qp: str = "proxqp",
+        gnn_layers: str = "torch",
     ) -> None:
         if checkpoint is None:
             raise ValueError(
@@ -40,9 +41,14 @@ class LearnedPlanner:
             )
         if not Path(checkpoint).is_file():
             raise FileNotFoundError(f"checkpoint not found: {checkpoint}")
-        # guide_every, guide_phase: the goal feature's route search rate (LearnedPolicy says more).
+        # guide_every, guide_phase: the goal feature's route search rate; gnn_layers: torch or numpy
+        # (LearnedPolicy says more of both).
         self.policy = LearnedPolicy(
-            checkpoint, goal_source=goal_source, guide_every=guide_every, guide_phase=guide_phase
+            checkpoint,
+            goal_source=goal_source,
+            guide_every=guide_every,
+            guide_phase=guide_phase,
+            gnn_layers=gnn_layers,
         )
         trained = self.policy.config
         mismatched = [

@@ -14,6 +14,10 @@ from typing import Any
 
 from agent.scan_guide import GOAL_SOURCES
 
+# How the runtime computes the GNN layers and heads (LearnedPolicy's gnn_layers): "torch" is
+# model.agent_layers, "numpy" agent/policy/numpy_layers.py. Kept here, free of torch, for the CLIs.
+GNN_LAYERS = ("torch", "numpy")
+
 Q_BASES = ("velocity", "goal")  # PolicyConfig.q_base
 
 # Ablations of the paper's Sec. EXPERIMENTS, by the name used in the config.

@@ -101,4 +101,3 @@ class NumpyAgentLayers:
             q_star = self.model.output_q(torch.from_numpy(outputs[0]), torch.from_numpy(state)).numpy()
         sent = np.stack(outgoing) if outgoing else np.zeros((0, self.message_dim), np.float32)
         return q_star, g, sent
-

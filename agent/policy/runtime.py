@@ -20,7 +20,7 @@ import torch
 from numpy.typing import ArrayLike
 
 from agent.policy.checkpoint import load_checkpoint
-from agent.policy.config import PolicyConfig
+from agent.policy.config import GNN_LAYERS, PolicyConfig
 from agent.policy.features import build_observation
 from agent.policy.model import PolicyNet
 from agent.policy.numpy_layers import NumpyAgentLayers
@@ -70,14 +70,17 @@ class LearnedPolicy:
         goal_source: str | None = None,
         guide_every: int = 1,
         guide_phase: int = 0,
+        gnn_layers: str = "torch",
     ) -> None:
         """goal_source: override the checkpoint's PolicyConfig.goal_source (a diagnostic: what does a
         model trained on one goal feature do when given another?); None keeps the checkpoint's.
         guide_every, guide_phase: the goal feature's guide searches its route on one plan in
         guide_every, at this phase (ScanGuideConfig.route_every, route_phase: a CPU saving); a runtime
-        setting, not the checkpoint's (training searches every tick). 1: every plan."""
+        setting, not the checkpoint's (training searches every tick). 1: every plan.
+        gnn_layers: "torch" (model.agent_layers, the form every model card was measured with) or
+        "numpy" (agent/policy/numpy_layers.py: the same numbers within 1e-5, less CPU per plan)."""
         ckpt = load_checkpoint(checkpoint, mapped=True)  # one copy of the weights for all agents
-        self._setup(ckpt.model, threads, tune_allocator, goal_source, guide_every, guide_phase)
+        self._setup(ckpt.model, threads, tune_allocator, goal_source, guide_every, guide_phase, gnn_layers)
         self.meta = ckpt.meta
         self.checkpoint_path = Path(checkpoint)
 
@@ -89,9 +92,17 @@ class LearnedPolicy:
         tune_allocator: bool = True,
         guide_every: int = 1,
         guide_phase: int = 0,
+        gnn_layers: str = "torch",
     ) -> LearnedPolicy:
         self = cls.__new__(cls)
-        self._setup(model, threads, tune_allocator, guide_every=guide_every, guide_phase=guide_phase)
+        self._setup(
+            model,
+            threads,
+            tune_allocator,
+            guide_every=guide_every,
+            guide_phase=guide_phase,
+            gnn_layers=gnn_layers,
+        )
         self.meta = {}
         self.checkpoint_path = None
         return self
@@ -104,15 +115,20 @@ class LearnedPolicy:
         goal_source: str | None = None,
         guide_every: int = 1,
         guide_phase: int = 0,
+        gnn_layers: str = "torch",
     ) -> None:
+        if gnn_layers not in GNN_LAYERS:
+            raise ValueError(f"unknown GNN layers {gnn_layers!r}; valid: {', '.join(GNN_LAYERS)}")
         torch.set_num_threads(threads)
         if tune_allocator and not keep_freed_heap_memory():
             log.debug("mallopt not available; plans will page-fault their activations")
         self.model = model.eval()
         for p in self.model.parameters():
             p.requires_grad_(False)
-        # The GNN layers and heads in numpy (agent/policy/numpy_layers.py says why): PointNet stays torch.
-        self._layers = NumpyAgentLayers(self.model)
+        # "numpy": the GNN layers and heads in numpy (agent/policy/numpy_layers.py says why); PointNet
+        # stays torch either way.
+        self.gnn_layers = gnn_layers
+        self._numpy_layers = NumpyAgentLayers(self.model) if gnn_layers == "numpy" else None
         self.config: PolicyConfig = model.config
         if goal_source is not None:
             self.config = self.config.replace(goal_source=goal_source)
@@ -172,14 +188,21 @@ class LearnedPolicy:
         obs = build_observation(scan_points, velocity, acceleration, quaternion, target, self.config)
         heard, rejected = self._accept(neighbour_messages)
         t1 = time.perf_counter()
-        # model.forward_agent, with its GNN part in numpy: the padded points cut off, then PointNet.
+        # model.forward_agent's two halves: the padded points cut off, PointNet, then the GNN layers
+        # and heads (in torch, or in numpy).
         with torch.inference_mode():
             summary = self.model.summarise_points(obs.points[obs.mask], None)
-        q, g, outgoing = self._layers(summary.traj.numpy(), summary.pooled.numpy(), obs.state.numpy(), heard)
+            if self._numpy_layers is None:
+                out = self.model.agent_layers(summary, obs.state, torch.from_numpy(heard))
+                q, g, outgoing = out.q_star.numpy(), None if out.g is None else out.g.numpy(), out.outgoing
+        if self._numpy_layers is not None:
+            q, g, outgoing = self._numpy_layers(
+                summary.traj.numpy(), summary.pooled.numpy(), obs.state.numpy(), heard
+            )
         t2 = time.perf_counter()
         q_star = q.astype(np.float64)
         g = None if g is None else g.astype(np.float64)
-        outgoing = np.ascontiguousarray(outgoing, dtype=np.float32)
+        outgoing = np.ascontiguousarray(np.asarray(outgoing), dtype=np.float32)
         t3 = time.perf_counter()
         timings = {"features": (t1 - t0) * 1e3, "network": (t2 - t1) * 1e3, "total": (t3 - t0) * 1e3}
         return PolicyOutput(q_star, g, outgoing, timings, obs.n_dropped, obs.n_truncated, rejected, target)

@@ -1,6 +1,7 @@
-"""--qp proxqp|daqp (the projection's solver, agent/projection_daqp.py): refused when unknown by the
-agent, swarm.py and evaluate.py before anything starts, passed to every agent, DAQP the learned
-planner's default in real time only; and an agent process flying with it end to end."""
+"""--qp proxqp|daqp (the projection's solver, agent/projection_daqp.py) and --gnn-layers torch|numpy
+(agent/policy/numpy_layers.py): refused when unknown by the agent, swarm.py and evaluate.py before
+anything starts, passed to every agent, DAQP and numpy the learned planner's defaults in real time
+only; and an agent process flying with DAQP end to end."""
 
 from __future__ import annotations
 
@@ -49,6 +50,25 @@ def test_daqp_is_the_learned_planners_default_in_real_time_only():
     assert "--qp" not in swarm.agent_flags(args)
 
 
+def test_numpy_gnn_layers_are_the_learned_planners_default_in_real_time_only(capsys):
+    assert swarm.gnn_layers(None, "learned", sim_time=False) == swarm.REAL_TIME_GNN_LAYERS == "numpy"
+    assert swarm.gnn_layers(None, "learned", sim_time=True) == "torch"
+    assert swarm.gnn_layers("torch", "learned", sim_time=False) == "torch"
+    args = swarm.parse_args([])
+    args.gnn_layers = swarm.gnn_layers(args.gnn_layers, "learned", sim_time=False)
+    flags = swarm.agent_flags(args)
+    assert flags[flags.index("--gnn-layers") + 1] == "numpy"
+    assert agent_args(["--id", "0", "--scenario", DEFAULT, *flags]).gnn_layers == "numpy"
+    args.gnn_layers = "torch"
+    assert "--gnn-layers" not in swarm.agent_flags(args)
+    assert agent_args(["--id", "0", "--scenario", DEFAULT]).gnn_layers == "torch"
+    with pytest.raises(SystemExit):
+        agent_args(["--id", "0", "--scenario", DEFAULT, "--gnn-layers", "jax"])
+    with pytest.raises(SystemExit) as exit_:
+        evaluate.main(["--protocol", "quick", "--gnn-layers", "numpy"])
+    assert exit_.value.code == 2 and "--gnn-layers" in capsys.readouterr().err
+
+
 def test_evaluate_builds_every_drones_projection_with_the_solver(monkeypatch):
     built = []
     real = evaluate.make_planner
@@ -76,4 +96,28 @@ def test_agents_fly_with_daqp_end_to_end(tmp_path):
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr + proc.stdout
     assert result["success"], result["agents"]
+    assert not processes_mentioning(str(tmp_path))
+
+
+@pytest.mark.slow
+def test_the_shipped_model_flies_with_the_real_time_inference_end_to_end(tmp_path):
+    """Agent processes with DAQP's projection and numpy GNN layers (real time's defaults), in sim time
+    so that the flight does not depend on the machine's load: the shipped model flies both pairs to
+    their goals (the crossing drone's 26 m do not fit the file's 6 s), no collision, every tick
+    answered."""
+    from tests.launch.test_learned_swarm import TWO_PAIRS
+
+    scenario = tmp_path / "two-pairs.yaml"
+    scenario.write_text(TWO_PAIRS)
+    proc, result = run_swarm(
+        tmp_path,
+        "--sim-time", "--planner", "learned", "--scenario", str(scenario),
+        "--qp", "daqp", "--gnn-layers", "numpy",
+        timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    agents = result["agents"]
+    assert all(a["reached"] for a in agents[:4]) and not any(a["collided"] for a in agents), agents
+    assert all(a["answered"] == a["asked"] for a in result["answers"].values())
+    assert "QP daqp, GNN layers numpy" in proc.stdout
     assert not processes_mentioning(str(tmp_path))

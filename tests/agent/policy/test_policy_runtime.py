@@ -61,11 +61,17 @@ def test_plan_equals_the_network(policy_path: Path) -> None:
             ref = policy.model.forward_agent(
                 obs, {k: torch.tensor(v, dtype=torch.float32) for k, v in msgs.items()}
             )
-        # The GNN part runs in numpy (agent/policy/numpy_layers.py): torch's numbers up to summation
+        np.testing.assert_allclose(out.q_star, ref.q_star.numpy(), rtol=0, atol=1e-7)
+        np.testing.assert_allclose(out.outgoing, ref.outgoing.numpy(), rtol=0, atol=1e-7)
+        # The GNN layers in numpy (agent/policy/numpy_layers.py): torch's numbers up to summation
         # order, within the 1e-5 of the batched and distributed forms.
-        np.testing.assert_allclose(out.q_star, ref.q_star.numpy(), rtol=0, atol=1e-5)
-        np.testing.assert_allclose(out.g, ref.g.numpy(), rtol=0, atol=1e-5)
-        np.testing.assert_allclose(out.outgoing, ref.outgoing.numpy(), rtol=0, atol=1e-5)
+        fast = LearnedPolicy(policy_path, gnn_layers="numpy").plan(**args, neighbour_messages=msgs)
+        np.testing.assert_allclose(fast.q_star, out.q_star, rtol=0, atol=1e-5)
+        np.testing.assert_allclose(fast.g, out.g, rtol=0, atol=1e-5)
+        np.testing.assert_allclose(fast.outgoing, out.outgoing, rtol=0, atol=1e-5)
+        assert fast.outgoing.dtype == np.float32 and fast.q_star.dtype == np.float64
+        with pytest.raises(ValueError, match="unknown GNN layers 'jax'; valid: torch, numpy"):
+            LearnedPolicy(policy_path, gnn_layers="jax")
     finally:
         torch.set_num_threads(before)
 
