@@ -70,11 +70,13 @@ def _sections() -> dict[str, Callable[[], dict]]:
         # The must-show's second point count: what the default scene's LiDAR returns (median).
         counts = scan_point_counts()
         real = int(np.median(counts))
-        # Each solver of the projection beside the other, in the same run (ProxQP: the design card's;
-        # DAQP: the learned planner's real-time default, agent/projection_daqp.py).
+        # The reference form (ProxQP, the GNN in torch: what sim time and the model cards use) beside
+        # real time's (DAQP, agent/projection_daqp.py; the GNN in numpy, agent/policy/numpy_layers.py),
+        # in the same run.
+        realtime = {"qp": "daqp", "gnn_layers": "numpy"}
         return {
             "plan": bench_policy(),
-            "plan_daqp": bench_policy(qp="daqp"),
+            "plan_realtime": bench_policy(**realtime),
             "real_scan_points": {
                 "median": real,
                 "p10": float(np.percentile(counts, 10)),
@@ -82,7 +84,7 @@ def _sections() -> dict[str, Callable[[], dict]]:
                 "scans": len(counts),
             },
             "plan_at_real_scan": bench_policy(n_points=real),
-            "plan_at_real_scan_daqp": bench_policy(n_points=real, qp="daqp"),
+            "plan_at_real_scan_realtime": bench_policy(n_points=real, **realtime),
             "memory": bench_memory(),
         }
 

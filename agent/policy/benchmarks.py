@@ -138,9 +138,11 @@ def bench_policy(
     config: PolicyConfig | None = None,
     seed: int = 0,
     qp: str = "proxqp",
+    gnn_layers: str = "torch",
 ) -> dict[str, Any]:
     """One agent's plan (features + network + the QP projection) at n_points on one thread; `qp`: its
-    solver, "proxqp" (agent/projection.py) or "daqp" (agent/projection_daqp.py).
+    solver, "proxqp" (agent/projection.py) or "daqp" (agent/projection_daqp.py); `gnn_layers`: the
+    runtime's GNN layers, "torch" or "numpy" (agent/policy/numpy_layers.py).
 
     Sets torch to one thread for the process (as the agent does). Times are ms; `stages` are timed
     in isolation, so they need not add up to `plan` exactly.
@@ -155,7 +157,7 @@ def bench_policy(
     model = PolicyNet(cfg)
     if hasattr(model.point_encoder, "tnet"):  # a non-identity T-Net, as after training
         torch.nn.init.normal_(model.point_encoder.tnet.out.weight, std=0.05)
-    policy = LearnedPolicy.from_model(model, threads=1)
+    policy = LearnedPolicy.from_model(model, threads=1, gnn_layers=gnn_layers)
     projector = make_projector(qp, BSpline(cfg.horizon), Limits(np.array(cfg.v_max), np.array(cfg.a_max)))
     L, G = cfg.n_message_layers, cfg.G
     messages = {j: rng.normal(size=(L, G)).astype(np.float32) for j in range(n_neighbours)}
@@ -166,7 +168,7 @@ def bench_policy(
         scenes.append((_scan(rng, n_points, cfg.R), v, a, np.array([1.0, 0, 0, 0]), rng.uniform(-20, 20, 3)))
 
     sgemm_before = sgemm_rate()
-    total, network, features, qp = [], [], [], []
+    total, network, features, qp_times = [], [], [], []
     statuses: Counter[str] = Counter()
     warmup = 30
     for i in range(warmup + repeats):
@@ -180,7 +182,7 @@ def bench_policy(
             total.append(t2 - t0)
             network.append(out.timings["network"] * 1e-3)
             features.append(out.timings["features"] * 1e-3)
-            qp.append(t2 - t1)
+            qp_times.append(t2 - t1)
             statuses[str(getattr(projection.status, "value", projection.status))] += 1
     sgemm_after = sgemm_rate()
     sgemm = 0.5 * (sgemm_before + sgemm_after)
@@ -202,7 +204,7 @@ def bench_policy(
             stages["maxpool"] = _time(lambda: masked_max(pn.features, None), repeats)
         summary = model.summarise_points(points, None)
         stages["gnn"] = _time(lambda: model.agent_layers(summary, obs.state, heard), repeats)
-        stages["qp"] = _ms(qp)
+        stages["qp"] = _ms(qp_times)
         saliency: dict[str, Any] = {}
         if hasattr(encoder, "tnet"):
             inter = encoder(points).intermediates
@@ -221,6 +223,7 @@ def bench_policy(
         "n_points": n_points,
         "n_neighbours": n_neighbours,
         "qp": qp,
+        "gnn_layers": gnn_layers,
         "repeats": repeats,
         "threads": torch.get_num_threads(),
         "plan_ms": plan,  # features + network + QP, what the agent pays per scan

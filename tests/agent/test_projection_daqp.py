@@ -105,3 +105,19 @@ def test_planners_take_the_solver():
     assert type(make_planner("direct", config, qp="daqp").projector) is DAQPProjector
     with pytest.raises(ValueError, match="unknown QP solver"):
         make_planner("direct", config, qp="nope")
+
+
+def test_recorded_calls_replay_through_both_solvers(flights):
+    """projection_bench's recorder (what `bench.py --only shipped` replays) and its comparison of
+    ProxQP's projector with DAQP's: every call recorded once, the same statuses, DAQP's rows kept."""
+    from agent.projection_bench import compare, recorded_calls
+
+    with recorded_calls() as calls:
+        projector, daqp_projector = Projector(SPLINE, LIMITS), DAQPProjector(SPLINE, LIMITS)
+        for _, q_star, v0, a0, g, corridor, _ in flights[:40]:
+            projector.project(q_star, v0, a0, g, corridor)
+            daqp_projector.project(q_star, v0, a0, g, corridor)  # not recorded: DAQP's own
+    assert len(calls) == 40 and {c[0] for c in calls} == {0}
+    assert Projector.project.__name__ == "project"  # the recorder is gone after the block
+    stats = compare(calls, SPLINE, LIMITS, old=Projector, new=DAQPProjector)
+    assert stats["statuses_equal"] == 40 and stats["worst_violation"]["new"] < 1e-9
