@@ -243,6 +243,19 @@ class Projector:
         self._braking = _BrakingSolver(spline, self._pinned, np.flatnonzero(~pinned))
         self.last_iterations = 0
 
+    def _start_call(
+        self, q_star: np.ndarray, v0: np.ndarray, a0: np.ndarray, g: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]:
+        """A project call's checked inputs (ValueError naming a bad one): q*, g, the initial
+        conditions' right-hand side b and the pinned control points; the iteration count reset."""
+        q_star = _check_vector("q_star", q_star, Q_SIZE)
+        v0 = _check_vector("v0", v0, N_AXES)
+        a0 = _check_vector("a0", a0, N_AXES)
+        if g is not None:
+            g = _check_vector("g", g, Q_SIZE)
+        self.last_iterations = 0
+        return (q_star, g, *self._pinned_values(v0, a0))
+
     def _pinned_values(self, v0: np.ndarray, a0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         b = np.zeros(3 * N_AXES)  # rows ordered (axis, [p, v, a])
         b[1::3], b[2::3] = v0, a0
@@ -371,13 +384,7 @@ class Projector:
         corridor outranks the learned row: if both cannot hold, g is dropped (FALLBACK); if the
         corridor cannot hold with the limits, the same planes with half the clearance, then a
         quarter, are tried (FALLBACK), and only then does the drone brake (BRAKING)."""
-        q_star = _check_vector("q_star", q_star, Q_SIZE)
-        v0 = _check_vector("v0", v0, N_AXES)
-        a0 = _check_vector("a0", a0, N_AXES)
-        if g is not None:
-            g = _check_vector("g", g, Q_SIZE)
-        b, q_pinned = self._pinned_values(v0, a0)
-        self.last_iterations = 0
+        q_star, g, b, q_pinned = self._start_call(q_star, v0, a0, g)
         if self.warm_start and self._corridor_binds and corridor is not None and corridor.n_planes > 0:
             return self._project_warm_in_corridor(q_star, b, q_pinned, g, corridor)
 

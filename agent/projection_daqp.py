@@ -29,9 +29,8 @@ from agent.projection import (
     Limits,
     Projection,
     Projector,
-    _check_vector,
 )
-from agent.trajectory import N_AXES, Q_SIZE, BSpline
+from agent.trajectory import Q_SIZE, BSpline
 from comms.messages import PlanStatus
 
 # DAQP's exit flags (daqp's documentation, "Exit flags"): 1 optimal, 2 optimal with soft constraints
@@ -102,13 +101,7 @@ class DAQPProjector(Projector):
         corridor: Corridor | None = None,
     ) -> Projection:
         """Projector.project's contract (the same statuses and fallbacks), solved by DAQP."""
-        q_star = _check_vector("q_star", q_star, Q_SIZE)
-        v0 = _check_vector("v0", v0, N_AXES)
-        a0 = _check_vector("a0", a0, N_AXES)
-        if g is not None:
-            g = _check_vector("g", g, Q_SIZE)
-        b, q_pinned = self._pinned_values(v0, a0)
-        self.last_iterations = 0
+        q_star, g, b, q_pinned = self._start_call(q_star, v0, a0, g)
         rows = self.corridor_rows(corridor) if corridor is not None and corridor.n_planes > 0 else None
         q = self._solve(q_star, b, q_pinned, rows, g)
         if q is not None:
