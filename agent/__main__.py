@@ -154,11 +154,15 @@ AUTOGROUP = Path("/proc/self/autogroup")
 def lower_priority(steps: int) -> None:
     """This process `steps` below the default CPU priority: os.nice for its threads (those started
     after inherit it) and, where Linux groups processes by session for scheduling (autogroup, on by
-    default on desktop kernels), its session's group too. There a process's nice value only ranks it
-    within its group, and each agent is a session of its own (launch/zygote.py), so without the
-    group's nice the world's group gets a 1/(N + 2) share of the cores like any agent: measured with
-    16 learned agents, its LiDAR round p99 was about 100 ms against 12 ms beside cheap agents."""
+    default on desktop kernels), its session's group too when it leads that session, as every agent
+    the launcher starts does (one run from a shell shares the shell's group: that is left alone).
+    There a process's nice value only ranks it within its group, and each agent is a session of its
+    own (launch/zygote.py), so without the group's nice the world's group gets a 1/(N + 2) share of
+    the cores like any agent: measured with 16 learned agents, its LiDAR round p99 was about 100 ms
+    against 12 ms beside cheap agents."""
     os.nice(steps)
+    if os.getsid(0) != os.getpid():
+        return  # not a session of its own (run from a shell): its group is the shell's, not ours to lower
     try:
         AUTOGROUP.write_text(str(steps))
     except OSError:  # no autogroup (a kernel without it, a container's /proc): os.nice is the ranking

@@ -32,6 +32,17 @@ def test_bad_values_are_refused_before_anything_starts(tmp_path, capsys):
     assert not out.exists()
 
 
+def test_lower_priority_leaves_a_shared_session_group_alone():
+    """Run inside the test runner's session (as from a user's shell): the process is lowered, the
+    session's group, which holds the runner too, is not."""
+    proc = subprocess.run([sys.executable, "-c", PROBE], cwd=ROOT, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    steps, group = proc.stdout.split()
+    assert steps == "3"
+    if group != "none":
+        assert group == Path("/proc/self/autogroup").read_text().split()[-1]  # the runner's, unchanged
+
+
 def test_lower_priority_lowers_the_process_and_its_session_group():
     # A session of its own (as every agent is): the group's nice must not touch the test runner's.
     proc = subprocess.run(
