@@ -15,7 +15,8 @@ bits in real time and in sim time. `python -m agent.projection_bench --daqp` com
 seeded synthetic flights.
 
 ProxQP stays the project's QP of record (the design card names it): it is the default everywhere
-but where a run chooses DAQP (`make_planner(..., qp="daqp")`, `--qp daqp`).
+(sim time, evaluate.py, the expert, training) but for the learned planner in real time (swarm.py
+REAL_TIME_QP) and a run that asks for DAQP (`make_planner(..., qp="daqp")`, `--qp daqp`).
 """
 
 from __future__ import annotations

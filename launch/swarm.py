@@ -132,7 +132,7 @@ DEFAULT_CORRIDOR_SHARE = 0.5
 # (docs/NOTES.md, "Eleventh session"). Sim time keeps every tick (its CPU does not change the outcome).
 REAL_TIME_GUIDE_EVERY = 2
 # In real time the learned planner's projection is solved by DAQP (agent/projection_daqp.py): the same
-# problem, exact where ProxQP stops at its tolerance, 5x less CPU per call on a recorded flight.
+# problem, exact where ProxQP stops at its tolerance, 6.8x less CPU per call on a recorded flight.
 REAL_TIME_QP = "daqp"
 # In real time the learned planner's GNN layers run in numpy (agent/policy/numpy_layers.py): torch's
 # numbers within 1e-5, 0.32 against 0.55 ms isolated on one core.
@@ -1087,12 +1087,17 @@ def default_corridor_m(drone_radius: float) -> float:
     return round(DEFAULT_CORRIDOR_RADII * drone_radius, 6)
 
 
-def guide_rate(value: int | None, planner: str, sim_time: bool) -> int:
-    """--guide-every as given, or its default: REAL_TIME_GUIDE_EVERY for the learned planner in real
-    time, else every tick."""
+def _learned_real_time(value: Any, planner: str, sim_time: bool, real_time: Any, otherwise: Any) -> Any:
+    """A flag as given, or its default: `real_time` for the learned planner in real time, else
+    `otherwise` (the reference setting sim time and the model cards use)."""
     if value is not None:
         return value
-    return REAL_TIME_GUIDE_EVERY if planner == "learned" and not sim_time else 1
+    return real_time if planner == "learned" and not sim_time else otherwise
+
+
+def guide_rate(value: int | None, planner: str, sim_time: bool) -> int:
+    """--guide-every as given, or REAL_TIME_GUIDE_EVERY for the learned planner in real time, else 1."""
+    return _learned_real_time(value, planner, sim_time, REAL_TIME_GUIDE_EVERY, 1)
 
 
 def agent_priority(value: int | None, sim_time: bool) -> int:
@@ -1104,18 +1109,13 @@ def agent_priority(value: int | None, sim_time: bool) -> int:
 
 
 def gnn_layers(value: str | None, planner: str, sim_time: bool) -> str:
-    """--gnn-layers as given, or its default: REAL_TIME_GNN_LAYERS for the learned planner in real time,
-    else torch (the form the model cards were measured with)."""
-    if value is not None:
-        return value
-    return REAL_TIME_GNN_LAYERS if planner == "learned" and not sim_time else "torch"
+    """--gnn-layers as given, or REAL_TIME_GNN_LAYERS for the learned planner in real time, else torch."""
+    return _learned_real_time(value, planner, sim_time, REAL_TIME_GNN_LAYERS, "torch")
 
 
 def qp_solver(value: str | None, planner: str, sim_time: bool) -> str:
-    """--qp as given, or its default: REAL_TIME_QP for the learned planner in real time, else ProxQP."""
-    if value is not None:
-        return value
-    return REAL_TIME_QP if planner == "learned" and not sim_time else "proxqp"
+    """--qp as given, or REAL_TIME_QP for the learned planner in real time, else ProxQP."""
+    return _learned_real_time(value, planner, sim_time, REAL_TIME_QP, "proxqp")
 
 
 def corridor_clearance(value: str | None, planner: str, drone_radius: float) -> float | None:

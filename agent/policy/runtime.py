@@ -194,7 +194,11 @@ class LearnedPolicy:
             summary = self.model.summarise_points(obs.points[obs.mask], None)
             if self._numpy_layers is None:
                 out = self.model.agent_layers(summary, obs.state, torch.from_numpy(heard))
-                q, g, outgoing = out.q_star.numpy(), None if out.g is None else out.g.numpy(), out.outgoing
+                q, g, outgoing = (
+                    out.q_star.numpy(),
+                    None if out.g is None else out.g.numpy(),
+                    out.outgoing.numpy(),
+                )
         if self._numpy_layers is not None:
             q, g, outgoing = self._numpy_layers(
                 summary.traj.numpy(), summary.pooled.numpy(), obs.state.numpy(), heard
@@ -202,7 +206,7 @@ class LearnedPolicy:
         t2 = time.perf_counter()
         q_star = q.astype(np.float64)
         g = None if g is None else g.astype(np.float64)
-        outgoing = np.ascontiguousarray(np.asarray(outgoing), dtype=np.float32)
+        outgoing = np.ascontiguousarray(outgoing, dtype=np.float32)
         t3 = time.perf_counter()
         timings = {"features": (t1 - t0) * 1e3, "network": (t2 - t1) * 1e3, "total": (t3 - t0) * 1e3}
         return PolicyOutput(q_star, g, outgoing, timings, obs.n_dropped, obs.n_truncated, rejected, target)
