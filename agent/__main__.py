@@ -151,6 +151,21 @@ def main(argv: list[str] | None = None) -> int:
 AUTOGROUP = Path("/proc/self/autogroup")
 
 
+def autogroup_nice() -> int | None:
+    """This process's session group's nice value (`/autogroup-<n> nice <v>`), or None where the kernel
+    or container gives no readable one (no file, or a file that reads empty, as on the CI machines)."""
+    try:
+        fields = AUTOGROUP.read_text().split()
+    except OSError:
+        return None
+    if len(fields) != 3 or fields[1] != "nice":
+        return None
+    try:
+        return int(fields[2])
+    except ValueError:
+        return None
+
+
 def lower_priority(steps: int) -> None:
     """This process `steps` below the default CPU priority: os.nice for its threads (those started
     after inherit it) and, where Linux groups processes by session for scheduling (autogroup, on by

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from agent.__main__ import autogroup_nice
 from agent.__main__ import main as agent_main
 from agent.__main__ import parse_args as agent_args
 from launch import swarm
@@ -16,9 +17,8 @@ from launch import swarm
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT = str(ROOT / "scenarios" / "default.yaml")
 PROBE = (
-    "import os, pathlib; from agent.__main__ import lower_priority; before = os.nice(0); lower_priority(3);"
-    " group = pathlib.Path('/proc/self/autogroup');"
-    " print(os.nice(0) - before, group.read_text().split()[-1] if group.exists() else 'none')"
+    "import os; from agent.__main__ import autogroup_nice, lower_priority; before = os.nice(0);"
+    " lower_priority(3); print(os.nice(0) - before, autogroup_nice())"
 )
 
 
@@ -39,8 +39,8 @@ def test_lower_priority_leaves_a_shared_session_group_alone():
     assert proc.returncode == 0, proc.stderr
     steps, group = proc.stdout.split()
     assert steps == "3"
-    if group != "none":
-        assert group == Path("/proc/self/autogroup").read_text().split()[-1]  # the runner's, unchanged
+    if group != "None":  # a kernel with a readable autogroup: the runner's, unchanged
+        assert group == str(autogroup_nice())
 
 
 def test_lower_priority_lowers_the_process_and_its_session_group():
@@ -51,7 +51,7 @@ def test_lower_priority_lowers_the_process_and_its_session_group():
     assert proc.returncode == 0, proc.stderr
     steps, group = proc.stdout.split()
     assert steps == "3"
-    if group != "none":  # a kernel with autogroup: its nice is the process's rank among sessions
+    if group != "None":  # a kernel with autogroup: its nice is the process's rank among sessions
         assert group == "3"
 
 
@@ -71,3 +71,16 @@ def test_swarm_passes_the_real_time_default_to_every_agent(argv, expected):
     else:
         assert flags[flags.index("--nice") + 1] == expected
         assert agent_args(["--id", "0", "--scenario", DEFAULT, *flags]).nice == int(expected)
+
+
+@pytest.mark.parametrize(
+    ("content", "expected"),
+    [("/autogroup-7 nice 4\n", 4), ("", None), ("garbage", None), ("/a nice x", None)],
+)
+def test_autogroup_nice_reads_the_group_or_says_none(tmp_path, monkeypatch, content, expected):
+    group = tmp_path / "autogroup"
+    group.write_text(content)
+    monkeypatch.setattr("agent.__main__.AUTOGROUP", group)
+    assert autogroup_nice() == expected
+    monkeypatch.setattr("agent.__main__.AUTOGROUP", tmp_path / "absent")
+    assert autogroup_nice() is None
