@@ -47,6 +47,8 @@ log = logging.getLogger(__name__)
 # Sim time with layer routes: a peer the world placed this much beyond R is waited for too (positions
 # on the wire and in the poses are the same numbers; the slack only keeps float noise from mattering).
 AWAIT_SLACK_M = 0.25
+# How many of the neighbour waits that ran out an agent's stats describe (which tick, whom it missed).
+MISSES_KEPT = 8
 
 
 @dataclass
@@ -58,10 +60,15 @@ class AgentStats:
     # The planning thread's CPU time per plan: beside plan_ms (wall) it tells waiting for a core on a
     # loaded machine from the plan's own cost.
     plan_cpu_ms: list[float] = field(default_factory=list)
+    # Sums over plans of the planning thread's CPU per stage, where the planner reports it (its
+    # timings' cpu_* entries: the learned planner's guide, features, pointnet, layers, corridor, qp).
+    stage_cpu_ms: dict[str, float] = field(default_factory=dict)
     statuses: dict[str, int] = field(default_factory=dict)
     skipped_scans: int = 0  # scans superseded by a newer one before planning started
     neighbours_heard: int = 0  # sum over plans of the neighbours whose messages were aggregated
     neighbour_wait_timeouts: int = 0
+    # The first few of those waits: {"tick", "missing": the awaited peers not heard, "waited_s"}.
+    neighbour_wait_misses: list[dict] = field(default_factory=list)
     privileged_wait_timeouts: int = 0  # expert, sim time: obstacles or lower-id plans not in by the deadline
     # Each peer leaving or re-entering this agent's graph: {"peer", "event": "dropped" | "rejoined",
     # "reason": "presence" | "stale" | "message", "wall": time.time(), "tick": the newest scan's tick}.
@@ -73,6 +80,10 @@ class AgentStats:
         self.plans += 1
         self.plan_ms.append(elapsed_ms)
         self.plan_cpu_ms.append(cpu_ms)
+        for key, ms in plan.timings.items():
+            if key.startswith("cpu_"):
+                stage = key.removeprefix("cpu_")
+                self.stage_cpu_ms[stage] = self.stage_cpu_ms.get(stage, 0.0) + ms
         self.statuses[plan.status.value] = self.statuses.get(plan.status.value, 0) + 1
 
     def summary(self) -> dict:
@@ -84,10 +95,16 @@ class AgentStats:
             "plans": self.plans,
             "plan_ms": percentiles(self.plan_ms),
             "plan_cpu_ms": {**percentiles(self.plan_cpu_ms), "mean": float(np.mean(self.plan_cpu_ms or 0.0))},
+            # Mean CPU per plan of each stage; what plan_cpu_ms's mean has beyond their sum is the
+            # node's own share (neighbour table, publishing).
+            "stage_cpu_ms": {
+                stage: ms / max(1, self.plans) for stage, ms in sorted(self.stage_cpu_ms.items())
+            },
             "statuses": dict(sorted(self.statuses.items())),
             "skipped_scans": self.skipped_scans,
             "mean_neighbours": self.neighbours_heard / max(1, self.plans),
             "neighbour_wait_timeouts": self.neighbour_wait_timeouts,
+            "neighbour_wait_misses": list(self.neighbour_wait_misses),
             "privileged_wait_timeouts": self.privileged_wait_timeouts,
             "peer_events": list(self.peer_events),
             "exit_reason": self.exit_reason,
@@ -428,19 +445,30 @@ class AgentNode:
         unit-delay aggregation, and hence the run, is deterministic."""
         if tick == 0:
             return
-        deadline = time.monotonic() + self.config.neighbour_wait_s
+        started = time.monotonic()
+        deadline = started + self.config.neighbour_wait_s
         me = self.config.agent_id
         stale_before = self.stale_peers(tick - 1)
+        missing: set[int] = set()
         while time.monotonic() < deadline and not self.stop.is_set() and not self._superseded(tick):
             heard = self.table.neighbours(me, np.zeros(3), np.inf, tick)  # every sender, any distance
-            if self._awaited_peers(tick, position) <= heard.keys():
-                if self.stale_peers(tick - 1) - stale_before:
+            missing = self._awaited_peers(tick, position) - heard.keys()
+            if not missing:
+                turned_stale = self.stale_peers(tick - 1) - stale_before
+                if turned_stale:
                     # It ended because a peer turned stale while waited for: a wait without it all the
                     # same (later ticks no longer wait for that peer).
-                    self.stats.neighbour_wait_timeouts += 1
+                    self._wait_missed(tick, turned_stale, started)
                 return
             time.sleep(0.0005)
+        self._wait_missed(tick, missing, started)
+
+    def _wait_missed(self, tick: int, missing: set[int], started: float) -> None:
         self.stats.neighbour_wait_timeouts += 1
+        if len(self.stats.neighbour_wait_misses) < MISSES_KEPT:
+            self.stats.neighbour_wait_misses.append(
+                {"tick": tick, "missing": sorted(missing), "waited_s": round(time.monotonic() - started, 3)}
+            )
 
     def step(self, msg: dict) -> None:
         scan = ScanInput.from_message(msg)

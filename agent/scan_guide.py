@@ -217,7 +217,9 @@ class ScanGuide:
         # goal, so it is the same world point); a route just blocked is searched again at once.
         skip = (calls + c.route_phase) % c.route_every != 0 and self.blocks == blocks
         if skip and self._target_from_goal is not None:
-            self._remember(points, goal)  # the memory sees every tick, as with a search each tick
+            # The memory sees every tick, as with a search each tick; its points are only wanted
+            # for a search.
+            self._update_memory(_finite(points), goal)
             return self._target_from_goal + goal
         prefer = None if self._exit_from_goal is None else self._exit_from_goal + goal
         blocked = np.vstack([np.zeros((0, 3)), *self._blocked]) + goal
@@ -250,12 +252,27 @@ class ScanGuide:
         forgotten), which is the order the remembered points come out in (the kd-tree the guide
         builds on them depends on it), plus the same keys sorted, to look this tick's up."""
         c = self.config
-        pts = np.asarray(points, float).reshape(-1, 3)
-        pts = pts[np.isfinite(pts).all(axis=1)]
+        pts = _finite(points)
         if c.memory_calls <= 0:
             return pts
+        self._update_memory(pts, goal)
+        # Hit this tick (last == now): in this tick's returns already.
+        kept = (self._hits >= c.memory_hits) & (self._last != self._tick)
+        if not kept.any():
+            return pts
+        remembered = (_unpack(self._codes[kept]).astype(float) + 0.5) * c.memory_voxel_m + goal
+        reach = self.sensing_range + 2 * c.resolution_m + c.clearance_m
+        remembered = remembered[np.all(np.abs(remembered) <= reach, axis=1)]
+        return np.vstack([pts, remembered])
+
+    def _update_memory(self, pts: np.ndarray, goal: np.ndarray) -> None:
+        """Count this tick's returns (finite, ego frame) into the voxel memory and forget the voxels
+        not hit for memory_calls ticks (_remember says how the memory is kept)."""
+        c = self.config
+        if c.memory_calls <= 0:
+            return
         self._tick += 1
-        codes = np.unique(_pack(np.floor((pts - goal) / c.memory_voxel_m).astype(np.int64)))
+        codes = _sorted_unique(_pack(np.floor((pts - goal) / c.memory_voxel_m).astype(np.int64)))
         at = np.searchsorted(self._sorted, codes)
         seen = at < len(self._sorted)
         seen[seen] = self._sorted[at[seen]] == codes[seen]
@@ -267,22 +284,23 @@ class ScanGuide:
         self._codes = np.concatenate([self._codes, fresh])
         self._hits = np.concatenate([self._hits, np.ones(len(fresh), np.int64)])
         self._last = np.concatenate([self._last, np.full(len(fresh), self._tick, np.int64)])
-        self._sorted = np.insert(self._sorted, at[~seen], fresh)
-        self._slot = np.insert(self._slot, at[~seen], np.arange(count, count + len(fresh)))
+        if len(fresh):
+            # What np.insert(sorted, at[~seen], fresh) gives, for both arrays from one placement:
+            # the fresh keys land before the old ones at their insertion points, in order.
+            placed = at[~seen] + np.arange(len(fresh))
+            old_places = np.ones(len(self._sorted) + len(fresh), bool)
+            old_places[placed] = False
+            merged_sorted = np.empty(len(old_places), np.int64)
+            merged_slot = np.empty(len(old_places), np.int64)
+            merged_sorted[old_places], merged_sorted[placed] = self._sorted, fresh
+            merged_slot[old_places], merged_slot[placed] = self._slot, np.arange(count, count + len(fresh))
+            self._sorted, self._slot = merged_sorted, merged_slot
         alive = self._last > self._tick - c.memory_calls
         if not alive.all():
             renumber = np.cumsum(alive) - 1
             stays = alive[self._slot]
             self._sorted, self._slot = self._sorted[stays], renumber[self._slot[stays]]
             self._codes, self._hits, self._last = self._codes[alive], self._hits[alive], self._last[alive]
-        # Hit this tick (last == now): in this tick's returns already.
-        kept = (self._hits >= c.memory_hits) & (self._last != self._tick)
-        if not kept.any():
-            return pts
-        remembered = (_unpack(self._codes[kept]).astype(float) + 0.5) * c.memory_voxel_m + goal
-        reach = self.sensing_range + 2 * c.resolution_m + c.clearance_m
-        remembered = remembered[np.all(np.abs(remembered) <= reach, axis=1)]
-        return np.vstack([pts, remembered])
 
     def reset(self) -> None:
         """Forget everything (a new flight)."""
@@ -313,6 +331,24 @@ def _pack(keys: np.ndarray) -> np.ndarray:
         raise ValueError(f"ScanGuide memory: a return {_KEY_HALF} voxels or more from the goal")
     k = keys + _KEY_HALF
     return (k[:, 0] << (2 * _KEY_BITS)) | (k[:, 1] << _KEY_BITS) | k[:, 2]
+
+
+def _finite(points: np.ndarray) -> np.ndarray:
+    """(m, 3) float the finite rows of `points`."""
+    pts = np.asarray(points, float).reshape(-1, 3)
+    return pts[np.isfinite(pts).all(axis=1)]
+
+
+def _sorted_unique(codes: np.ndarray) -> np.ndarray:
+    """np.unique of a 1-D array by a sort (a few hundred keys a tick: numpy's hash-based unique
+    costs several times more at this size)."""
+    codes = np.sort(codes)
+    if len(codes) < 2:
+        return codes
+    keep = np.empty(len(codes), bool)
+    keep[0] = True
+    np.not_equal(codes[1:], codes[:-1], out=keep[1:])
+    return codes[keep]
 
 
 def _unpack(codes: np.ndarray) -> np.ndarray:

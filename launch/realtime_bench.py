@@ -39,6 +39,7 @@ import numpy as np
 
 from comms.recording import read_recording
 from launch.fault_bench import run_swarm
+from launch.swarm import stage_cpu_means
 
 # Per comparison: the flags of the run without the option, and of the run with it.
 COMPARISONS = {
@@ -78,6 +79,7 @@ def one_run(out: Path, n: int, planner: str, flags: tuple[str, ...], timeout_s: 
         "cpu_per_agent": _mean([a["cpu_s"] / a["wall_s"] for a in agents if "cpu_s" in a]),
         # A plan's own CPU (the planning thread's), beside plan_p50_ms (wall): the rest is waiting.
         "plan_cpu_ms": _mean([a["plan_cpu_ms"]["mean"] for a in agents if "plan_cpu_ms" in a]),
+        "stage_cpu_ms": stage_cpu_means(agents),
         "world_cpu": m["cpu_s"] / m["wall_s"] if m.get("cpu_s") and m.get("wall_s") else None,
         "reached": sum(a["reached"] for a in result["agents"]),
         "n": len(result["agents"]),

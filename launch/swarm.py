@@ -49,6 +49,7 @@ import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -1537,7 +1538,12 @@ def print_summary(result: dict, path: Path) -> None:
     cpu = [a["plan_cpu_ms"]["mean"] for a in agent_stats if "plan_cpu_ms" in a]
     if cpu:
         # Beside the latency: a plan's own CPU; the difference is the wait for a core.
-        print(f"swarm: planning CPU per plan, mean over agents {sum(cpu) / len(cpu):.2f} ms")
+        stages = stage_cpu_means(agent_stats)
+        split = ", ".join(f"{stage} {ms:.2f}" for stage, ms in stages.items())
+        print(
+            f"swarm: planning CPU per plan, mean over agents {sum(cpu) / len(cpu):.2f} ms"
+            + (f" ({split})" if split else "")
+        )
     lidar = result["measurements"].get("lidar_round_ms")
     if lidar:
         print(f"swarm: world LiDAR round p50 {lidar['p50']:.2f} ms, p99 {lidar['p99']:.2f} ms")
@@ -1548,6 +1554,16 @@ def print_summary(result: dict, path: Path) -> None:
             f"{path.parent / recording['file']}"
         )
     print(f"swarm: result {path}")
+
+
+def stage_cpu_means(agent_stats: Iterable[dict]) -> dict[str, float]:
+    """Per plan stage (the agents' stage_cpu_ms: guide, features, pointnet, layers, corridor, qp for
+    the learned planner), its CPU per plan averaged over the agents that report it."""
+    per_stage: dict[str, list[float]] = {}
+    for stats in agent_stats:
+        for stage, ms in stats.get("stage_cpu_ms", {}).items():
+            per_stage.setdefault(stage, []).append(ms)
+    return {stage: sum(values) / len(values) for stage, values in per_stage.items()}
 
 
 if __name__ == "__main__":

@@ -92,9 +92,15 @@ class LearnedPlanner:
         return Inference(q_star=out.q_star, g=out.g, outgoing=out.outgoing, timings=dict(out.timings))
 
     def project(self, scan: ScanInput, inference: Inference) -> Plan:
-        start = time.perf_counter()
+        start, started_cpu = time.perf_counter(), time.thread_time()
         g = inference.g if self.constraint_row else None
         corridor = None if self.corridor is None else scan_corridor(scan.points, self.corridor)
+        corridor_cpu = time.thread_time()
         projection = self.projector.project(inference.q_star, scan.velocity, scan.acceleration, g, corridor)
-        timings = dict(inference.timings, qp=(time.perf_counter() - start) * 1e3)
+        timings = dict(
+            inference.timings,
+            qp=(time.perf_counter() - start) * 1e3,
+            cpu_corridor=(corridor_cpu - started_cpu) * 1e3,
+            cpu_qp=(time.thread_time() - corridor_cpu) * 1e3,
+        )
         return Plan(projection.q, projection.status, timings)

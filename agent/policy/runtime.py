@@ -183,15 +183,17 @@ class LearnedPolicy:
         velocity, acceleration (3,) world frame; quaternion (w, x, y, z); goal_rel = goal - position (m);
         neighbour_messages: sender id -> (L, G) from the previous tick (the node keeps only neighbours
         within R). Invalid scan points and messages are dropped and counted, never raised on."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         target = np.asarray(goal_rel, float) if self.guide is None else self.guide.aim(scan_points, goal_rel)
+        c_guide = time.thread_time()
         obs = build_observation(scan_points, velocity, acceleration, quaternion, target, self.config)
         heard, rejected = self._accept(neighbour_messages)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.thread_time()
         # model.forward_agent's two halves: the padded points cut off, PointNet, then the GNN layers
         # and heads (in torch, or in numpy).
         with torch.inference_mode():
             summary = self.model.summarise_points(obs.points[obs.mask], None)
+            c_pointnet = time.thread_time()
             if self._numpy_layers is None:
                 out = self.model.agent_layers(summary, obs.state, torch.from_numpy(heard))
                 q, g, outgoing = (
@@ -203,10 +205,20 @@ class LearnedPolicy:
             q, g, outgoing = self._numpy_layers(
                 summary.traj.numpy(), summary.pooled.numpy(), obs.state.numpy(), heard
             )
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.thread_time()
         q_star = q.astype(np.float64)
         g = None if g is None else g.astype(np.float64)
         outgoing = np.ascontiguousarray(outgoing, dtype=np.float32)
         t3 = time.perf_counter()
-        timings = {"features": (t1 - t0) * 1e3, "network": (t2 - t1) * 1e3, "total": (t3 - t0) * 1e3}
+        # Wall times, and this thread's CPU per stage (cpu_*): on a loaded machine the wall times
+        # include waiting for a core, the CPU times tell which stage costs what.
+        timings = {
+            "features": (t1 - t0) * 1e3,
+            "network": (t2 - t1) * 1e3,
+            "total": (t3 - t0) * 1e3,
+            "cpu_guide": (c_guide - c0) * 1e3,
+            "cpu_features": (c1 - c_guide) * 1e3,
+            "cpu_pointnet": (c_pointnet - c1) * 1e3,
+            "cpu_layers": (c2 - c_pointnet) * 1e3,
+        }
         return PolicyOutput(q_star, g, outgoing, timings, obs.n_dropped, obs.n_truncated, rejected, target)

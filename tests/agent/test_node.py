@@ -132,6 +132,10 @@ def test_without_a_short_bound_the_silent_neighbour_costs_every_wait() -> None:
     elapsed, node = plan_ticks_with_peer_2_silent(stale_after_s=5.0)
     assert elapsed >= 2.0 and node.stats.neighbour_wait_timeouts == 2
     assert not node.stats.peer_events
+    # Each wait that ran out says which tick and whom it went without.
+    misses = node.stats.summary()["neighbour_wait_misses"]
+    assert [(m["tick"], m["missing"]) for m in misses] == [(2, [2]), (3, [2])]
+    assert all(m["waited_s"] >= 0.9 for m in misses)
 
 
 def test_no_wait_outlasts_its_tick_once_the_world_sent_a_newer_scan() -> None:

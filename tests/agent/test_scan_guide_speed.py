@@ -159,6 +159,13 @@ def test_voxel_keys_sort_as_unique_rows():
         sg._pack(np.array([[0, 2**20, 0]]))
 
 
+@pytest.mark.parametrize("size", [0, 1, 2, 300])
+def test_sorted_unique_is_numpys_unique(size):
+    codes = np.random.default_rng(size).integers(-50, 50, size)  # repeats at 300
+    assert np.array_equal(sg._sorted_unique(codes), np.unique(codes))
+    assert sg._sorted_unique(codes).dtype == codes.dtype
+
+
 def test_scan_memory_flight_matches_the_reference():
     """guide_for("scan_memory", R) against the dict-based memory of old, tick by tick: the same
     targets and the very same remembered points (order included) fed to the grid."""

@@ -73,6 +73,10 @@ def test_sixteen_learned_agents_exchange_layer_messages(tmp_path, untrained_chec
         # the trajectory's publication, which the CPU figure includes).
         cpu, wall = stats["plan_cpu_ms"], stats["plan_ms"]
         assert 0 < cpu["p50"] <= wall["p50"] + 1.0 and cpu["p99"] <= wall["p99"] + 1.0, stats
+        # Its stages: every one the learned planner reports, and together no more than the whole.
+        stages = stats["stage_cpu_ms"]
+        assert set(stages) == {"guide", "features", "pointnet", "layers", "corridor", "qp"}, stats
+        assert all(ms >= 0 for ms in stages.values()) and sum(stages.values()) <= cpu["mean"] + 1e-6
     assert all(a["answered"] == a["asked"] for a in result["answers"].values())
     assert not processes_mentioning(str(tmp_path))
 

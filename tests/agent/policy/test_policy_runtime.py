@@ -48,7 +48,9 @@ def test_plan_equals_the_network(policy_path: Path) -> None:
         assert out.q_star.shape == (30,) and out.q_star.dtype == np.float64
         assert out.g.shape == (30,) and out.outgoing.shape == (5, 5) and out.outgoing.dtype == np.float32
         assert out.n_truncated_points == 44 and out.n_rejected_messages == 0
-        assert set(out.timings) == {"features", "network", "total"} and out.timings["total"] > 0
+        stages = {"cpu_guide", "cpu_features", "cpu_pointnet", "cpu_layers"}
+        assert set(out.timings) == {"features", "network", "total", *stages} and out.timings["total"] > 0
+        assert all(out.timings[stage] >= 0 for stage in stages)
         obs = build_observation(
             args["scan_points"],
             args["velocity"],
