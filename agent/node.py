@@ -394,11 +394,18 @@ class AgentNode:
             return set()
         now = time.monotonic()
         bound = self.config.stale_after_s
+        # With layer routes (the start-up wildcard gone) an agent hears only the peers it routes: an
+        # unrouted peer's silence is the routing's doing, and a peer's silence counts from its route's
+        # declaration at the earliest.
+        routed = None if self.routes is None or self.routes.wildcard_up else self.routes.routed_since()
         with self._lock:
             newly = [
                 p
                 for p, t in self._heard.items()
-                if now - t > bound and self._heard_tick.get(p, -1) < needed_tick and p not in self._dropped
+                if (routed is None or p in routed)
+                and now - (t if routed is None else max(t, routed[p])) > bound
+                and self._heard_tick.get(p, -1) < needed_tick
+                and p not in self._dropped
             ]
             for p in newly:
                 self._dropped[p] = "stale"
@@ -450,11 +457,14 @@ class AgentNode:
         me = self.config.agent_id
         stale_before = self.stale_peers(tick - 1)
         missing: set[int] = set()
+        awaited: set[int] = set()  # every peer this wait was for at some point
         while time.monotonic() < deadline and not self.stop.is_set() and not self._superseded(tick):
             heard = self.table.neighbours(me, np.zeros(3), np.inf, tick)  # every sender, any distance
-            missing = self._awaited_peers(tick, position) - heard.keys()
+            now_awaited = self._awaited_peers(tick, position)
+            awaited |= now_awaited
+            missing = now_awaited - heard.keys()
             if not missing:
-                turned_stale = self.stale_peers(tick - 1) - stale_before
+                turned_stale = (self.stale_peers(tick - 1) - stale_before) & awaited
                 if turned_stale:
                     # It ended because a peer turned stale while waited for: a wait without it all the
                     # same (later ticks no longer wait for that peer).

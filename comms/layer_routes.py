@@ -20,6 +20,7 @@ zenoh import.
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
@@ -81,6 +82,7 @@ class LayerRoutes:
         self.bus, self.own_id, self.handler, self.config = bus, own_id, handler, config
         self._lock = threading.Lock()
         self._routes: dict[int, Subscription] = {}
+        self._routed_at: dict[int, float] = {}  # time.monotonic() of each route's declaration
         self._wildcard: Subscription | None = bus.subscribe("layer", keys.ALL_LAYERS, handler)
         self._first_routed_tick: int | None = None
         self.declared = 0  # routes declared so far (a diagnostic, in the agent's stats)
@@ -90,6 +92,12 @@ class LayerRoutes:
         """The drones whose layer messages this agent is subscribed to now."""
         with self._lock:
             return set(self._routes)
+
+    def routed_since(self) -> dict[int, float]:
+        """The routed drones, each with the time.monotonic() its route was declared at: a drone's
+        messages can only be expected since then."""
+        with self._lock:
+            return dict(self._routed_at)
 
     @property
     def wildcard_up(self) -> bool:
@@ -112,9 +120,13 @@ class LayerRoutes:
         # Declared outside the lock: Bus.subscribe talks to zenoh; only this (poses) thread changes routes.
         added = {j: self.bus.subscribe("layer", keys.layers_of(j), self.handler) for j in near - routed}
         gone = routed & far
+        declared_at = time.monotonic()
         with self._lock:
             self._routes.update(added)
+            self._routed_at.update(dict.fromkeys(added, declared_at))
             dropped = [self._routes.pop(j) for j in gone]
+            for j in gone:
+                del self._routed_at[j]
             self.declared += len(added)
             self.released += len(dropped)
             if self._first_routed_tick is None:
@@ -131,6 +143,7 @@ class LayerRoutes:
         with self._lock:
             subs = list(self._routes.values()) + ([self._wildcard] if self._wildcard is not None else [])
             self._routes.clear()
+            self._routed_at.clear()
             self._wildcard = None
         for sub in subs:
             sub.close()

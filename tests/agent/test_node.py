@@ -223,3 +223,55 @@ def test_a_message_older_than_its_tick_is_never_aggregated(sim_time: bool) -> No
     send_layers(bus, 1, 7)
     node.step(scan_msg(7))
     assert planner.heard[7] == {}
+
+
+class StubRoutes:
+    """What the node asks of its LayerRoutes, with the routed drones and their declaration times set
+    by the test (the start-up wildcard gone)."""
+
+    wildcard_up = False
+
+    def __init__(self, routed_since: dict[int, float]) -> None:
+        self.since = routed_since
+
+    def routed(self) -> set[int]:
+        return set(self.since)
+
+    def routed_since(self) -> dict[int, float]:
+        return dict(self.since)
+
+
+def test_with_routes_only_a_routed_peer_goes_stale_counted_from_its_route() -> None:
+    node, bus, _ = make_node(True, neighbour_wait_s=1.0, stale_after_s=0.2)
+    send_layers(bus, 1, 0)
+    send_layers(bus, 2, 0)  # heard through the start-up wildcard, then out of reach: not routed
+    node.routes = StubRoutes({1: time.monotonic()})  # type: ignore[assignment]
+    time.sleep(0.3)
+    assert node.stale_peers(1) == {1}  # routed, silent past the bound
+    node.routes.since[2] = time.monotonic()  # 2 comes into reach: its silence counts from now
+    assert node.stale_peers(1) == {1}
+    time.sleep(0.3)
+    assert node.stale_peers(1) == {1, 2}
+    assert [(e["peer"], e["reason"]) for e in node.stats.peer_events] == [(1, "stale"), (2, "stale")]
+
+
+def test_a_wait_is_not_run_out_by_a_peer_it_was_not_waiting_for() -> None:
+    """Peer 2 is routed but beyond R (not a neighbour) and goes silent; the wait for peer 1's late
+    messages sees 2 turn stale meanwhile: that wait still got all it waited for."""
+    node, bus, planner = make_node(True, neighbour_wait_s=2.0, stale_after_s=0.3)
+    now = time.monotonic()
+    node.routes = StubRoutes({1: now, 2: now})  # type: ignore[assignment]
+    near, far = np.zeros(3), np.array([1000.0, 0.0, 0.0])
+    node._positions_by_tick[1] = {0: near, 1: near, 2: far}
+    node._flying_by_tick[1] = {0, 1, 2}
+    send_layers(bus, 1, 0)
+    send_layers(bus, 2, 0)  # then 2 goes silent
+    time.sleep(0.2)
+    send_layers(bus, 1, 0)  # 1 still speaks (a repeat): it stays fresh for the wait below
+    late = threading.Timer(0.25, send_layers, (bus, 1, 1))  # 2 turns stale before this comes
+    late.start()
+    node.step(scan_msg(2))
+    late.join()
+    assert set(planner.heard[2]) == {1}
+    assert node.stats.neighbour_wait_timeouts == 0, node.stats.neighbour_wait_misses
+    assert 2 in node.stale_peers(1)

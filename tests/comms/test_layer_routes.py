@@ -4,6 +4,7 @@ the start-up wildcard is up."""
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -43,17 +44,22 @@ def test_routes_follow_the_poses(make_bus: Any) -> None:
         return {j for j, t in heard if t == tick}
 
     assert send_round(0) == {1, 2, 3}  # start-up: the wildcard hears everyone
+    before = time.monotonic()
     routes.follow(0, *poses(0.0, 3.0, 10.0, 6.0))  # 1 within reach, 2 beyond release, 3 between
     assert routes.routed() == {1} and routes.wildcard_up
+    first = routes.routed_since()[1]
+    assert before <= first <= time.monotonic()
     settle()
     routes.follow(1, *poses(0.0, 3.0, 10.0, 6.0))
     assert routes.wildcard_up  # one tick of routes only
     routes.follow(2, *poses(0.0, 3.0, 10.0, 4.0))  # 3 closes in; the wildcard goes
     assert routes.routed() == {1, 3} and not routes.wildcard_up
+    since = routes.routed_since()
+    assert since[1] == first < since[3]  # each route's own declaration time, kept while it stands
     settle()
     assert send_round(3) == {1, 3}
     routes.follow(3, *poses(0.0, 7.0, 10.0, 9.0))  # 1 between reach and release: kept; 3 beyond: dropped
-    assert routes.routed() == {1}
+    assert routes.routed() == {1} and set(routes.routed_since()) == {1}
     settle()
     assert send_round(4) == {1}
     assert routes.declared == 2 and routes.released == 1
