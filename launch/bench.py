@@ -102,7 +102,7 @@ def _sections() -> dict[str, Callable[[], dict]]:
         from agent.projection import Projector
         from agent.projection_bench import compare, recorded_calls
         from agent.projection_daqp import DAQPProjector
-        from launch.swarm import ROOT
+        from launch.swarm import REAL_TIME_GNN_LAYERS, REAL_TIME_GUIDE_EVERY, REAL_TIME_QP, ROOT
         from world.scenarios import load_scenario
 
         with recorded_calls() as calls:
@@ -119,8 +119,11 @@ def _sections() -> dict[str, Callable[[], dict]]:
             "every_tick": bench_shipped_plan(),
             "guide_every_2": guide_every_2,
             "guide_every_2_daqp": bench_shipped_plan(guide_every=2, qp="daqp"),
-            # real time's defaults, all of them (swarm.py REAL_TIME_*)
             "guide_every_2_daqp_numpy": bench_shipped_plan(guide_every=2, qp="daqp", gnn_layers="numpy"),
+            # real time's defaults, all of them (swarm.py REAL_TIME_*)
+            "real_time_defaults": bench_shipped_plan(
+                guide_every=REAL_TIME_GUIDE_EVERY, qp=REAL_TIME_QP, gnn_layers=REAL_TIME_GNN_LAYERS
+            ),
             "projection_replay": replay,
         }
 
@@ -150,7 +153,7 @@ def bench_shipped_plan(
     """The shipped model's whole plan as `swarm.py --n 16` runs it (scan guide, network, corridor QP in
     real-time warm mode) on the default scene's 16 drones, in process (one core, no Zenoh): the plan
     latency percentiles over `ticks` ticks, and the wall time. guide_every: `--guide-every` (real time
-    flies 2 by default, swarm.py REAL_TIME_GUIDE_EVERY); qp: `--qp` (real time: daqp, REAL_TIME_QP);
+    flies 4 by default, swarm.py REAL_TIME_GUIDE_EVERY); qp: `--qp` (real time: daqp, REAL_TIME_QP);
     gnn_layers: `--gnn-layers` (real time: numpy, REAL_TIME_GNN_LAYERS)."""
     from agent.corridor import CorridorConfig
     from agent.planners import DroneConfig, make_planner
