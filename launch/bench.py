@@ -153,7 +153,7 @@ def bench_shipped_plan(
     """The shipped model's whole plan as `swarm.py --n 16` runs it (scan guide, network, corridor QP in
     real-time warm mode) on the default scene's 16 drones, in process (one core, no Zenoh): the plan
     latency percentiles over `ticks` ticks, and the wall time. guide_every: `--guide-every` (real time
-    flies 4 by default, swarm.py REAL_TIME_GUIDE_EVERY); qp: `--qp` (real time: daqp, REAL_TIME_QP);
+    flies 2 by default, swarm.py REAL_TIME_GUIDE_EVERY); qp: `--qp` (real time: daqp, REAL_TIME_QP);
     gnn_layers: `--gnn-layers` (real time: numpy, REAL_TIME_GNN_LAYERS)."""
     from agent.corridor import CorridorConfig
     from agent.planners import DroneConfig, make_planner

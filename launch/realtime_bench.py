@@ -1,4 +1,4 @@
-"""`python launch/realtime_bench.py --compare record|security|routes|guide|guide-rate|qp|nice|layers [--n 16]
+"""`python launch/realtime_bench.py --compare record|security|routes|guide|guide4|qp|nice|layers [--n 16]
 [--planners direct,learned]`: what an option of the default run costs in real time.
 
 The default swarm (real time, the default scene) flown without and with the option, alternating,
@@ -8,7 +8,7 @@ comms/README.md "Recordings"). `security`: `--insecure` (peers, no access contro
 secured run (clients of the router, ACL). `routes`: `--layer-routes all` (every agent hears every drone's
 layers, the scheme before issue 10) against the default per-neighbour routes (comms/layer_routes.py).
 `guide`: `--guide-every 1` (the scan guide's route searched every tick) against the default (the learned
-planner's route on one tick in four in real time); `guide-rate`: `--guide-every 2` against the default.
+planner's route on one tick in two in real time); `guide4`: the default against `--guide-every 4`.
 `qp`: `--qp proxqp` against the default (the learned planner's projection by DAQP in real time,
 agent/projection_daqp.py). `nice`: `--agent-nice 0` (agents at the world's CPU priority) against the
 default (below it in real time). `layers`: `--gnn-layers torch` against the default (numpy in real time).
@@ -46,11 +46,11 @@ COMPARISONS = {
     "record": (("--no-record",), ("--record",)),
     "security": (("--insecure", "--no-record"), ("--no-record",)),
     "routes": (("--layer-routes", "all", "--no-record"), ("--no-record",)),
-    # The scan guide's route searched every tick against the real-time default, one tick in 4
-    # (swarm.py REAL_TIME_GUIDE_EVERY; ScanGuideConfig.route_every); guide-rate: one tick in 2 (the
-    # default before) against it.
+    # The scan guide's route searched every tick against the real-time default, one tick in 2
+    # (swarm.py REAL_TIME_GUIDE_EVERY; ScanGuideConfig.route_every); guide4: the default against one
+    # tick in 4.
     "guide": (("--guide-every", "1", "--no-record"), ("--no-record",)),
-    "guide-rate": (("--guide-every", "2", "--no-record"), ("--no-record",)),
+    "guide4": (("--no-record",), ("--guide-every", "4", "--no-record")),
     # The projection solved by ProxQP against the real-time default, DAQP (swarm.py REAL_TIME_QP).
     "qp": (("--qp", "proxqp", "--no-record"), ("--no-record",)),
     # The GNN layers in torch against the real-time default, numpy (swarm.py REAL_TIME_GNN_LAYERS).

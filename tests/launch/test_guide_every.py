@@ -85,12 +85,12 @@ def test_evaluate_staggers_the_drones_and_reports_the_rate(monkeypatch):
     assert evaluate.evaluate(DEFAULT, [1], timeout_s=0.1, planner="direct", quiet=True)["guide_every"] == 1
 
 
-def test_the_learned_planner_searches_its_route_one_tick_in_four_in_real_time_only():
-    assert swarm.guide_rate(None, "learned", sim_time=False) == swarm.REAL_TIME_GUIDE_EVERY == 4
+def test_the_learned_planner_searches_its_route_every_other_tick_in_real_time_only():
+    assert swarm.guide_rate(None, "learned", sim_time=False) == swarm.REAL_TIME_GUIDE_EVERY == 2
     assert swarm.guide_rate(None, "learned", sim_time=True) == 1  # sim time: every tick, as measured
     assert swarm.guide_rate(None, "direct", sim_time=False) == 1
     assert swarm.guide_rate(3, "learned", sim_time=True) == 3  # a given rate is kept
     args = swarm.parse_args([])
     args.guide_every = swarm.guide_rate(args.guide_every, "learned", sim_time=False)
     flags = swarm.agent_flags(args)
-    assert flags[flags.index("--guide-every") + 1] == "4"
+    assert flags[flags.index("--guide-every") + 1] == "2"
