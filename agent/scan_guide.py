@@ -219,7 +219,8 @@ class ScanGuide:
         if skip and self._target_from_goal is not None:
             # The memory sees every tick, as with a search each tick; its points are only wanted
             # for a search.
-            self._update_memory(_finite(points), goal)
+            if c.memory_calls > 0:
+                self._update_memory(_finite(points), goal)
             return self._target_from_goal + goal
         prefer = None if self._exit_from_goal is None else self._exit_from_goal + goal
         blocked = np.vstack([np.zeros((0, 3)), *self._blocked]) + goal
@@ -407,8 +408,7 @@ def _guide(
     the last exit (ego frame) for the hysteresis; blocked (B, 3): ego points whose surroundings the
     path must avoid, except near the drone and the goal."""
     goal = np.asarray(goal_rel, float).reshape(3)
-    pts = np.asarray(points, float).reshape(-1, 3)
-    pts = pts[np.isfinite(pts).all(axis=1)]
+    pts = _finite(points)
     dist_goal = float(np.linalg.norm(goal))
     straight = goal * min(1.0, sensing_range / max(dist_goal, 1e-12))
     if len(pts) == 0:
