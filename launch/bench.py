@@ -102,7 +102,7 @@ def _sections() -> dict[str, Callable[[], dict]]:
         from agent.projection import Projector
         from agent.projection_bench import compare, recorded_calls
         from agent.projection_daqp import DAQPProjector
-        from launch.swarm import REAL_TIME_GNN_LAYERS, REAL_TIME_GUIDE_EVERY, REAL_TIME_QP, ROOT
+        from launch.swarm import ROOT
         from world.scenarios import load_scenario
 
         with recorded_calls() as calls:
@@ -119,11 +119,8 @@ def _sections() -> dict[str, Callable[[], dict]]:
             "every_tick": bench_shipped_plan(),
             "guide_every_2": guide_every_2,
             "guide_every_2_daqp": bench_shipped_plan(guide_every=2, qp="daqp"),
-            "guide_every_2_daqp_numpy": bench_shipped_plan(guide_every=2, qp="daqp", gnn_layers="numpy"),
             # real time's defaults, all of them (swarm.py REAL_TIME_*)
-            "real_time_defaults": bench_shipped_plan(
-                guide_every=REAL_TIME_GUIDE_EVERY, qp=REAL_TIME_QP, gnn_layers=REAL_TIME_GNN_LAYERS
-            ),
+            "guide_every_2_daqp_numpy": bench_shipped_plan(guide_every=2, qp="daqp", gnn_layers="numpy"),
             "projection_replay": replay,
         }
 
