@@ -12,6 +12,7 @@ from typing import NoReturn
 
 from agent.corridor import add_corridor_args, corridor_from_args
 from agent.node import NodeConfig, run_agent
+from agent.plan_slots import slots_for_machine
 from agent.planners import PLANNERS, DroneConfig, make_planner
 from agent.policy.config import GNN_LAYERS
 from agent.projection_daqp import QP_SOLVERS
@@ -70,6 +71,17 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         " the world, which stands in for physics and sensors, planning must not delay its ticks (default 0)",
     )
     parser.add_argument("--sim-time", action="store_true", help="lockstep with the world's ticks")
+    parser.add_argument(
+        "--plan-slots",
+        default="off",
+        metavar="N|auto|off",
+        help="real time: plan only while holding one of N slots shared by this machine's agents (auto: its"
+        " cores), so that plans run to completion instead of all sharing the cores (agent/plan_slots.py;"
+        " default off)",
+    )
+    parser.add_argument(
+        "--plan-slot-dir", default=None, help="with --plan-slots: the directory of the slots' lock files"
+    )
     parser.add_argument("--stats-out", default=None, help="write this agent's own stats (JSON) at exit")
     parser.add_argument(
         "--neighbour-wait-s",
@@ -128,6 +140,8 @@ def main(argv: list[str] | None = None) -> int:
         node_config = NodeConfig(
             agent_id=args.id,
             sim_time=args.sim_time,
+            plan_slots=plan_slot_count(args.plan_slots),
+            plan_slot_dir=Path(args.plan_slot_dir) if args.plan_slot_dir else None,
             neighbour_wait_s=args.neighbour_wait_s,
             stats_path=Path(args.stats_out) if args.stats_out else None,
             routes=None
@@ -146,6 +160,21 @@ def main(argv: list[str] | None = None) -> int:
     gc.collect()
     gc.freeze()
     return run_agent(node_config, planner, ZenohOptions.from_args(args))
+
+
+def plan_slot_count(value: str) -> int:
+    """--plan-slots: "off" 0, "auto" this machine's cores, else a count >= 1 (ValueError otherwise)."""
+    if value == "off":
+        return 0
+    if value == "auto":
+        return slots_for_machine()
+    try:
+        count = int(value)
+    except ValueError:
+        count = 0
+    if count < 1:
+        raise ValueError(f"--plan-slots must be a count >= 1, auto or off, got {value!r}")
+    return count
 
 
 AUTOGROUP = Path("/proc/self/autogroup")

@@ -15,6 +15,8 @@ its lease, or finished) and no scan has come for `NodeConfig.world_gone_confirm_
 planning and exits cleanly (exit code 0, stats written). The second signal is there because a token can
 lapse while its owner lives: on a starved machine a session misses its liveliness lease (seen with 16
 learned agents on 2 cores), and a world still sending scans is not gone.
+In real time with plan slots (agent/plan_slots.py) the agent holds one of the machine's slots while it
+plans, and takes its newest scan once it has one.
 Aggregation is unit delay only: a layer message is used for the tick after the one it claims, never
 later (comms/neighbours.py), so a delayed or replayed message is never aggregated into a newer tick.
 """
@@ -27,12 +29,14 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from agent.plan_slots import PlanSlots
 from agent.planners import Plan, Planner, ScanInput
 from agent.trajectory import control_points_from_q
 from comms import keys
@@ -65,6 +69,7 @@ class AgentStats:
     stage_cpu_ms: dict[str, float] = field(default_factory=dict)
     statuses: dict[str, int] = field(default_factory=dict)
     skipped_scans: int = 0  # scans superseded by a newer one before planning started
+    slot_wait_ms: list[float] = field(default_factory=list)  # real time with plan slots: per plan
     neighbours_heard: int = 0  # sum over plans of the neighbours whose messages were aggregated
     neighbour_wait_timeouts: int = 0
     # The first few of those waits: {"tick", "missing": the awaited peers not heard, "waited_s"}.
@@ -102,6 +107,7 @@ class AgentStats:
             },
             "statuses": dict(sorted(self.statuses.items())),
             "skipped_scans": self.skipped_scans,
+            **({"slot_wait_ms": percentiles(self.slot_wait_ms)} if self.slot_wait_ms else {}),
             "mean_neighbours": self.neighbours_heard / max(1, self.plans),
             "neighbour_wait_timeouts": self.neighbour_wait_timeouts,
             "neighbour_wait_misses": list(self.neighbour_wait_misses),
@@ -131,8 +137,18 @@ class NodeConfig:
     # Layer messages from the drones near this one only (comms/layer_routes.py), routed by the world's
     # poses; None subscribes to every drone's layers (one wildcard: the scheme before issue 10).
     routes: RouteConfig | None = None
+    # Real time: plan only while holding one of this many slots shared by the machine's agents, flock'd
+    # files in plan_slot_dir (agent/plan_slots.py); 0: no slots.
+    plan_slots: int = 0
+    plan_slot_dir: Path | None = None
 
     def __post_init__(self) -> None:
+        if self.plan_slots < 0:
+            raise ValueError(f"plan_slots must be >= 0 (0: none), got {self.plan_slots!r}")
+        if self.plan_slots and self.sim_time:
+            raise ValueError("plan slots serve real time only: in sim time the world waits for every plan")
+        if self.plan_slots and self.plan_slot_dir is None:
+            raise ValueError("plan slots need a directory shared by the machine's agents (plan_slot_dir)")
         if not self.neighbour_wait_s > 0 or not self.stale_after_s > 0:
             raise ValueError(
                 f"neighbour_wait_s and stale_after_s must be positive seconds, got {self.neighbour_wait_s!r}"
@@ -275,6 +291,11 @@ class AgentNode:
         self._tracks_peers = planner.uses_layers or getattr(planner, "privileged", False)
         self._scan_key = keys.scan(me)
         self.scans = bus.mailbox("scan", self._scan_key)
+        self.slots = (
+            PlanSlots(config.plan_slot_dir, config.plan_slots, me)
+            if config.plan_slots and config.plan_slot_dir is not None
+            else None
+        )
         bus.declare_presence(keys.presence(me))
         # Sim time: which peers the world asked at each tick (from its poses), so a neighbour that
         # finished (reached, collided) is not waited for.
@@ -563,11 +584,22 @@ class AgentNode:
         while not self.stop.is_set():
             if not self.scans.wait(self._has_new_scan, 0.2):
                 continue
-            msg = self.scans.get(me)
-            if msg["tick"] > self._last_tick + 1 and self._last_tick >= 0:
-                self.stats.skipped_scans += msg["tick"] - self._last_tick - 1
-            self._last_tick = msg["tick"]
-            self.step(msg)
+            with self._plan_slot():
+                # Taken once the slot is held: a scan that came during the wait supersedes the one before.
+                msg = self.scans.get(me)
+                if msg["tick"] > self._last_tick + 1 and self._last_tick >= 0:
+                    self.stats.skipped_scans += msg["tick"] - self._last_tick - 1
+                self._last_tick = msg["tick"]
+                self.step(msg)
+
+    @contextmanager
+    def _plan_slot(self) -> Iterator[None]:
+        if self.slots is None:
+            yield
+            return
+        with self.slots.held() as waited_ms:
+            self.stats.slot_wait_ms.append(waited_ms)
+            yield
 
     def write_stats(self) -> None:
         if self.config.stats_path is None:

@@ -39,6 +39,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from agent.plan_slots import PLAN_SLOT_DIR
 from comms import keys
 from comms.bus import Bus
 from comms.security import LAUNCHER_USER, HostCredentials, HostSecurity, SecurityError, agent_user
@@ -187,6 +188,8 @@ class HostLauncher:
                 self.planner,
                 "--stats-out",
                 str(self.run_dir / "agents" / f"{i}.json"),
+                "--plan-slot-dir",  # this host's own: slots share its cores
+                str(self.run_dir / PLAN_SLOT_DIR),
             ]
             if self.checkpoint:
                 agent_argv += ["--checkpoint", self.checkpoint]

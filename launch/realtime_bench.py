@@ -1,5 +1,5 @@
-"""`python launch/realtime_bench.py --compare record|security|routes|guide|guide4|qp|nice|layers [--n 16]
-[--planners direct,learned]`: what an option of the default run costs in real time.
+"""`python launch/realtime_bench.py --compare record|security|routes|guide|guide4|qp|nice|layers|slots
+[--n 16] [--planners direct,learned]`: what an option of the default run costs in real time.
 
 The default swarm (real time, the default scene) flown without and with the option, alternating,
 `--trials` times per planner, one swarm at a time. `record`: `--no-record` against `--record` (for a
@@ -12,9 +12,11 @@ planner's route on one tick in two in real time); `guide4`: the default against 
 `qp`: `--qp proxqp` against the default (the learned planner's projection by DAQP in real time,
 agent/projection_daqp.py). `nice`: `--agent-nice 0` (agents at the world's CPU priority) against the
 default (below it in real time). `layers`: `--gnn-layers torch` against the default (numpy in real time).
+`slots`: `--plan-slots off` (every agent plans as its scan comes) against the default plan slots.
 `--n 8,16,24,32` sweeps the swarm size. Per run: the scan ticks answered in time (min and mean over
 agents), planning latency p50/p99, deliveries per agent per second, CPU seconds per agent per second, the
-world's CPU share and LiDAR round p99, the launcher's wall time. Prints a line per run and the
+world's CPU share and LiDAR round p99, how old the flown trajectories were (ticks), drones reached and
+collided, the launcher's wall time. Prints a line per run and the
 with/without ratios; `--json` prints the figures. Run it on a quiet machine: the two cores are the
 resource being measured.
 """
@@ -57,6 +59,9 @@ COMPARISONS = {
     "layers": (("--gnn-layers", "torch", "--no-record"), ("--no-record",)),
     # Agents at the world's CPU priority against the real-time default below it (REAL_TIME_AGENT_NICE).
     "nice": (("--agent-nice", "0", "--no-record"), ("--no-record",)),
+    # Every agent planning when its scan comes against the real-time default, plan slots
+    # (REAL_TIME_PLAN_SLOTS, agent/plan_slots.py).
+    "slots": (("--plan-slots", "off", "--no-record"), ("--no-record",)),
 }
 
 
@@ -76,6 +81,10 @@ def one_run(out: Path, n: int, planner: str, flags: tuple[str, ...], timeout_s: 
         "plan_p50_ms": (m.get("planning_latency_ms") or {}).get("p50"),
         "plan_p99_ms": (m.get("planning_latency_ms") or {}).get("p99"),
         "lidar_p99_ms": (m.get("lidar_round_ms") or {}).get("p99"),
+        # How many ticks older than the tick flown the taken trajectories' scans were, on average.
+        "commit_age_ticks": (m.get("commit_age_ticks") or {}).get("mean"),
+        "collided": sum(a["collided"] for a in result["agents"]),
+        "mean_travel_time_s": result["mean_travel_time_s"],
         # Per agent process: messages decoded and handed on per second, and CPU seconds per second.
         "deliveries_per_agent_s": _mean([a["messages"]["received"] / a["wall_s"] for a in agents]),
         "cpu_per_agent": _mean([a["cpu_s"] / a["wall_s"] for a in agents if "cpu_s" in a]),
@@ -109,6 +118,7 @@ SUMMARY_KEYS = (
     "deliveries_per_agent_s",
     "cpu_per_agent",
     "lidar_p99_ms",
+    "commit_age_ticks",
 )
 
 
@@ -199,8 +209,9 @@ def _line(r: dict[str, Any]) -> str:
         f" {r['answered_min']:.0%} mean {r['answered_mean']:.0%}, plan p50 {ms('plan_p50_ms'):.2f}"
         f" p99 {ms('plan_p99_ms'):.1f} ms, deliveries {ms('deliveries_per_agent_s'):.0f}/agent/s,"
         f" CPU {ms('cpu_per_agent'):.2f}/agent, world CPU {ms('world_cpu'):.2f},"
-        f" LiDAR p99 {ms('lidar_p99_ms'):.1f} ms,"
-        f" reached {r['reached']}/{r['n']} by {r['t_end']:.1f} s, wall {r['wall_s']:.0f} s"
+        f" LiDAR p99 {ms('lidar_p99_ms'):.1f} ms, trajectories {ms('commit_age_ticks'):.2f} ticks old,"
+        f" reached {r['reached']}/{r['n']} ({r['collided']} collided) by {r['t_end']:.1f} s,"
+        f" wall {r['wall_s']:.0f} s"
     )
     if "recording_mb" in r:
         mismatches = "" if r["counts_equal"] else f" {r['count_mismatches']}"

@@ -56,6 +56,7 @@ from typing import Any
 
 from agent.corridor import CorridorConfig
 from agent.node import NodeConfig
+from agent.plan_slots import PLAN_SLOT_DIR
 from agent.planners import PLANNERS
 from agent.policy.config import GNN_LAYERS
 from agent.projection_daqp import QP_SOLVERS
@@ -147,6 +148,12 @@ REAL_TIME_GNN_LAYERS = "numpy"
 # and 18 % of the ticks were answered in time; at nice 5 33 %, at 10 42 %, at 19 37 % (one run each,
 # docs/NOTES.md, twelfth session).
 REAL_TIME_AGENT_NICE = 10
+# In real time every agent plans only while it holds one of the machine's plan slots, one per core
+# (agent/plan_slots.py), so plans run to completion instead of all sharing the cores. 16 learned agents
+# on a 2-core VM, six alternating pairs: the world took trajectories 0.9-1.2 ticks old on average
+# against 3.1-5.1 without slots; 95/96 drones reached and no collision against 84/96 and 8 collisions
+# (docs/NOTES.md, "Fourteenth session"). In sim time the world waits for every plan: no slots.
+REAL_TIME_PLAN_SLOTS = "auto"
 FORKABLE_PLANNERS = ("direct", "learned", "expert")  # launch/zygote.py knows what these import
 RECORDING_NAME = "run.mcap"  # in the run folder; format: comms/recording.py
 # Seconds to wait, after the world exits, for its result message to reach the recorder.
@@ -362,6 +369,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="start every agent N steps of CPU priority below the world (os.nice, 0-19), so that planning"
         " on shared cores does not delay the world's ticks (default: "
         f"{REAL_TIME_AGENT_NICE} in real time, 0 in sim time)",
+    )
+    parser.add_argument(
+        "--plan-slots",
+        default=None,
+        metavar="N|auto|off",
+        help="real time: each agent plans only while holding one of N slots shared by the machine's"
+        " agents (auto: one per core), so that plans run to completion instead of sharing the cores"
+        f" (agent/plan_slots.py; default: {REAL_TIME_PLAN_SLOTS} in real time, off in sim time)",
     )
     parser.add_argument(
         "--qp",
@@ -646,6 +661,7 @@ def main(argv: list[str] | None = None) -> int:
     args.gnn_layers = gnn_layers(args.gnn_layers, args.planner, args.sim_time)
     args.agent_nice = agent_priority(args.agent_nice, args.sim_time)
     try:
+        args.plan_slots = plan_slot_setting(args.plan_slots, args.sim_time)
         args.corridor = corridor_clearance(args.corridor, args.planner, scenario.limits.radius)
         if args.corridor is not None:
             CorridorConfig(args.corridor, share=args.corridor_share)  # refuse a bad share here
@@ -777,6 +793,8 @@ def main(argv: list[str] | None = None) -> int:
                     args.planner,
                     "--stats-out",
                     str(run_dir / "agents" / f"{i}.json"),
+                    "--plan-slot-dir",
+                    str(run_dir / PLAN_SLOT_DIR),
                 ]
                 if args.checkpoint:
                     agent_argv += ["--checkpoint", args.checkpoint]
@@ -913,6 +931,8 @@ def agent_flags(args: argparse.Namespace) -> list[str]:
         flags += ["--gnn-layers", args.gnn_layers]
     if args.agent_nice:
         flags += ["--nice", str(args.agent_nice)]
+    if args.plan_slots != "off":
+        flags += ["--plan-slots", args.plan_slots]
     if args.layer_routes != "neighbours":
         flags += ["--layer-routes", args.layer_routes]
     if args.sim_time:
@@ -1109,6 +1129,19 @@ def agent_priority(value: int | None, sim_time: bool) -> int:
     if value is not None:
         return value
     return 0 if sim_time else REAL_TIME_AGENT_NICE
+
+
+def plan_slot_setting(value: str | None, sim_time: bool) -> str:
+    """--plan-slots as given ("off", "auto" or a count >= 1), or REAL_TIME_PLAN_SLOTS in real time and
+    "off" in sim time. ValueError for a bad value, or slots asked for in sim time."""
+    if value is None:
+        return "off" if sim_time else REAL_TIME_PLAN_SLOTS
+    value = value.strip().lower()
+    if value not in ("off", "auto") and not (value.isdigit() and int(value) >= 1):
+        raise ValueError(f"--plan-slots takes a count >= 1, auto or off, got {value!r}")
+    if sim_time and value != "off":
+        raise ValueError("--plan-slots serves real time only: in sim time the world waits for every plan")
+    return value
 
 
 def gnn_layers(value: str | None, planner: str, sim_time: bool) -> str:
@@ -1517,6 +1550,17 @@ def headroom_line(result: dict, worst: float, mean: float) -> str:
     return f"swarm: real time kept (answered in time min {worst:.0%}, mean {mean:.0%}); {used}"
 
 
+def age_line(ages: dict) -> str:
+    """How old the flown trajectories were (world/node.py's commit_age_ticks): what a drone flies."""
+    counts = {int(age): n for age, n in ages["counts"].items()}
+    total = sum(counts.values())
+    within_one = sum(n for age, n in counts.items() if age <= 1) / total
+    return (
+        f"swarm: the world took {total} trajectories, their scans {ages['mean']:.2f} ticks older than the"
+        f" tick flown on average (0: in time); {within_one:.0%} at most one tick old"
+    )
+
+
 def print_summary(result: dict, path: Path) -> None:
     agents = result["agents"]
     reached = sum(a["reached"] for a in agents)
@@ -1533,6 +1577,9 @@ def print_summary(result: dict, path: Path) -> None:
         print(f"swarm: scan ticks answered in time per agent: min {worst:.0%}, mean {mean:.0%}")
         if result.get("mode") == "real_time":
             print(headroom_line(result, worst, mean))
+            ages = result["measurements"].get("commit_age_ticks")
+            if ages:
+                print(age_line(ages))
     latency = result["measurements"].get("planning_latency_ms")
     if latency:
         print(f"swarm: planning latency p50 {latency['p50']:.2f} ms, p99 {latency['p99']:.2f} ms")

@@ -44,6 +44,9 @@ class AgentLink:
     plan_ms: list[float] = field(default_factory=list)
     statuses: dict[str, int] = field(default_factory=dict)
     last_tick: int = -1
+    # Real time: per trajectory taken, how many ticks older than the one being flown its scan was
+    # (0: answered in time) -> how many trajectories.
+    ages: dict[int, int] = field(default_factory=dict)
 
 
 class WorldNode:
@@ -158,6 +161,7 @@ class WorldNode:
                     continue
             else:
                 link.answered += 1
+            link.ages[tick - msg["tick"]] = link.ages.get(tick - msg["tick"], 0) + 1
             link.plan_ms.append(float(msg["plan_ms"]))
             link.statuses[msg["status"]] = link.statuses.get(msg["status"], 0) + 1
             try:
@@ -277,11 +281,27 @@ class WorldNode:
                 },
                 "messages": {"world": self.bus.stats.as_dict(), "scans_published": self.scans_published},
                 "lidar_round_ms": _percentiles(self.scan_round_ms),
+                "commit_age_ticks": _ages(self.links),
                 "wall_s": wall_s,
                 "cpu_s": time.process_time(),  # the world process's, all threads, since it started
             },
         }
         return self.world.result(extra)
+
+
+def _ages(links: list[AgentLink]) -> dict | None:
+    """The ages of the trajectories taken, over all agents: {"mean", "counts": {age: how many}}, where
+    age is how many ticks older than the tick being flown a trajectory's scan was (0: in time); None
+    when none was taken."""
+    counts: dict[int, int] = {}
+    for link in links:
+        for age, n in link.ages.items():
+            counts[age] = counts.get(age, 0) + n
+    total = sum(counts.values())
+    if not total:
+        return None
+    mean = sum(age * n for age, n in counts.items()) / total
+    return {"mean": mean, "counts": {str(age): counts[age] for age in sorted(counts)}}
 
 
 def _percentiles(values: list[float] | np.ndarray) -> dict[str, float] | None:

@@ -84,3 +84,27 @@ def test_autogroup_nice_reads_the_group_or_says_none(tmp_path, monkeypatch, cont
     assert autogroup_nice() == expected
     monkeypatch.setattr("agent.__main__.AUTOGROUP", tmp_path / "absent")
     assert autogroup_nice() is None
+
+
+def test_plan_slots_default_to_the_machine_in_real_time_and_off_in_sim_time():
+    assert swarm.plan_slot_setting(None, sim_time=False) == swarm.REAL_TIME_PLAN_SLOTS == "auto"
+    assert swarm.plan_slot_setting(None, sim_time=True) == "off"
+    assert swarm.plan_slot_setting(" 3 ", sim_time=False) == "3"
+    assert swarm.plan_slot_setting("OFF", sim_time=True) == "off"
+    for bad in ("0", "-1", "two"):
+        with pytest.raises(ValueError, match="--plan-slots takes"):
+            swarm.plan_slot_setting(bad, sim_time=False)
+    with pytest.raises(ValueError, match="real time only"):
+        swarm.plan_slot_setting("2", sim_time=True)
+
+
+@pytest.mark.parametrize(("argv", "expected"), [([], "auto"), (["--plan-slots", "off"], None)])
+def test_swarm_passes_plan_slots_to_every_agent(argv, expected):
+    args = swarm.parse_args(argv)
+    args.plan_slots = swarm.plan_slot_setting(args.plan_slots, sim_time=False)
+    flags = swarm.agent_flags(args)
+    if expected is None:
+        assert "--plan-slots" not in flags
+    else:
+        assert flags[flags.index("--plan-slots") + 1] == expected
+        assert agent_args(["--id", "0", "--scenario", DEFAULT, *flags]).plan_slots == expected

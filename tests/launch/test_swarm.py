@@ -107,6 +107,10 @@ def test_direct_planner_flies_crossing_scene_to_success(tmp_path, crossing):
     assert "SUCCESS" in proc.stdout and "router at tcp/127.0.0.1:" in proc.stdout
     lidar = result["measurements"]["lidar_round_ms"]  # the world times each round of scans
     assert 0 < lidar["p50"] <= lidar["max"] and "world LiDAR round p50" in proc.stdout
+    # Sim time: every trajectory flown answers the tick flown, and no agent waits for a plan slot.
+    answered = sum(a["answered"] for a in result["answers"].values())
+    assert result["measurements"]["commit_age_ticks"] == {"mean": 0.0, "counts": {"0": answered}}
+    assert not any("slot_wait_ms" in a for a in result["measurements"]["agents"].values())
     assert not processes_mentioning(str(tmp_path))
 
 
@@ -232,6 +236,13 @@ def test_sixteen_agents_in_real_time(tmp_path):
     delivered = [a["answered"] + a["late"] for a in result["answers"].values()]
     assert len(delivered) == 16 and min(delivered) > 0, result["answers"]
     assert "answered in time" in proc.stdout
+    # Real time flies late trajectories too: the ages count every one taken, in time (0) or not.
+    ages = result["measurements"]["commit_age_ticks"]
+    assert sum(ages["counts"].values()) == sum(delivered) and ages["mean"] >= 0
+    assert "trajectories, their scans" in proc.stdout
+    # Real time's default plan slots: every agent planned holding one.
+    agents = result["measurements"]["agents"]
+    assert len(agents) == 16 and all(a["slot_wait_ms"]["p50"] >= 0 for a in agents.values())
     assert not processes_mentioning(str(tmp_path))
 
 
@@ -352,6 +363,8 @@ def test_sim_time_run_with_loss_and_delay_records_its_faults(tmp_path):
     assert all(a["messages"]["fault_delayed"] > 0 for a in agents.values())
     answered = [a["answered"] / a["asked"] for a in result["answers"].values()]
     assert min(answered) < 1.0  # some ticks lost a scan or a traj
+    # A late trajectory is dropped in sim time, not flown: none is counted among those taken.
+    assert set(result["measurements"]["commit_age_ticks"]["counts"]) == {"0"}
 
 
 def test_the_summary_says_when_agents_fall_behind_real_time():
@@ -369,3 +382,10 @@ def test_the_summary_says_when_agents_fall_behind_real_time():
     assert "FELL BEHIND" in headroom_line(result, 0.98, 0.985)  # the mean below 99 %
     kept = headroom_line(result, 0.98, 0.995)
     assert kept.startswith("swarm: real time kept") and "2 agents 1.2 cores" in kept
+
+
+def test_the_summary_says_how_old_the_flown_trajectories_were():
+    from launch.swarm import age_line
+
+    line = age_line({"mean": 0.75, "counts": {"0": 2, "1": 1, "3": 1}})
+    assert "took 4 trajectories" in line and "0.75 ticks older" in line and "75% at most one tick old" in line

@@ -1,0 +1,92 @@
+"""Plan slots: at most `count` agents of one machine plan at once, in real time.
+
+Why: on a machine the agents overload, every scan of a tick arrives at once and the scheduler shares
+the cores among all the planning threads, so each plan takes about N times its CPU in wall time and
+every drone flies a plan made from an old scan. Run to completion, one plan per core, each takes its
+CPU time, and the agent waiting for a slot then plans on the newest scan it holds, not the one it had
+when it started waiting. Measured with 16 learned agents on a 2-core VM, six alternating pairs of real
+time runs (docs/NOTES.md, "Fourteenth session"): the trajectories the world took were 0.9-1.2 ticks
+old on average against 3.1-5.1 without slots, 95/96 drones reached with no collision against 84/96 with
+8 collisions. It cannot add CPU: the agents still fall behind there.
+
+A slot is an exclusive `flock` on one of `count` files in a directory all agents of the machine share
+(the run folder's `plan-slots/`). The kernel drops a lock when its holder dies, SIGKILL included, so a
+killed agent never keeps a slot. An agent waits on the slot of its id modulo `count` once the others are
+taken: the agents split into `count` queues. A release wakes every waiter of its slot and the first to
+run takes it; the scheduler runs first the one that used the least CPU lately, which favours the agents
+that planned least. An agent that has just planned is running while those waiters are still waking,
+though, and if it asked again at once (it is behind: a newer scan is in) it would take the slot
+straight back, plan after plan. So an agent asks for a slot no sooner than COURTESY_S after it gave one
+back; an agent that is not behind waits longer than that for its next scan anyway.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+# How long after giving a slot back an agent waits before it asks for one again (module doc).
+COURTESY_S = 0.002
+# The slots' directory in a run folder (each host's own run folder for its agents: they share its cores).
+PLAN_SLOT_DIR = "plan-slots"
+
+
+def slots_for_machine() -> int:
+    """The default count: the cores this process may run on."""
+    return len(os.sched_getaffinity(0))
+
+
+class PlanSlots:
+    """`count` slot files in `directory` (made if missing); `held()` around each plan."""
+
+    def __init__(self, directory: str | Path, count: int, agent_id: int) -> None:
+        if int(count) < 1:
+            raise ValueError(f"plan slots: the count must be >= 1, got {count}")
+        if int(agent_id) < 0:
+            raise ValueError(f"plan slots: the agent id must be >= 0, got {agent_id}")
+        self.directory = Path(directory)
+        self.count = int(count)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        # Opened once: each open file description holds its own lock, so two agents never share one.
+        self._fds = [
+            os.open(self.directory / f"slot-{k}", os.O_CREAT | os.O_RDWR, 0o600) for k in range(self.count)
+        ]
+        self._home = int(agent_id) % self.count  # the slot this agent queues on when all are taken
+        self._released = -float("inf")  # time.monotonic() when this agent last gave a slot back
+
+    @contextmanager
+    def held(self) -> Iterator[float]:
+        """Hold a slot for the body: a free one at once if there is one, else wait on this agent's own.
+        Gives the milliseconds it waited."""
+        started = time.perf_counter()
+        pause = self._released + COURTESY_S - time.monotonic()
+        if pause > 0:
+            time.sleep(pause)
+        fd = self._take_free()
+        if fd is None:
+            fd = self._fds[self._home]
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        try:
+            yield (time.perf_counter() - started) * 1e3
+        finally:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            self._released = time.monotonic()
+
+    def _take_free(self) -> int | None:
+        for k in range(self.count):
+            fd = self._fds[(self._home + k) % self.count]
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                continue
+            return fd
+        return None
+
+    def close(self) -> None:
+        for fd in self._fds:
+            os.close(fd)
+        self._fds = []
