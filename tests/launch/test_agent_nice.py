@@ -61,16 +61,26 @@ def test_agents_rank_below_the_world_in_real_time_only():
     assert swarm.agent_priority(4, sim_time=True) == 4  # a given value is kept
 
 
-@pytest.mark.parametrize(("argv", "expected"), [([], "10"), (["--agent-nice", "0"], None)])
-def test_swarm_passes_the_real_time_default_to_every_agent(argv, expected):
+@pytest.mark.parametrize(
+    ("argv", "agent_flag", "expected"),
+    [
+        ([], "--nice", "10"),
+        (["--agent-nice", "0"], "--nice", None),
+        ([], "--plan-slots", "auto"),
+        (["--plan-slots", "off"], "--plan-slots", None),
+    ],
+)
+def test_swarm_passes_the_real_time_defaults_to_every_agent(argv, agent_flag, expected):
     args = swarm.parse_args(argv)
     args.agent_nice = swarm.agent_priority(args.agent_nice, sim_time=False)
+    args.plan_slots = swarm.plan_slot_setting(args.plan_slots, sim_time=False)
     flags = swarm.agent_flags(args)
     if expected is None:
-        assert "--nice" not in flags
+        assert agent_flag not in flags
     else:
-        assert flags[flags.index("--nice") + 1] == expected
-        assert agent_args(["--id", "0", "--scenario", DEFAULT, *flags]).nice == int(expected)
+        assert flags[flags.index(agent_flag) + 1] == expected
+        parsed = agent_args(["--id", "0", "--scenario", DEFAULT, *flags])
+        assert str(parsed.nice if agent_flag == "--nice" else parsed.plan_slots) == expected
 
 
 @pytest.mark.parametrize(
@@ -96,15 +106,3 @@ def test_plan_slots_default_to_the_machine_in_real_time_and_off_in_sim_time():
             swarm.plan_slot_setting(bad, sim_time=False)
     with pytest.raises(ValueError, match="real time only"):
         swarm.plan_slot_setting("2", sim_time=True)
-
-
-@pytest.mark.parametrize(("argv", "expected"), [([], "auto"), (["--plan-slots", "off"], None)])
-def test_swarm_passes_plan_slots_to_every_agent(argv, expected):
-    args = swarm.parse_args(argv)
-    args.plan_slots = swarm.plan_slot_setting(args.plan_slots, sim_time=False)
-    flags = swarm.agent_flags(args)
-    if expected is None:
-        assert "--plan-slots" not in flags
-    else:
-        assert flags[flags.index("--plan-slots") + 1] == expected
-        assert agent_args(["--id", "0", "--scenario", DEFAULT, *flags]).plan_slots == expected
