@@ -44,6 +44,7 @@ import math
 import os
 import signal
 import socket
+import statistics
 import subprocess
 import sys
 import threading
@@ -1581,9 +1582,14 @@ def print_summary(result: dict, path: Path) -> None:
             if ages:
                 print(age_line(ages))
     latency = result["measurements"].get("planning_latency_ms")
-    if latency:
-        print(f"swarm: planning latency p50 {latency['p50']:.2f} ms, p99 {latency['p99']:.2f} ms")
     agent_stats = result["measurements"].get("agents", {}).values()
+    if latency:
+        # From taking the scan to sending the trajectory; with plan slots the wait for one comes before.
+        waits = [a["slot_wait_ms"]["p50"] for a in agent_stats if "slot_wait_ms" in a]
+        slots = ""
+        if waits:
+            slots = f"; before it, the wait for a plan slot: p50 {statistics.median(waits):.2f} ms"
+        print(f"swarm: planning latency p50 {latency['p50']:.2f} ms, p99 {latency['p99']:.2f} ms{slots}")
     cpu = [a["plan_cpu_ms"]["mean"] for a in agent_stats if "plan_cpu_ms" in a]
     if cpu:
         # Beside the latency: a plan's own CPU; the difference is the wait for a core.
