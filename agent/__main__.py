@@ -12,7 +12,7 @@ from typing import NoReturn
 
 from agent.corridor import add_corridor_args, corridor_from_args
 from agent.node import NodeConfig, run_agent
-from agent.plan_slots import slots_for_machine
+from agent.plan_slots import parse_plan_slots
 from agent.planners import PLANNERS, DroneConfig, make_planner
 from agent.policy.config import GNN_LAYERS
 from agent.projection_daqp import QP_SOLVERS
@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         node_config = NodeConfig(
             agent_id=args.id,
             sim_time=args.sim_time,
-            plan_slots=plan_slot_count(args.plan_slots),
+            plan_slots=parse_plan_slots(args.plan_slots),
             plan_slot_dir=Path(args.plan_slot_dir) if args.plan_slot_dir else None,
             neighbour_wait_s=args.neighbour_wait_s,
             stats_path=Path(args.stats_out) if args.stats_out else None,
@@ -160,21 +160,6 @@ def main(argv: list[str] | None = None) -> int:
     gc.collect()
     gc.freeze()
     return run_agent(node_config, planner, ZenohOptions.from_args(args))
-
-
-def plan_slot_count(value: str) -> int:
-    """--plan-slots: "off" 0, "auto" this machine's cores, else a count >= 1 (ValueError otherwise)."""
-    if value == "off":
-        return 0
-    if value == "auto":
-        return slots_for_machine()
-    try:
-        count = int(value)
-    except ValueError:
-        count = 0
-    if count < 1:
-        raise ValueError(f"--plan-slots must be a count >= 1, auto or off, got {value!r}")
-    return count
 
 
 AUTOGROUP = Path("/proc/self/autogroup")

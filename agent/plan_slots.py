@@ -4,10 +4,10 @@ Why: on a machine the agents overload, every scan of a tick arrives at once and 
 the cores among all the planning threads, so each plan takes about N times its CPU in wall time and
 every drone flies a plan made from an old scan. Run to completion, one plan per core, each takes its
 CPU time, and the agent waiting for a slot then plans on the newest scan it holds, not the one it had
-when it started waiting. Measured with 16 learned agents on a 2-core VM, six alternating pairs of real
-time runs (docs/NOTES.md, "Fourteenth session"): the trajectories the world took were 0.9-1.2 ticks
-old on average against 3.1-5.1 without slots, 95/96 drones reached with no collision against 84/96 with
-8 collisions. It cannot add CPU: the agents still fall behind there.
+when it started waiting. Measured with 16 learned agents on a 2-core VM, four alternating pairs of real
+time runs (`launch/realtime_bench.py --compare slots`; docs/NOTES.md, "Fourteenth session"): the
+trajectories the world took were 1.8 ticks old on average against 5.3 without slots, and 61/64 drones
+reached with 1 collision against 47/64 with 14. It cannot add CPU: the agents still fall behind there.
 
 A slot is an exclusive `flock` on one of `count` files in a directory all agents of the machine share
 (the run folder's `plan-slots/`). The kernel drops a lock when its holder dies, SIGKILL included, so a
@@ -38,6 +38,19 @@ PLAN_SLOT_DIR = "plan-slots"
 def slots_for_machine() -> int:
     """The default count: the cores this process may run on."""
     return len(os.sched_getaffinity(0))
+
+
+def parse_plan_slots(value: str) -> int:
+    """--plan-slots: "off" 0, "auto" this machine's cores, else a count >= 1 (ValueError otherwise)."""
+    value = value.strip().lower()
+    if value == "off":
+        return 0
+    if value == "auto":
+        return slots_for_machine()
+    count = int(value) if value.isdigit() else 0
+    if count < 1:
+        raise ValueError(f"--plan-slots takes a count >= 1, auto or off, got {value!r}")
+    return count
 
 
 class PlanSlots:

@@ -57,7 +57,7 @@ from typing import Any
 
 from agent.corridor import CorridorConfig
 from agent.node import NodeConfig
-from agent.plan_slots import PLAN_SLOT_DIR
+from agent.plan_slots import PLAN_SLOT_DIR, parse_plan_slots
 from agent.planners import PLANNERS
 from agent.policy.config import GNN_LAYERS
 from agent.projection_daqp import QP_SOLVERS
@@ -151,9 +151,9 @@ REAL_TIME_GNN_LAYERS = "numpy"
 REAL_TIME_AGENT_NICE = 10
 # In real time every agent plans only while it holds one of the machine's plan slots, one per core
 # (agent/plan_slots.py), so plans run to completion instead of all sharing the cores. 16 learned agents
-# on a 2-core VM, six alternating pairs: the world took trajectories 0.9-1.2 ticks old on average
-# against 3.1-5.1 without slots; 95/96 drones reached and no collision against 84/96 and 8 collisions
-# (docs/NOTES.md, "Fourteenth session"). In sim time the world waits for every plan: no slots.
+# on a 2-core VM, four alternating pairs: the world took trajectories 1.8 ticks old on average against
+# 5.3 without slots; 61/64 drones reached and 1 collision against 47/64 and 14 (docs/NOTES.md,
+# "Fourteenth session"). In sim time the world waits for every plan: no slots.
 REAL_TIME_PLAN_SLOTS = "auto"
 FORKABLE_PLANNERS = ("direct", "learned", "expert")  # launch/zygote.py knows what these import
 RECORDING_NAME = "run.mcap"  # in the run folder; format: comms/recording.py
@@ -1138,8 +1138,7 @@ def plan_slot_setting(value: str | None, sim_time: bool) -> str:
     if value is None:
         return "off" if sim_time else REAL_TIME_PLAN_SLOTS
     value = value.strip().lower()
-    if value not in ("off", "auto") and not (value.isdigit() and int(value) >= 1):
-        raise ValueError(f"--plan-slots takes a count >= 1, auto or off, got {value!r}")
+    parse_plan_slots(value)  # refuses a bad value here, before any process starts
     if sim_time and value != "off":
         raise ValueError("--plan-slots serves real time only: in sim time the world waits for every plan")
     return value

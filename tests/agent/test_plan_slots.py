@@ -10,9 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from agent.__main__ import plan_slot_count
 from agent.node import NodeConfig
-from agent.plan_slots import COURTESY_S, PlanSlots, slots_for_machine
+from agent.plan_slots import COURTESY_S, PlanSlots, parse_plan_slots, slots_for_machine
 
 # Forked, not spawned: the children need no re-import of the project, and start in milliseconds.
 CTX = mp.get_context("fork")
@@ -105,12 +104,12 @@ def test_bad_counts_and_ids_are_refused(tmp_path):
         PlanSlots(tmp_path, 0, 0)
     with pytest.raises(ValueError, match="agent id must be >= 0"):
         PlanSlots(tmp_path, 1, -1)
-    assert plan_slot_count("off") == 0
-    assert plan_slot_count("auto") == slots_for_machine() >= 1
-    assert plan_slot_count("3") == 3
-    for bad in ("0", "-2", "many", ""):
-        with pytest.raises(ValueError, match="--plan-slots"):
-            plan_slot_count(bad)
+    assert parse_plan_slots("off") == 0
+    assert parse_plan_slots("auto") == slots_for_machine() >= 1
+    assert parse_plan_slots(" 3 ") == 3
+    for bad in ("0", "-2", "many", "", "2.5"):
+        with pytest.raises(ValueError, match="--plan-slots takes"):
+            parse_plan_slots(bad)
 
 
 def test_node_config_takes_slots_in_real_time_only(tmp_path):
