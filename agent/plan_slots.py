@@ -12,9 +12,12 @@ reached with 1 collision against 47/64 with 14. It cannot add CPU: the agents st
 A slot is an exclusive `flock` on one of `count` files in a directory all agents of the machine share
 (the run folder's `plan-slots/`). The kernel drops a lock when its holder dies, SIGKILL included, so a
 killed agent never keeps a slot. An agent waits on the slot of its id modulo `count` once the others are
-taken: the agents split into `count` queues. A release wakes every waiter of its slot and the first to
-run takes it; the scheduler runs first the one that used the least CPU lately, which favours the agents
-that planned least. An agent that has just planned is running while those waiters are still waking,
+taken: the agents split into `count` queues. A hung holder (a stopped process, `swarm.py --stop`) keeps
+its slot, though, so the blocking wait runs on a thread of its own while the planning thread looks at the
+other slots every RECHECK_S and takes one that frees (tested with a SIGSTOPped holder); the home slot
+still goes to its queue the moment it is released. A release wakes every waiter of its slot and the
+first to run takes it; the scheduler runs first the one that used the least CPU lately, which favours
+the agents that planned least. An agent that has just planned is running while those waiters are still waking,
 though, and if it asked again at once (it is behind: a newer scan is in) it would take the slot
 straight back, plan after plan. So an agent asks for a slot no sooner than COURTESY_S after it gave one
 back; an agent that is not behind waits longer than that for its next scan anyway.
@@ -24,6 +27,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -31,6 +35,8 @@ from pathlib import Path
 
 # How long after giving a slot back an agent waits before it asks for one again (module doc).
 COURTESY_S = 0.002
+# While queued on its own slot, how often an agent looks whether another one is free (module doc).
+RECHECK_S = 0.02
 # The slots' directory in a run folder (each host's own run folder for its agents: they share its cores).
 PLAN_SLOT_DIR = "plan-slots"
 
@@ -70,24 +76,65 @@ class PlanSlots:
         ]
         self._home = int(agent_id) % self.count  # the slot this agent queues on when all are taken
         self._released = -float("inf")  # time.monotonic() when this agent last gave a slot back
+        # The queue on the home slot: the queueing thread's own open file of it (so its lock is apart
+        # from the planning thread's), whether the planning thread wants it, and whether it has it.
+        self._queue_fd = os.open(self.directory / f"slot-{self._home}", os.O_CREAT | os.O_RDWR, 0o600)
+        self._queue = threading.Condition()
+        self._wanted = False
+        self._granted = False
+        self._queuer: threading.Thread | None = None
 
     @contextmanager
     def held(self) -> Iterator[float]:
-        """Hold a slot for the body: a free one at once if there is one, else wait on this agent's own.
-        Gives the milliseconds it waited."""
+        """Hold a slot for the body: a free one at once if there is one, else the first to come of this
+        agent's own (queued for) and any other that frees. Gives the milliseconds it waited."""
         started = time.perf_counter()
         pause = self._released + COURTESY_S - time.monotonic()
         if pause > 0:
             time.sleep(pause)
         fd = self._take_free()
         if fd is None:
-            fd = self._fds[self._home]
-            fcntl.flock(fd, fcntl.LOCK_EX)
+            fd = self._wait()
         try:
             yield (time.perf_counter() - started) * 1e3
         finally:
             fcntl.flock(fd, fcntl.LOCK_UN)
             self._released = time.monotonic()
+
+    def _wait(self) -> int:
+        with self._queue:
+            self._wanted = True
+            self._queue.notify_all()
+        if self._queuer is None:
+            self._queuer = threading.Thread(target=self._queue_on_home, name="plan-slot", daemon=True)
+            self._queuer.start()
+        while True:
+            with self._queue:
+                if self._queue.wait_for(lambda: self._granted, timeout=RECHECK_S):
+                    self._granted = False
+                    return self._queue_fd
+            fd = self._take_free()
+            if fd is not None:
+                with self._queue:
+                    self._wanted = False
+                    if self._granted:  # the queue came through meanwhile: that slot goes back
+                        self._granted = False
+                        fcntl.flock(self._queue_fd, fcntl.LOCK_UN)
+                return fd
+
+    def _queue_on_home(self) -> None:
+        """The queueing thread: waits for the home slot whenever the planning thread wants it, and hands
+        it over, or gives it back when the planning thread took another one meanwhile."""
+        while True:
+            with self._queue:
+                self._queue.wait_for(lambda: self._wanted)
+            fcntl.flock(self._queue_fd, fcntl.LOCK_EX)
+            with self._queue:
+                if self._wanted:
+                    self._wanted, self._granted = False, True
+                    self._queue.notify_all()
+                    continue
+            fcntl.flock(self._queue_fd, fcntl.LOCK_UN)
 
     def _take_free(self) -> int | None:
         for k in range(self.count):
@@ -100,6 +147,7 @@ class PlanSlots:
         return None
 
     def close(self) -> None:
-        for fd in self._fds:
+        """Close the slot files (a lock held by one goes with it); not while a slot is held or waited for."""
+        for fd in [*self._fds, self._queue_fd]:
             os.close(fd)
         self._fds = []

@@ -120,3 +120,21 @@ def test_node_config_takes_slots_in_real_time_only(tmp_path):
         NodeConfig(agent_id=0, plan_slots=1)
     with pytest.raises(ValueError, match=">= 0"):
         NodeConfig(agent_id=0, plan_slots=-1, plan_slot_dir=tmp_path)
+
+
+def test_a_hung_holder_does_not_stall_the_agents_queued_on_its_slot(tmp_path):
+    """A holder SIGSTOPped on slot 0 (a hung agent, or swarm.py --stop) must not keep the agents whose
+    own slot is 0 from the other slot once that one frees."""
+    hung, _ = _start_holder(tmp_path, 2, 0)  # takes slot 0, its own
+    other, release_other = _start_holder(tmp_path, 2, 0)  # slot 0 taken: takes slot 1
+    os.kill(hung.pid, signal.SIGSTOP)
+    waiter, got = _waiter(tmp_path, 2, 2)  # its own slot is 0, the hung one's
+    try:
+        assert not got.wait(0.3)
+        release_other.set()  # slot 1 frees
+        assert got.wait(5), "the waiter stayed queued on the hung holder's slot"
+    finally:
+        os.kill(hung.pid, signal.SIGCONT)
+        for child in (hung, other, waiter):
+            child.kill()
+            child.join(10)
