@@ -70,6 +70,7 @@ class AgentStats:
     statuses: dict[str, int] = field(default_factory=dict)
     skipped_scans: int = 0  # scans superseded by a newer one before planning started
     slot_wait_ms: list[float] = field(default_factory=list)  # real time with plan slots: per plan
+    slot_bypasses: int = 0  # plans made without a slot, its holder hung (agent/plan_slots.py)
     neighbours_heard: int = 0  # sum over plans of the neighbours whose messages were aggregated
     neighbour_wait_timeouts: int = 0
     # The first few of those waits: {"tick", "missing": the awaited peers not heard, "waited_s"}.
@@ -107,7 +108,11 @@ class AgentStats:
             },
             "statuses": dict(sorted(self.statuses.items())),
             "skipped_scans": self.skipped_scans,
-            **({"slot_wait_ms": percentiles(self.slot_wait_ms)} if self.slot_wait_ms else {}),
+            **(
+                {"slot_wait_ms": percentiles(self.slot_wait_ms), "slot_bypasses": self.slot_bypasses}
+                if self.slot_wait_ms
+                else {}
+            ),
             "mean_neighbours": self.neighbours_heard / max(1, self.plans),
             "neighbour_wait_timeouts": self.neighbour_wait_timeouts,
             "neighbour_wait_misses": list(self.neighbour_wait_misses),
@@ -599,6 +604,7 @@ class AgentNode:
             return
         with self.slots.held() as waited_ms:
             self.stats.slot_wait_ms.append(waited_ms)
+            self.stats.slot_bypasses = self.slots.bypasses
             yield
 
     def write_stats(self) -> None:

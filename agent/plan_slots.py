@@ -15,7 +15,10 @@ killed agent never keeps a slot. An agent waits on the slot of its id modulo `co
 taken: the agents split into `count` queues. A hung holder (a stopped process, `swarm.py --stop`) keeps
 its slot, though, so the blocking wait runs on a thread of its own while the planning thread looks at the
 other slots every RECHECK_S and takes one that frees (tested with a SIGSTOPped holder); the home slot
-still goes to its queue the moment it is released. A release wakes every waiter of its slot and the
+still goes to its queue the moment it is released. Each holder writes the time it took its slot into
+the slot's file; an agent that has waited HUNG_S for a home slot held as long by one holder (no plan
+takes that long) plans without a slot (`bypasses`), so a hung holder of the only slot stalls no one for
+longer than that. A release wakes every waiter of its slot and the
 first to run takes it; the scheduler runs first the one that used the least CPU lately, which favours
 the agents that planned least. An agent that has just planned is running while those waiters are still waking,
 though, and if it asked again at once (it is behind: a newer scan is in) it would take the slot
@@ -27,6 +30,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import struct
 import threading
 import time
 from collections.abc import Iterator
@@ -37,6 +41,9 @@ from pathlib import Path
 COURTESY_S = 0.002
 # While queued on its own slot, how often an agent looks whether another one is free (module doc).
 RECHECK_S = 0.02
+# A holder that has kept its slot this long is taken for hung (module doc).
+HUNG_S = 2.0
+_STAMP = struct.Struct("<d")  # time.monotonic() (the machine's clock, the same in every process)
 # The slots' directory in a run folder (each host's own run folder for its agents: they share its cores).
 PLAN_SLOT_DIR = "plan-slots"
 
@@ -62,7 +69,7 @@ def parse_plan_slots(value: str) -> int:
 class PlanSlots:
     """`count` slot files in `directory` (made if missing); `held()` around each plan."""
 
-    def __init__(self, directory: str | Path, count: int, agent_id: int) -> None:
+    def __init__(self, directory: str | Path, count: int, agent_id: int, hung_s: float = HUNG_S) -> None:
         if int(count) < 1:
             raise ValueError(f"plan slots: the count must be >= 1, got {count}")
         if int(agent_id) < 0:
@@ -83,6 +90,8 @@ class PlanSlots:
         self._wanted = False
         self._granted = False
         self._queuer: threading.Thread | None = None
+        self.hung_s = float(hung_s)
+        self.bypasses = 0  # plans made without a slot, the home slot's holder taken for hung
 
     @contextmanager
     def held(self) -> Iterator[float]:
@@ -94,14 +103,21 @@ class PlanSlots:
             time.sleep(pause)
         fd = self._take_free()
         if fd is None:
-            fd = self._wait()
+            fd = self._wait(time.monotonic())
+        if fd is None:
+            self.bypasses += 1
+        else:
+            os.pwrite(fd, _STAMP.pack(time.monotonic()), 0)
         try:
             yield (time.perf_counter() - started) * 1e3
         finally:
-            fcntl.flock(fd, fcntl.LOCK_UN)
+            if fd is not None:
+                fcntl.flock(fd, fcntl.LOCK_UN)
             self._released = time.monotonic()
 
-    def _wait(self) -> int:
+    def _wait(self, since: float) -> int | None:
+        """A slot's file descriptor once one is this agent's, or None when the home slot's holder has
+        kept it since before `since` and for hung_s."""
         with self._queue:
             self._wanted = True
             self._queue.notify_all()
@@ -114,13 +130,25 @@ class PlanSlots:
                     self._granted = False
                     return self._queue_fd
             fd = self._take_free()
-            if fd is not None:
+            if fd is not None or self._home_hung(since):
                 with self._queue:
                     self._wanted = False
                     if self._granted:  # the queue came through meanwhile: that slot goes back
                         self._granted = False
                         fcntl.flock(self._queue_fd, fcntl.LOCK_UN)
                 return fd
+
+    def _home_hung(self, since: float) -> bool:
+        """The home slot's holder took it before `since` and has kept it hung_s (a holder that took it
+        since has stamped a later time)."""
+        now = time.monotonic()
+        if now - since < self.hung_s:
+            return False
+        data = os.pread(self._queue_fd, _STAMP.size, 0)
+        if len(data) < _STAMP.size:
+            return False
+        (taken,) = _STAMP.unpack(data)
+        return taken < since and now - taken >= self.hung_s
 
     def _queue_on_home(self) -> None:
         """The queueing thread: waits for the home slot whenever the planning thread wants it, and hands

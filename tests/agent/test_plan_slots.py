@@ -5,6 +5,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import struct
 import time
 from pathlib import Path
 
@@ -138,3 +139,43 @@ def test_a_hung_holder_does_not_stall_the_agents_queued_on_its_slot(tmp_path):
         for child in (hung, other, waiter):
             child.kill()
             child.join(10)
+
+
+def _plan_once(directory: str, count: int, agent_id: int, hung_s: float, result) -> None:
+    slots = PlanSlots(directory, count, agent_id, hung_s=hung_s)
+    with slots.held() as waited_ms:
+        result.put((waited_ms, slots.bypasses))
+
+
+def test_a_hung_holder_of_the_only_slot_is_bypassed_after_hung_s(tmp_path):
+    hung, _ = _start_holder(tmp_path, 1, 0)
+    os.kill(hung.pid, signal.SIGSTOP)
+    result = CTX.Queue()
+    waiter = CTX.Process(target=_plan_once, args=(str(tmp_path), 1, 1, 0.5, result), daemon=True)
+    try:
+        waiter.start()
+        waited_ms, bypasses = result.get(timeout=10)
+        assert bypasses == 1 and waited_ms >= 500  # planned without the slot, once it had waited hung_s
+    finally:
+        os.kill(hung.pid, signal.SIGCONT)
+        for child in (hung, waiter):
+            child.kill()
+            child.join(10)
+
+
+def test_only_a_holder_that_kept_the_slot_through_the_wait_counts_as_hung(tmp_path):
+    slots = PlanSlots(tmp_path, 1, 0, hung_s=0.5)
+    fd = os.open(tmp_path / "slot-0", os.O_RDWR)
+
+    def taken_at(t: float) -> None:  # what a holder writes when it takes the slot
+        os.pwrite(fd, struct.pack("<d", t), 0)
+
+    now = time.monotonic()
+    taken_at(now - 1.0)
+    assert slots._home_hung(since=now - 0.6)  # one holder since before a wait of hung_s and more
+    taken_at(now - 0.3)
+    assert not slots._home_hung(since=now - 0.6)  # it changed hands during the wait
+    taken_at(now - 1.0)
+    assert not slots._home_hung(since=now - 0.2)  # the wait is younger than hung_s
+    os.close(fd)
+    slots.close()
