@@ -11,19 +11,23 @@ reached with 1 collision against 47/64 with 14. It cannot add CPU: the agents st
 
 A slot is an exclusive `flock` on one of `count` files in a directory all agents of the machine share
 (the run folder's `plan-slots/`). The kernel drops a lock when its holder dies, SIGKILL included, so a
-killed agent never keeps a slot. An agent waits on the slot of its id modulo `count` once the others are
-taken: the agents split into `count` queues. A hung holder (a stopped process, `swarm.py --stop`) keeps
-its slot, though, so the blocking wait runs on a thread of its own while the planning thread looks at the
-other slots every RECHECK_S and takes one that frees (tested with a SIGSTOPped holder); the home slot
-still goes to its queue the moment it is released. Each holder writes the time it took its slot into
-the slot's file; an agent that has waited HUNG_S for a home slot held as long by one holder (no plan
-takes that long) plans without a slot (`bypasses`), so a hung holder of the only slot stalls no one for
-longer than that. A release wakes every waiter of its slot and the
+killed agent never keeps a slot.
+
+Waiting: an agent takes any free slot; when all are taken it queues on the slot of its id modulo
+`count`, so the agents split into `count` queues. A release wakes every waiter of its slot and the
 first to run takes it; the scheduler runs first the one that used the least CPU lately, which favours
-the agents that planned least. An agent that has just planned is running while those waiters are still waking,
-though, and if it asked again at once (it is behind: a newer scan is in) it would take the slot
-straight back, plan after plan. So an agent asks for a slot no sooner than COURTESY_S after it gave one
-back; an agent that is not behind waits longer than that for its next scan anyway.
+the agents that planned least. An agent that has just planned is running while those waiters are
+still waking, though, and if it asked again at once (it is behind: a newer scan is in) it would take
+the slot straight back, plan after plan. So it asks no sooner than COURTESY_S after giving one back;
+an agent that is not behind waits longer than that for its next scan anyway.
+
+Hung holders: a stopped process (`swarm.py --stop`, or a hung planner) keeps its locks. So the blocking
+wait on the home slot runs on a thread of its own while the planning thread looks at the other slots
+every RECHECK_S and takes one that frees; the home slot still goes to its queue the moment it is
+released. And each holder writes the time it took its slot into the slot's file: an agent that has
+waited HUNG_S for a home slot held all that time by one holder (no plan takes that long) plans without
+a slot (`bypasses`), so a hung holder of the only slot stalls no one for longer. Both are tested with a
+SIGSTOPped holder.
 """
 
 from __future__ import annotations
