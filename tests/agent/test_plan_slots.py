@@ -175,7 +175,9 @@ def test_only_a_holder_that_kept_the_slot_through_the_wait_counts_as_hung(tmp_pa
     assert slots._home_hung(since=now - 0.6)  # one holder since before a wait of hung_s and more
     taken_at(now - 0.3)
     assert not slots._home_hung(since=now - 0.6)  # it changed hands during the wait
-    taken_at(now - 1.0)
-    assert not slots._home_hung(since=now - 0.2)  # the wait is younger than hung_s
+    patient = PlanSlots(tmp_path, 1, 1, hung_s=30.0)  # hung_s far above any stall of a loaded machine
+    taken_at(now - 40.0)
+    assert not patient._home_hung(since=now - 1.0)  # the wait is younger than hung_s
     os.close(fd)
     slots.close()
+    patient.close()
