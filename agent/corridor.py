@@ -19,6 +19,7 @@ needs about ten planes.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,6 +79,30 @@ class Corridor:
         if self.n_planes == 0:
             return np.zeros(len(points))
         return np.maximum((np.asarray(points) @ self.normals.T - self.offsets).max(axis=1), 0.0)
+
+
+def standoff(config: CorridorConfig) -> float:
+    """How far from a static return the corridor keeps the drone itself: clearance / share."""
+    return config.clearance_m / config.share
+
+
+def for_route(config: CorridorConfig, route_clearance_m: float) -> CorridorConfig:
+    """The corridor for a guide route that keeps only `route_clearance_m` from the returns (a narrow
+    passage, ScanGuideConfig.narrow_clearances_m): the share raised so that the standoff is the
+    route's, never below the configured share nor above 1. A route as wide as the standoff, or
+    wider, gets `config` itself."""
+    if route_clearance_m >= standoff(config):
+        return config
+    share = min(1.0, max(config.share, config.clearance_m / route_clearance_m))
+    return dataclasses.replace(config, share=share)
+
+
+def narrow_ladder(config: CorridorConfig | None) -> tuple[float, ...]:
+    """The narrower standoffs a guide may fall back on inside this corridor: its bare clearance (share
+    1), when that is below the standoff; none without a corridor."""
+    if config is None or config.clearance_m >= standoff(config):
+        return ()
+    return (config.clearance_m,)
 
 
 def scan_corridor(points: np.ndarray, config: CorridorConfig) -> Corridor:

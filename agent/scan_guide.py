@@ -73,7 +73,13 @@ class ScanGuideConfig:
     local planner runs (as robotics planners commonly do) frees CPU where many drones share a few
     cores; the phase (a drone's id modulo route_every) staggers the drones so that they do not all
     search on the same tick. 1: every call, bit for bit the guide without the option. Runtime only:
-    the training features (agent/policy/features.py) search every tick."""
+    the training features (agent/policy/features.py) search every tick.
+    narrow_clearances_m: the clearances tried, in order, when no route leaves the grid at clearance_m
+    (a passage narrower than the standoff: a closed corridor's pillars); the first at which a route
+    exists is this tick's (ScanGuide.route_clearance_m says which, so that the planner's scan corridor
+    can claim as much room as the route needs), and so is a narrower route that is narrow_saving_m
+    shorter than the wider one (unknown space counts as free, so in a closed passage the wide route
+    often heads for the unseen parts of its walls). Empty: bit for bit the guide without the option."""
 
     clearance_m: float = 0.6
     resolution_m: float = 0.5
@@ -87,15 +93,18 @@ class ScanGuideConfig:
     memory_hits: int = 3
     route_every: int = 1
     route_phase: int = 0
+    narrow_clearances_m: tuple[float, ...] = ()
+    narrow_saving_m: float = 2.0
+    narrow_resolution_m: float = 0.25
 
     def __post_init__(self) -> None:
-        for name in ("clearance_m", "resolution_m", "memory_voxel_m"):
+        for name in ("clearance_m", "resolution_m", "memory_voxel_m", "narrow_resolution_m"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"ScanGuideConfig.{name} must be positive metres, got {value}")
         if int(self.memory_calls) < 0:
             raise ValueError(f"ScanGuideConfig.memory_calls must be >= 0, got {self.memory_calls}")
-        for name in ("keep_route", "stuck_progress_m", "block_radius_m"):
+        for name in ("keep_route", "stuck_progress_m", "block_radius_m", "narrow_saving_m"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"ScanGuideConfig.{name} must be >= 0, got {value}")
@@ -104,6 +113,12 @@ class ScanGuideConfig:
                 raise ValueError(f"ScanGuideConfig.{name} must be >= 1, got {getattr(self, name)}")
         if int(self.route_phase) < 0:
             raise ValueError(f"ScanGuideConfig.route_phase must be >= 0, got {self.route_phase}")
+        ladder = (self.clearance_m, *self.narrow_clearances_m)
+        if not all(np.isfinite(c) and c > 0 for c in ladder) or list(ladder) != sorted(ladder, reverse=True):
+            raise ValueError(
+                "ScanGuideConfig.narrow_clearances_m must be positive metres below clearance_m, in "
+                f"decreasing order, got {self.narrow_clearances_m}"
+            )
 
 
 @lru_cache(maxsize=4)
@@ -225,7 +240,9 @@ class ScanGuide:
         prefer = None if self._exit_from_goal is None else self._exit_from_goal + goal
         blocked = np.vstack([np.zeros((0, 3)), *self._blocked]) + goal
         points = self._remember(points, goal)
-        target, exit_cell = _guide(points, goal, self.sensing_range, c, prefer, blocked)
+        target, exit_cell, self.route_clearance_m = _guide(
+            points, goal, self.sensing_range, c, prefer, blocked
+        )
         self._exit_from_goal = None if exit_cell is None else exit_cell - goal
         self._target_from_goal = target - goal
         return target
@@ -319,6 +336,8 @@ class ScanGuide:
         self._best, self._since = np.inf, 0
         self._calls = 0  # calls since the reset (config.route_every)
         self.blocks = 0  # routes blocked so far (a diagnostic)
+        # The clearance of the route last searched (config.narrow_clearances_m); kept between searches.
+        self.route_clearance_m = self.config.clearance_m
 
 
 # A voxel key (3 int64) packed into one int64, 21 bits an axis, so that keys sort as the rows of
@@ -363,10 +382,12 @@ def guide_for(
     clearance_m: float | None = None,
     route_every: int = 1,
     route_phase: int = 0,
+    narrow_clearances_m: tuple[float, ...] = (),
 ) -> ScanGuide | None:
     """The guide a goal source names (None for "straight"); clearance_m: the path's standoff
-    (default ScanGuideConfig's); route_every, route_phase: how often it searches its route
-    (ScanGuideConfig's). ValueError for an unknown source or a bad rate, "straight" included."""
+    (default ScanGuideConfig's); route_every, route_phase: how often it searches its route;
+    narrow_clearances_m: the narrower standoffs it may fall back on (ScanGuideConfig's). ValueError
+    for an unknown source or a bad rate, "straight" included."""
     if goal_source not in GOAL_SOURCES:
         raise ValueError(f"goal_source must be one of {', '.join(GOAL_SOURCES)}, got {goal_source!r}")
     # Built first so a bad rate is refused whatever the source.
@@ -379,6 +400,8 @@ def guide_for(
         return None
     if clearance_m is not None:
         config = dataclasses.replace(config, clearance_m=clearance_m)
+    if narrow_clearances_m:
+        config = dataclasses.replace(config, narrow_clearances_m=tuple(map(float, narrow_clearances_m)))
     return ScanGuide(sensing_range, config)
 
 
@@ -403,18 +426,55 @@ def _guide(
     config: ScanGuideConfig,
     prefer: np.ndarray | None = None,
     blocked: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """(local goal, the chosen route's exit cell or None when the straight line is clear). prefer:
-    the last exit (ego frame) for the hysteresis; blocked (B, 3): ego points whose surroundings the
-    path must avoid, except near the drone and the goal."""
+) -> tuple[np.ndarray, np.ndarray | None, float]:
+    """(local goal, the chosen route's exit cell or None when the straight line is clear, the
+    clearance the route keeps). prefer: the last exit (ego frame) for the hysteresis; blocked (B, 3):
+    ego points whose surroundings the path must avoid, except near the drone and the goal. Tries
+    config.clearance_m, then each of config.narrow_clearances_m while no route leaves the grid."""
     goal = np.asarray(goal_rel, float).reshape(3)
     pts = _finite(points)
     dist_goal = float(np.linalg.norm(goal))
     straight = goal * min(1.0, sensing_range / max(dist_goal, 1e-12))
     if len(pts) == 0:
-        return straight, None
+        return straight, None, config.clearance_m
     tree = cKDTree(pts)
     d0 = float(tree.query(np.zeros(3))[0])
+    best: tuple[np.ndarray, np.ndarray | None, float] | None = None
+    best_cost = np.inf
+    for clearance in (config.clearance_m, *config.narrow_clearances_m):
+        at = (
+            config
+            if clearance == config.clearance_m
+            else dataclasses.replace(config, clearance_m=clearance, resolution_m=config.narrow_resolution_m)
+        )
+        found = _route(pts, tree, d0, goal, straight, sensing_range, at, prefer, blocked)
+        if found is None:
+            continue
+        target, exit_cell, cost = found
+        # A narrower route only where it is the only one or saves narrow_saving_m of path: where the
+        # standard route goes round the passage (or out through the unseen parts of its walls).
+        if best is None or cost < best_cost - config.narrow_saving_m:
+            best, best_cost = (target, exit_cell, clearance), cost
+        if exit_cell is None:
+            break  # the straight line is in sight: nothing narrower can be shorter
+    # Boxed in at every clearance: nothing better to say than the goal's direction.
+    return best if best is not None else (straight, None, config.clearance_m)
+
+
+def _route(
+    pts: np.ndarray,
+    tree: cKDTree,
+    d0: float,
+    goal: np.ndarray,
+    straight: np.ndarray,
+    sensing_range: float,
+    config: ScanGuideConfig,
+    prefer: np.ndarray | None,
+    blocked: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray | None, float] | None:
+    """_guide at one clearance (config.clearance_m): (local goal, exit cell, the route's cost to the
+    goal in metres, hysteresis included), or None when no route leaves the grid. d0: the drone's
+    distance to its nearest return."""
     # A drone already closer than the clearance (the planner's reliefs allow it) only needs a path
     # that gets no closer than it is.
     keep = min(config.clearance_m, d0) - 1e-3
@@ -427,7 +487,7 @@ def _guide(
         return _in_sight(tree, targets, keep, view)
 
     if in_sight(straight[None])[0]:
-        return straight, None
+        return straight, None, float(np.linalg.norm(goal))
 
     res = config.resolution_m
     n = 2 * int(np.ceil(sensing_range / res)) + 3  # R + one cell each way, odd: the drone is a centre
@@ -458,10 +518,12 @@ def _guide(
             exits = np.append(exits, goal_cell)
             to_goal = np.append(to_goal, cost[goal_cell] + float(np.linalg.norm(centres[goal_cell] - goal)))
     if exits.size == 0:
-        return straight, None  # boxed in: nothing better to say than the goal's direction
+        return None
     if prefer is not None:
         to_goal = to_goal + config.keep_route * np.linalg.norm(centres[exits] - prefer, axis=1)
-    cell = int(exits[np.argmin(to_goal)])
+    best = int(np.argmin(to_goal))
+    cost_to_goal = float(to_goal[best])
+    cell = int(exits[best])
     exit_cell = centres[cell].copy()
     path = [goal]
     while cell != start and cell >= 0:
@@ -474,7 +536,7 @@ def _guide(
     if blocked is not None and len(blocked):
         # Nor straight through a blocked route (the path went round it; the shortcut must too).
         seen &= _segments_clear(cKDTree(blocked), np.zeros(3), targets, config.block_radius_m, skip_m=0.75)
-    return (targets[int(np.flatnonzero(seen)[-1])] if seen.any() else targets[0]), exit_cell
+    return (targets[int(np.flatnonzero(seen)[-1])] if seen.any() else targets[0]), exit_cell, cost_to_goal
 
 
 def path_prefix(start: np.ndarray, path: list[np.ndarray], length: float) -> np.ndarray:

@@ -310,7 +310,8 @@ def report(name: str, old: list[float], new: list[float]) -> None:
 
 
 def same(a, b) -> bool:
-    (ta, ea), (tb, eb) = a, b
+    """Same target and exit cell (the new _guide's third element, its route's clearance, aside)."""
+    (ta, ea), (tb, eb) = a[:2], b[:2]
     return np.array_equal(ta, tb) and (ea is None) == (eb is None) and (ea is None or np.array_equal(ea, eb))
 
 

@@ -129,6 +129,7 @@ def _planner_for(
     guide_every: int = 1,
     qp: str = "proxqp",
     gnn_layers: str = "torch",
+    narrow_passages: bool = False,
 ) -> Any:
     # guide_every after agent_id: launch/study.py binds the arguments before it positionally.
     if planner == "expert":
@@ -148,6 +149,7 @@ def _planner_for(
         guide_every=guide_every,  # the phase staggers by agent_id (make_planner)
         qp=qp,
         gnn_layers=gnn_layers,
+        narrow_passages=narrow_passages,
     )
 
 
@@ -230,14 +232,17 @@ def evaluate(
     guide_every: int = 1,
     qp: str = "proxqp",
     gnn_layers: str = "torch",
+    narrow_passages: bool = False,
 ) -> dict[str, Any]:
     """Run every seed; returns {'scenario', 'planner', 'budget_s', 'seeds': [...], 'summary': {...}}.
     `density`: the world generator's obstacle density instead of the file's; `guide_every`: direct and
     learned search the scan guide's route on one tick in K (make_planner); `qp`: direct's and learned's
     projection solver ("proxqp" or "daqp", agent/projection_daqp.py); `gnn_layers`: learned's GNN layers
-    ("torch" or "numpy", agent/policy/numpy_layers.py). Raises ValueError /
-    FileNotFoundError before any flight for an unknown planner, a missing or mismatched checkpoint, a
-    density the scenario's generator has no such setting for, or a guide_every below 1."""
+    ("torch" or "numpy", agent/policy/numpy_layers.py); `narrow_passages`: direct's and learned's guide
+    falls back on the corridor's bare clearance where no route keeps its standoff (make_planner).
+    Raises ValueError / FileNotFoundError before any flight for an unknown planner, a missing or
+    mismatched checkpoint, a density the scenario's generator has no such setting for, or a guide_every
+    below 1."""
     if int(guide_every) < 1:
         raise ValueError(f"--guide-every must be >= 1 (ticks per route search), got {guide_every}")
     scenario = load_scenario(scenario_path)
@@ -259,6 +264,7 @@ def evaluate(
         guide_every=int(guide_every),
         qp=qp,
         gnn_layers=gnn_layers,
+        narrow_passages=narrow_passages,
     )
     make(0)  # fail here, not mid-sweep; run_inprocess calls make(agent_id) per drone
     jobs = [(scenario, n_agents, seed, make, out_dir) for seed in seeds]
@@ -301,6 +307,7 @@ def evaluate(
         "guide_every": int(guide_every),
         "qp": qp,
         "gnn_layers": gnn_layers,
+        "narrow_passages": bool(narrow_passages),
         "density": None if density is None else float(density),
         "n_agents": n_agents,
         "budget_s": budget_s,
@@ -404,6 +411,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_corridor_args(parser)
     parser.add_argument(
+        "--narrow-passages",
+        action="store_true",
+        help="direct/learned with --corridor and a scan guide: where no route keeps the corridor's"
+        " standoff (clearance / share), or a narrower one is 2 m shorter, route at its bare clearance"
+        " and let the corridor claim that much room (agent/scan_guide.py narrow_clearances_m)",
+    )
+    parser.add_argument(
         "--protocol",
         choices=("paper", "quick"),
         default=None,
@@ -444,6 +458,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.protocol is not None and (args.qp != "proxqp" or args.gnn_layers != "torch"):
         parser.error("--qp and --gnn-layers are for one scenario: the --protocol study flies the defaults")
+    if args.protocol is not None and args.narrow_passages:
+        parser.error("--narrow-passages is for one scenario: the --protocol study flies the defaults")
     if args.protocol is not None and args.guide_every != 1:
         parser.error("--guide-every is for one scenario: the --protocol study flies every tick's guide")
     if args.protocol is not None:
@@ -480,6 +496,7 @@ def main(argv: list[str] | None = None) -> int:
             guide_every=args.guide_every,
             qp=args.qp,
             gnn_layers=args.gnn_layers,
+            narrow_passages=args.narrow_passages,
         )
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"evaluate: {err}", file=sys.stderr)
@@ -497,6 +514,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{'' if args.guide_every == 1 else f', guide route every {args.guide_every} ticks'}"
             f"{'' if args.qp == 'proxqp' else f', QP {args.qp}'}"
             f"{'' if args.gnn_layers == 'torch' else f', GNN layers {args.gnn_layers}'}"
+            f"{', narrow passages' if args.narrow_passages else ''}"
             f"{'' if args.density is None else f', density {args.density:g}'}):"
             f" success {s['successes']}/{s['missions']}"
             f" ({100 * s['success_rate']:.0f}%), drones reached {s['reached']}/{s['drones']},"

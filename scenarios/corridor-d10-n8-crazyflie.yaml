@@ -19,4 +19,5 @@ world:
 agents:
   count: 8
   placement: corridor_ends
+  min_separation: 0.6  # between any two starts or goals (25 drones fit on a face)
   goal_tolerance: 0.2

@@ -1,6 +1,8 @@
 # Paper, EXPERIMENTS: the corridor, 8 m wide and 20 m long (4 m tall here: the paper gives no height),
 # with vertical and horizontal pillars and dynamic obstacles; drones fly end to end, every other one
-# the opposite way. Kinematic quadrotor limits.
+# the opposite way. Closed on all six sides (end walls 1 m behind the start and goal faces): the only
+# way to a goal is through the passage. Starts and goals keep 1 m from every surface and 0.6 m from
+# each other. Kinematic quadrotor limits.
 version: 1
 name: corridor-d10-n8
 seed: 0
@@ -19,3 +21,4 @@ world:
 agents:
   count: 8
   placement: corridor_ends
+  min_separation: 0.6  # between any two starts or goals (25 drones fit on a face)

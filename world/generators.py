@@ -47,6 +47,14 @@ class Region:
             return 4.0 / 3.0 * math.pi * float(self.radius) ** 3
         return float(np.prod(2.0 * np.asarray(self.half_size)))
 
+    def distance_outside(self, points: np.ndarray) -> np.ndarray:
+        """(n,) how far each point lies outside the region, metres (0 inside)."""
+        p = np.asarray(points, dtype=float).reshape(-1, 3) - np.asarray(self.center, dtype=float)
+        if self.kind == "sphere":
+            return np.maximum(np.linalg.norm(p, axis=1) - float(self.radius), 0.0)
+        beyond = np.maximum(np.abs(p) - np.asarray(self.half_size, dtype=float), 0.0)
+        return np.linalg.norm(beyond, axis=1)
+
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """n points uniformly distributed in the region: (n, 3)."""
         c = np.asarray(self.center, dtype=float)
@@ -166,29 +174,41 @@ def _corridor_ends(
     n: int, cfg: CorridorConfig, agents: AgentsSpec, rng: np.random.Generator, src: str
 ) -> tuple[np.ndarray, np.ndarray]:
     """Starts on one end face (x = -length/2), goals on the other; with `bidirectional`, odd drones
-    fly the other way. Cross-section positions uniform within `margin` of the walls."""
+    fly the other way. Cross-section positions uniform, `margin` or more from the walls."""
     half_w = cfg.width / 2 - cfg.margin
     lo_z, hi_z = cfg.margin, cfg.height - cfg.margin
     if half_w <= 0 or hi_z <= lo_z:
         raise ScenarioError(src, "world.margin", "expected a margin smaller than half the cross-section")
-    taken: list[np.ndarray] = []
+    if cfg.walls and cfg.end_space < cfg.margin:
+        raise ScenarioError(
+            src, "world.end_space", f"expected at least the margin ({cfg.margin} m), got {cfg.end_space}"
+        )
 
-    def draw(x: float) -> np.ndarray:
-        for _ in range(20_000):
+    def draw(x: float, taken: list[np.ndarray]) -> np.ndarray | None:
+        for _ in range(2_000):
             p = np.array([x, rng.uniform(-half_w, half_w), rng.uniform(lo_z, hi_z)])
             if _well_separated(p, taken, agents.min_separation):
                 taken.append(p)
                 return p
-        raise ScenarioError(
-            src, "agents.min_separation", f"could not place {n} agents {agents.min_separation} m apart"
-        )
+        return None
 
-    starts, goals = [], []
-    for i in range(n):
-        sign = -1.0 if (cfg.bidirectional and i % 2 == 1) else 1.0
-        starts.append(draw(-sign * cfg.length / 2))
-        goals.append(draw(sign * cfg.length / 2))
-    return np.array(starts), np.array(goals)
+    # Random sequential placement can paint itself into a corner on a crowded face: start the face
+    # over rather than give up.
+    for _ in range(50):
+        taken: list[np.ndarray] = []
+        starts, goals = [], []
+        for i in range(n):
+            sign = -1.0 if (cfg.bidirectional and i % 2 == 1) else 1.0
+            start, goal = draw(-sign * cfg.length / 2, taken), draw(sign * cfg.length / 2, taken)
+            if start is None or goal is None:
+                break
+            starts.append(start)
+            goals.append(goal)
+        else:
+            return np.array(starts), np.array(goals)
+    raise ScenarioError(
+        src, "agents.min_separation", f"could not place {n} agents {agents.min_separation} m apart"
+    )
 
 
 def _place(
@@ -369,14 +389,40 @@ def _build_corridor(
         src,
     )
     if cfg.walls:
-        t = 0.05  # walls sit just outside the region so they never count towards its density
-        obstacles += (
-            Obstacle(shape="box", center=(0.0, -W / 2 - t, H / 2), half_size=(L / 2, t, H / 2 + 2 * t)),
-            Obstacle(shape="box", center=(0.0, W / 2 + t, H / 2), half_size=(L / 2, t, H / 2 + 2 * t)),
-            Obstacle(shape="box", center=(0.0, 0.0, -t), half_size=(L / 2, W / 2, t)),
-            Obstacle(shape="box", center=(0.0, 0.0, H + t), half_size=(L / 2, W / 2, t)),
-        )
+        obstacles += _corridor_walls(cfg)
+    _check_clear_of_surfaces(obstacles, keep, min(cfg.margin, cfg.clearance), src)
     return GeneratedWorld(obstacles, starts, goals, region, density)
+
+
+def _corridor_walls(cfg: CorridorConfig) -> tuple[Obstacle, ...]:
+    """Six thin boxes just outside the corridor's region (so they never count towards its density):
+    side walls, floor and ceiling along the whole flight space, and end walls `end_space` behind the
+    start and goal faces. The passage is closed: a drone can only reach its goal through it."""
+    L, W, H, t = cfg.length, cfg.width, cfg.height, 0.05
+    half_x = L / 2 + cfg.end_space  # the flight space along x, end walls excluded
+    return (
+        Obstacle(shape="box", center=(0.0, -W / 2 - t, H / 2), half_size=(half_x + 2 * t, t, H / 2 + 2 * t)),
+        Obstacle(shape="box", center=(0.0, W / 2 + t, H / 2), half_size=(half_x + 2 * t, t, H / 2 + 2 * t)),
+        Obstacle(shape="box", center=(0.0, 0.0, -t), half_size=(half_x, W / 2, t)),
+        Obstacle(shape="box", center=(0.0, 0.0, H + t), half_size=(half_x, W / 2, t)),
+        Obstacle(shape="box", center=(-half_x - t, 0.0, H / 2), half_size=(t, W / 2, H / 2)),
+        Obstacle(shape="box", center=(half_x + t, 0.0, H / 2), half_size=(t, W / 2, H / 2)),
+    )
+
+
+def _check_clear_of_surfaces(
+    obstacles: Sequence[Obstacle], keep: np.ndarray, clearance: float, src: str
+) -> None:
+    """Every start and goal at least `clearance` from every surface (moving ones over their whole
+    path), checked on the finished world: walls and pillars alike."""
+    for k, ob in enumerate(obstacles):
+        if not _is_clear(ob, keep, clearance - 1e-9):
+            raise ScenarioError(
+                src,
+                "world.margin",
+                f"a start or goal lies within {clearance} m of obstacle {k} ({ob.shape}); "
+                "expected every start and goal clear of every surface",
+            )
 
 
 def _build_none(

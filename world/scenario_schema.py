@@ -194,8 +194,14 @@ class CorridorConfig:
     static_radius: tuple[float, float] = _bounded((0.15, 0.35), gt=0)
     dynamic_radius: tuple[float, float] = _bounded((0.2, 0.4), gt=0)
     clearance: float = _bounded(1.0, ge=0)
-    walls: bool = True  # side walls, floor and ceiling (thin boxes just outside the region)
-    margin: float = _bounded(0.5, ge=0)  # starts/goals this far inside the corridor's cross-section
+    # Walls close the passage on all six sides (thin boxes just outside the region): side walls,
+    # floor, ceiling, and end walls `end_space` behind the start and goal faces, so no drone can fly
+    # round the outside.
+    walls: bool = True
+    end_space: float = _bounded(1.0, gt=0)
+    # Starts/goals keep this from the side walls, floor and ceiling (and from the end walls: at most
+    # end_space), checked once the walls exist.
+    margin: float = _bounded(1.0, ge=0)
     bidirectional: bool = True  # odd-numbered drones fly the other way
     density_samples: int = _bounded(100_000, ge=1000)
 

@@ -47,6 +47,9 @@ from world.model import GROUP_VISUAL, build_model
 from world.scenarios import ExpandedScenario
 
 RESULT_SCHEMA_VERSION = 1
+# How far outside the generator's region (the forest's sphere, the corridor's box) a drone must be
+# to count as flying round the scene rather than through it: the corridor's end space is 1 m.
+OUTSIDE_TOLERANCE_M = 1.0
 GRAVITY = 9.81
 # A body z axis below the horizon: the drone is upside down (thrust pulls it down); no tracking left.
 FLIP_TILT_RAD = math.pi / 2
@@ -200,6 +203,8 @@ class _Agent:
     hold: np.ndarray | None = None  # where it hovers before any commit (its start)
     hung: bool = False  # braking (or at rest) past its trajectory's end, until a new trajectory takes over
     hangs: list[dict[str, Any]] = field(default_factory=list)  # one record per hang, for the result
+    flying_ticks: int = 0
+    outside_ticks: int = 0  # of those, ticks ended more than OUTSIDE_TOLERANCE_M outside the region
 
 
 def attitude_from_acceleration(acceleration: np.ndarray) -> np.ndarray:
@@ -473,6 +478,7 @@ class World:
         # then, or a hang already under way), for the tracker and the hang marks alike: deterministic.
         brake = [a.hung or a.status in _BRAKED for a in self._agents]
         present_before = [a.present for a in self._agents]
+        flying_before = [i for i, a in enumerate(self._agents) if a.status is AgentStatus.FLYING]
 
         if self.crazyflie:
             # The controller acts at the start of each step, on the reference at that instant.
@@ -583,6 +589,7 @@ class World:
                     a.active, a.pending = a.pending, None
             if not self.crazyflie:
                 a.quaternion = attitude_from_acceleration(a.acceleration)
+        self._count_outside(flying_before)
         self.t, self.tick = t_end, tick
         if self.t >= self.scenario.timeout_s - 1e-9:
             for i, a in enumerate(self._agents):
@@ -595,6 +602,16 @@ class World:
         events.sort(key=lambda e: e.t)
         self.events.extend(events)
         return events
+
+    def _count_outside(self, agents: list[int]) -> None:
+        """Count, for the agents that flew this tick, whether it ended outside the generator's
+        region (the flight round the outside of a scene, rather than through it)."""
+        region = self.expanded.region
+        for i in agents:
+            a = self._agents[i]
+            a.flying_ticks += 1
+            if region is not None and region.distance_outside(a.position)[0] > OUTSIDE_TOLERANCE_M:
+                a.outside_ticks += 1
 
     def _hang_events(
         self, i: int, a: _Agent, tick: int, t_from: float, t_to: float, brake: bool
@@ -710,6 +727,13 @@ class World:
                     # Each time the world braked it for want of a commit ({t, tick, speed_mps,
                     # deceleration_mps2, rest_t, resumed_t}); the outcome is judged as for any drone.
                     "hangs": [dict(h) for h in a.hangs],
+                    # Share of its flying ticks it ended more than OUTSIDE_TOLERANCE_M outside the
+                    # obstacle region (None: the scene has no region, or it never flew).
+                    "outside_region_share": (
+                        a.outside_ticks / a.flying_ticks
+                        if self.expanded.region is not None and a.flying_ticks
+                        else None
+                    ),
                     "start": [float(x) for x in self.expanded.starts[i]],
                     "goal": [float(x) for x in a.goal],
                 }

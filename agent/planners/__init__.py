@@ -48,6 +48,7 @@ def _learned(config: DroneConfig, options: dict[str, Any]) -> Planner:
         goal_source=options.get("goal_source"),
         qp=options.get("qp") or "proxqp",
         gnn_layers=options.get("gnn_layers") or "torch",
+        narrow_passages=bool(options.get("narrow_passages", False)),
         **_guide_rate(options),
     )
 
@@ -68,6 +69,7 @@ PLANNERS: dict[str, Callable[[DroneConfig, dict[str, Any]], Planner]] = {
         corridor=options.get("corridor"),
         goal_source=options.get("goal_source") or "straight",
         qp=options.get("qp") or "proxqp",
+        narrow_passages=bool(options.get("narrow_passages", False)),
         **_guide_rate(options),
     ),
     "learned": _learned,

@@ -9,7 +9,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from agent.corridor import CorridorConfig, scan_corridor
+from agent.corridor import CorridorConfig, for_route, narrow_ladder, scan_corridor, standoff
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput, local_goal
 from agent.projection_daqp import make_projector
 from agent.scan_guide import ScanGuideConfig, guide_for
@@ -29,6 +29,7 @@ class DirectPlanner:
         guide_every: int = 1,
         guide_phase: int = 0,
         qp: str = "proxqp",
+        narrow_passages: bool = False,
     ) -> None:
         # "scan_guide" / "scan_memory": aim at agent/scan_guide.py's local goal around the scan's
         # returns (and, for scan_memory, the remembered ones) instead,
@@ -36,15 +37,18 @@ class DirectPlanner:
         # parks the drone in front of it). guide_every, guide_phase: the guide searches its route on
         # one tick in guide_every (ScanGuideConfig.route_every, route_phase: a CPU saving).
         self.goal_source = goal_source
-        standoff = (
-            ScanGuideConfig().clearance_m if corridor is None else corridor.clearance_m / corridor.share
-        )
+        # narrow_passages: where no route keeps the corridor's standoff (or a narrower one is much
+        # shorter), the guide routes at the corridor's bare clearance and the corridor claims that
+        # much room (agent/corridor.py for_route).
+        wide = ScanGuideConfig().clearance_m if corridor is None else standoff(corridor)
+        self.narrow_passages = bool(narrow_passages)
         self.guide = guide_for(
             goal_source,
             config.sensing_range,
-            clearance_m=standoff,
+            clearance_m=wide,
             route_every=guide_every,
             route_phase=guide_phase,
+            narrow_clearances_m=narrow_ladder(corridor) if narrow_passages else (),
         )
         self.config = config
         # With the scan corridor (agent/corridor.py) this is the geometric baseline the learned
@@ -70,8 +74,15 @@ class DirectPlanner:
 
     def project(self, scan: ScanInput, inference: Inference) -> Plan:
         start = time.perf_counter()
-        corridor = None if self.corridor is None else scan_corridor(scan.points, self.corridor)
+        corridor = None if self.corridor is None else scan_corridor(scan.points, self.corridor_now())
         projection = self.projector.project(
             inference.q_star, scan.velocity, scan.acceleration, inference.g, corridor
         )
         return Plan(projection.q, projection.status, {"qp": (time.perf_counter() - start) * 1e3})
+
+    def corridor_now(self) -> CorridorConfig | None:
+        """The scan corridor for this tick: the configured one, its share raised to what the guide's
+        route needs in a narrow passage (narrow_passages)."""
+        if self.corridor is None or self.guide is None or not self.narrow_passages:
+            return self.corridor
+        return for_route(self.corridor, self.guide.route_clearance_m)

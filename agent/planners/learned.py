@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.corridor import CorridorConfig, scan_corridor
+from agent.corridor import CorridorConfig, for_route, narrow_ladder, scan_corridor
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput
 from agent.policy.runtime import LearnedPolicy
 from agent.projection_daqp import make_projector
@@ -33,6 +33,7 @@ class LearnedPlanner:
         guide_phase: int = 0,
         qp: str = "proxqp",
         gnn_layers: str = "torch",
+        narrow_passages: bool = False,
     ) -> None:
         if checkpoint is None:
             raise ValueError(
@@ -49,6 +50,9 @@ class LearnedPlanner:
             guide_every=guide_every,
             guide_phase=guide_phase,
             gnn_layers=gnn_layers,
+            # narrow_passages: the goal feature's guide falls back on the corridor's bare clearance
+            # (DirectPlanner says how); otherwise the checkpoint's own setting.
+            guide_narrow_m=narrow_ladder(corridor) if narrow_passages else None,
         )
         trained = self.policy.config
         mismatched = [
@@ -94,7 +98,7 @@ class LearnedPlanner:
     def project(self, scan: ScanInput, inference: Inference) -> Plan:
         start, started_cpu = time.perf_counter(), time.thread_time()
         g = inference.g if self.constraint_row else None
-        corridor = None if self.corridor is None else scan_corridor(scan.points, self.corridor)
+        corridor = None if self.corridor is None else scan_corridor(scan.points, self.corridor_now())
         corridor_cpu = time.thread_time()
         projection = self.projector.project(inference.q_star, scan.velocity, scan.acceleration, g, corridor)
         timings = dict(
@@ -104,3 +108,12 @@ class LearnedPlanner:
             cpu_qp=(time.thread_time() - corridor_cpu) * 1e3,
         )
         return Plan(projection.q, projection.status, timings)
+
+    def corridor_now(self) -> CorridorConfig | None:
+        """The scan corridor for this tick: the configured one, its share raised to what the goal
+        feature's route needs where its guide falls back on a narrower standoff (agent/corridor.py
+        for_route)."""
+        guide = self.policy.guide
+        if self.corridor is None or guide is None or not guide.config.narrow_clearances_m:
+            return self.corridor
+        return for_route(self.corridor, guide.route_clearance_m)

@@ -127,6 +127,9 @@ class PolicyConfig:
     # 0.5). A corridor sized for the Crazyflie (0.2 m, twice its 0.1 m radius, at share 0.5) wants 0.4 m
     # (measured with `direct`, docs/NOTES.md tenth session; no model trained with it yet).
     guide_clearance_m: float | None = None
+    # The narrower standoffs the guide falls back on in a passage narrower than guide_clearance_m
+    # (ScanGuideConfig.narrow_clearances_m); empty: none.
+    guide_narrow_m: tuple[float, ...] = ()
     # PointNet++ ablation ("PointNet++ with max pooling"): one set abstraction then a global one.
     pointnet2_centroids: int = 128
     pointnet2_radius: float = 0.2  # ball-query radius, units of R
@@ -168,6 +171,7 @@ class PolicyConfig:
         set_(self, "q_goal_fade_m", float(self.q_goal_fade_m))
         if self.guide_clearance_m is not None:
             set_(self, "guide_clearance_m", _positive_float("guide_clearance_m", self.guide_clearance_m))
+        set_(self, "guide_narrow_m", tuple(_positive_float("guide_narrow_m", c) for c in self.guide_narrow_m))
         if self.q_base not in Q_BASES:
             raise ConfigError(f"PolicyConfig.q_base {self.q_base!r} is not one of {', '.join(Q_BASES)}")
         if self.goal_source not in GOAL_SOURCES:

@@ -170,7 +170,12 @@ def goal_targets(scans: Sequence[np.ndarray], goals_rel: np.ndarray, config: Pol
     direction at the full reach, ScanGuide.aim),
     the guide carrying its memory from one sample to the next as the runtime's does."""
     goals_rel = np.asarray(goals_rel, float).reshape(-1, 3)
-    guide = guide_for(config.goal_source, config.R, clearance_m=config.guide_clearance_m)
+    guide = guide_for(
+        config.goal_source,
+        config.R,
+        clearance_m=config.guide_clearance_m,
+        narrow_clearances_m=config.guide_narrow_m,
+    )
     if guide is None:
         return goals_rel.copy()
     return np.array([guide.aim(points, goal) for points, goal in zip(scans, goals_rel, strict=True)]).reshape(

@@ -71,6 +71,7 @@ class LearnedPolicy:
         guide_every: int = 1,
         guide_phase: int = 0,
         gnn_layers: str = "torch",
+        guide_narrow_m: tuple[float, ...] | None = None,
     ) -> None:
         """goal_source: override the checkpoint's PolicyConfig.goal_source (a diagnostic: what does a
         model trained on one goal feature do when given another?); None keeps the checkpoint's.
@@ -78,9 +79,19 @@ class LearnedPolicy:
         guide_every, at this phase (ScanGuideConfig.route_every, route_phase: a CPU saving); a runtime
         setting, not the checkpoint's (training searches every tick). 1: every plan.
         gnn_layers: "torch" (model.agent_layers, the form every model card was measured with) or
-        "numpy" (agent/policy/numpy_layers.py: the same numbers within 1e-5, less CPU per plan)."""
+        "numpy" (agent/policy/numpy_layers.py: the same numbers within 1e-5, less CPU per plan).
+        guide_narrow_m: override the checkpoint's PolicyConfig.guide_narrow_m (None keeps it)."""
         ckpt = load_checkpoint(checkpoint, mapped=True)  # one copy of the weights for all agents
-        self._setup(ckpt.model, threads, tune_allocator, goal_source, guide_every, guide_phase, gnn_layers)
+        self._setup(
+            ckpt.model,
+            threads,
+            tune_allocator,
+            goal_source,
+            guide_every,
+            guide_phase,
+            gnn_layers,
+            guide_narrow_m,
+        )
         self.meta = ckpt.meta
         self.checkpoint_path = Path(checkpoint)
 
@@ -116,6 +127,7 @@ class LearnedPolicy:
         guide_every: int = 1,
         guide_phase: int = 0,
         gnn_layers: str = "torch",
+        guide_narrow_m: tuple[float, ...] | None = None,
     ) -> None:
         if gnn_layers not in GNN_LAYERS:
             raise ValueError(f"unknown GNN layers {gnn_layers!r}; valid: {', '.join(GNN_LAYERS)}")
@@ -132,6 +144,8 @@ class LearnedPolicy:
         self.config: PolicyConfig = model.config
         if goal_source is not None:
             self.config = self.config.replace(goal_source=goal_source)
+        if guide_narrow_m is not None:
+            self.config = self.config.replace(guide_narrow_m=tuple(guide_narrow_m))
         # The goal feature's guide (features.goal_targets is its training-side twin), one per drone.
         # Its route rate is this runtime's own setting, kept out of self.config (the checkpoint's).
         self.guide_every, self.guide_phase = int(guide_every), int(guide_phase)
@@ -141,6 +155,7 @@ class LearnedPolicy:
             clearance_m=self.config.guide_clearance_m,
             route_every=self.guide_every,
             route_phase=self.guide_phase,
+            narrow_clearances_m=self.config.guide_narrow_m,
         )
 
     @property

@@ -113,3 +113,16 @@ def test_a_corridor_too_close_to_stop_in_is_relaxed_before_braking():
     assert wall.relaxed(0.15).violation(control_points_from_q(result.q)[3:]).max() <= 1e-3
     closer = scan_corridor(np.array([[0.4, 0.0, 0.0]]), CorridorConfig(clearance_m=0.3))
     assert projector.project(q_star, v0, np.zeros(3), corridor=closer).status is PlanStatus.BRAKING
+
+
+def test_the_corridor_claims_what_a_narrow_route_needs():
+    from agent.corridor import for_route, narrow_ladder, standoff
+
+    base = CorridorConfig(clearance_m=0.3, share=0.5)
+    assert standoff(base) == pytest.approx(0.6)
+    assert narrow_ladder(base) == (0.3,)
+    assert narrow_ladder(None) == () and narrow_ladder(CorridorConfig(clearance_m=0.3, share=1.0)) == ()
+    assert for_route(base, 0.6) is base and for_route(base, 0.9) is base
+    assert for_route(base, 0.4).share == pytest.approx(0.75)
+    assert standoff(for_route(base, 0.4)) == pytest.approx(0.4)
+    assert for_route(base, 0.3).share == 1.0 and for_route(base, 0.1).share == 1.0

@@ -208,3 +208,44 @@ def test_each_goal_source_names_its_guide():
     assert memory.config.memory_calls == MEMORY_CALLS and memory.config.clearance_m == 0.5
     with pytest.raises(ValueError, match="goal_source"):
         guide_for("teleport", R)
+
+
+def plate_with_hole(x=1.5, hole_radius=0.5, spacing=0.05):
+    """The returns of a plate across the drone's way at `x`, with a round hole on the line to the
+    goal: what a scan sees of a passage narrower than the guide's standoff (within R only)."""
+    ticks = np.arange(-4.0, 4.0 + 1e-9, spacing)
+    y, z = np.meshgrid(ticks, ticks, indexing="ij")
+    pts = np.stack([np.full(y.size, x), y.ravel(), z.ravel()], axis=1)
+    pts = pts[np.hypot(pts[:, 1], pts[:, 2]) >= hole_radius]
+    return pts[np.linalg.norm(pts, axis=1) <= R]
+
+
+def test_a_narrow_passage_is_taken_only_with_the_narrow_ladder():
+    """The hole keeps 0.5 m from the plate: no cell is 0.85 m clear (0.6 m standoff plus half a
+    cell), so the standard guide heads for the plate's edge; with a 0.3 m fallback it aims through
+    the hole and says that its route keeps 0.3 m."""
+    points, goal = plate_with_hole(), np.array([8.0, 0.0, 0.0])
+    wide = ScanGuide(R, ScanGuideConfig())
+    target = wide(points, goal)
+    assert wide.route_clearance_m == 0.6
+    assert np.hypot(target[1], target[2]) > 1.0  # round the plate
+    narrow = ScanGuide(R, ScanGuideConfig(narrow_clearances_m=(0.3,)))
+    target = narrow(points, goal)
+    assert narrow.route_clearance_m == 0.3
+    assert target[0] > 1.5 and np.hypot(target[1], target[2]) < 0.3  # through the hole
+    assert clearance_along(points, target) >= 0.3 - 1e-3
+
+
+def test_the_narrow_ladder_changes_nothing_where_the_wide_route_is_as_short():
+    """A wall the drone can go round at the full standoff: the ladder's route is the standard one."""
+    points, goal = wall((2.0, 0.0), 1.0), np.array([8.0, 0.0, 0.0])
+    plain = ScanGuide(R, ScanGuideConfig())
+    laddered = ScanGuide(R, ScanGuideConfig(narrow_clearances_m=(0.3,)))
+    np.testing.assert_array_equal(plain(points, goal), laddered(points, goal))
+    assert laddered.route_clearance_m == 0.6
+
+
+@pytest.mark.parametrize("ladder", [(0.7,), (0.3, 0.45), (0.0,), (float("nan"),)])
+def test_a_bad_narrow_ladder_is_refused(ladder):
+    with pytest.raises(ValueError, match="narrow_clearances_m"):
+        ScanGuideConfig(narrow_clearances_m=ladder)

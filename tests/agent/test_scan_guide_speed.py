@@ -26,7 +26,8 @@ from agent.scan_guide_bench import (
 
 
 def same(a, b) -> bool:
-    (ta, ea), (tb, eb) = a, b
+    """Same target and exit cell (a third element, the route's clearance, is not the reference's)."""
+    (ta, ea), (tb, eb) = a[:2], b[:2]
     return np.array_equal(ta, tb) and (ea is None) == (eb is None) and (ea is None or np.array_equal(ea, eb))
 
 

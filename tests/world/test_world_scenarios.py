@@ -234,7 +234,7 @@ def test_corridor_density_within_one_point_walls_excluded(density, n):
     ex = expand(sc)
     assert abs(measure_density(ex.obstacles, ex.region, n_samples=400_000, seed=3) - density) < 0.01
     walls = [ob for ob in ex.obstacles if ob.shape == "box"]
-    assert len(walls) == 4
+    assert len(walls) == 6  # side walls, floor, ceiling and the two end walls
     horizontal = [ob for ob in ex.obstacles if ob.shape == "cylinder" and ob.axis == (0.0, 1.0, 0.0)]
     vertical = [ob for ob in ex.obstacles if ob.shape == "cylinder" and ob.axis == (0.0, 0.0, 1.0)]
     assert horizontal and vertical
@@ -432,3 +432,62 @@ def test_a_bad_faults_field_is_named(faults, field_path, message):
     assert err.field_path == field_path, str(err)
     assert message in err.detail, str(err)
     assert str(err).startswith(f"test.yaml: {field_path}: ")
+
+
+def _corridor(**world):
+    return parse_scenario(
+        scenario_dict(
+            world={"generator": "corridor", "density": 0.10, **world},
+            agents={"count": 8, "placement": "corridor_ends", "min_separation": 0.6},
+        )
+    )
+
+
+def test_corridor_is_closed_on_all_six_sides():
+    """Rays from the corridor's middle in every direction hit a wall within the flight space: no way
+    round the outside (the region is 20 x 8 x 4 m, end walls 1 m behind the start and goal faces)."""
+    ex = expand(_corridor(density=0.0), seed=3)
+    walls = [ob for ob in ex.obstacles if ob.shape == "box"]
+    assert len(walls) == 6
+    rng = np.random.default_rng(0)
+    directions = rng.normal(size=(500, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    origin = np.array([0.0, 0.0, 2.0])
+    steps = np.arange(0.0, 13.0, 0.02)
+    for d in directions:
+        ray = origin + steps[:, None] * d
+        inside_a_wall = np.min([w.sdf(ray) for w in walls], axis=0) <= 0
+        assert inside_a_wall.any(), d
+        first = ray[np.argmax(inside_a_wall)]
+        assert abs(first[0]) <= 11.0 + 0.03 and abs(first[1]) <= 4.0 + 0.03
+        assert -0.03 <= first[2] <= 4.03
+
+
+@pytest.mark.parametrize("seed", [1000, 1001, 1002])
+def test_corridor_starts_and_goals_clear_of_every_surface_and_each_other(seed):
+    ex = expand(_corridor(), seed=seed)
+    keep = np.concatenate([ex.starts, ex.goals])
+    static = [ob for ob in ex.obstacles if not ob.is_dynamic]
+    assert np.min([ob.sdf(keep) for ob in static]) >= 1.0 - 1e-9  # walls included
+    for ob in ex.obstacles:
+        if ob.is_dynamic:  # over its whole trefoil
+            reach = ob.motion.reach() + ob.bounding_radius()
+            assert np.min(np.linalg.norm(keep - np.asarray(ob.center), axis=1)) - reach >= 1.0 - 1e-9
+    gaps = np.linalg.norm(keep[:, None] - keep[None], axis=-1) + 99 * np.eye(len(keep))
+    assert gaps.min() >= 0.6
+
+
+def test_corridor_refuses_end_space_shorter_than_the_margin():
+    with pytest.raises(ScenarioError, match="end_space"):
+        expand(_corridor(end_space=0.5, margin=1.0))
+
+
+def test_sixteen_drones_fit_on_the_corridor_faces():
+    sc = parse_scenario(
+        scenario_dict(
+            world={"generator": "corridor", "density": 0.10},
+            agents={"count": 16, "placement": "corridor_ends", "min_separation": 0.8},
+        )
+    )
+    for seed in range(1000, 1025):  # one of these failed before a crowded face was started over
+        assert expand(sc, seed=seed).n_agents == 16

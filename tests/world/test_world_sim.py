@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -267,3 +268,26 @@ def test_result_extra_cannot_override_world_fields():
     assert w.result({"latency_ms": {"p50": 1.0}})["latency_ms"] == {"p50": 1.0}
     with pytest.raises(ValueError, match="success"):
         w.result({"success": True})
+
+
+def test_outside_region_share_counts_flight_round_the_scene():
+    """Two drones cross a closed-corridor scene with its walls taken out: one through the box, one in
+    a detour 3 m over it. Only the second counts ticks outside the region (more than 1 m beyond it)."""
+    ex = expand(load_scenario(SCENARIO_DIR / "corridor-d10-n8.yaml"), n_agents=2, seed=1000)
+    through = (np.array([-10.0, 0.0, 2.0]), np.array([10.0, 0.0, 2.0]))
+    over = (np.array([-10.0, 2.0, 7.0]), np.array([10.0, 2.0, 7.0]))
+    open_scene = dataclasses.replace(
+        ex,
+        obstacles=(),
+        starts=np.array([through[0], over[0]]),
+        goals=np.array([through[1], over[1]]),
+    )
+    w = World(open_scene)
+    fly(w, speed=3.0)
+    inside, outside = (a["outside_region_share"] for a in w.result()["agents"])
+    assert inside == 0.0
+    assert outside == 1.0
+    # A scene without a region has no such share.
+    empty = World(expand(load_scenario(SCENARIO_DIR / "empty-crossing.yaml")))
+    fly(empty, ticks=2)
+    assert all(a["outside_region_share"] is None for a in empty.result()["agents"])
