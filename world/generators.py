@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy import ndimage
 
 from world import geometry
 from world.scenario_schema import (
@@ -26,6 +27,9 @@ from world.scenario_schema import (
     Vec3,
     _vec,
 )
+
+# The passage keeper's voxel (m): the closed corridor's guaranteed passage is known to half of it.
+PASSAGE_VOXEL_M = 0.2
 
 # ---------------------------------------------------------------------------------------------
 # Regions (for placement and density)
@@ -253,10 +257,12 @@ def _fill(
     n_samples: int,
     rng: np.random.Generator,
     src: str,
+    admit: Callable[[Obstacle], bool] | None = None,
 ) -> tuple[tuple[Obstacle, ...], float]:
     """Add obstacles (dynamic ones so that their share of the count tracks dynamic_fraction) until the
     Monte Carlo occupied fraction of the region at t = 0 reaches `density`; keep the last one only if
-    that lands closer to the target. Returns the obstacles and the measured density."""
+    that lands closer to the target. `admit`: a last say on each candidate (the corridor's passage
+    keeper), asked only of those that would be kept. Returns the obstacles and the measured density."""
     samples = region.sample(n_samples, rng)
     samples = samples[np.argsort(samples[:, 0], kind="stable")]
     inside = np.zeros(n_samples, dtype=bool)
@@ -280,6 +286,13 @@ def _fill(
         new_fraction = (count + len(fresh)) / n_samples
         if new_fraction >= density and abs(new_fraction - density) > abs(fraction - density) and obstacles:
             break
+        if admit is not None and not admit(ob):
+            failures += 1
+            if failures > 50_000:
+                raise ScenarioError(
+                    src, "world.density", f"could not reach density {density} (got {fraction:.3f})"
+                )
+            continue
         inside[fresh] = True
         count += len(fresh)
         fraction = new_fraction
@@ -376,6 +389,7 @@ def _build_corridor(
         return _trefoil_sphere(rng_obs, c, r, cfg.obstacle_speed, cfg.min_speed_fraction, cfg.trefoil_width)
 
     keep = np.concatenate([starts, goals])
+    passage = _PassageKeeper(cfg, src) if cfg.walls and cfg.passage_clearance > 0 else None
     obstacles, density = _fill(
         region,
         cfg.density,
@@ -387,11 +401,62 @@ def _build_corridor(
         cfg.density_samples,
         rng_mc,
         src,
+        admit=None if passage is None else passage.admit,
     )
     if cfg.walls:
         obstacles += _corridor_walls(cfg)
     _check_clear_of_surfaces(obstacles, keep, min(cfg.margin, cfg.clearance), src)
     return GeneratedWorld(obstacles, starts, goals, region, density)
+
+
+class _PassageKeeper:
+    """Keeps the closed corridor passable: a static pillar is admitted only if, with it, the voxels
+    (PASSAGE_VOXEL_M cells) whose centres lie `passage_clearance` or more from every wall and admitted
+    pillar still join the space behind the start face to the space behind the goal face, face to face
+    (6-connected). Consecutive centres of such a chain are one voxel apart, so the route along it keeps
+    passage_clearance minus half a voxel from every static surface. Moving obstacles are not counted:
+    they leave any passage free again."""
+
+    def __init__(self, cfg: CorridorConfig, src: str) -> None:
+        h, c = PASSAGE_VOXEL_M, cfg.passage_clearance
+        half_x = cfg.length / 2 + cfg.end_space
+        self.xs = np.arange(-half_x + h / 2, half_x, h)
+        self.ys = np.arange(-cfg.width / 2 + h / 2, cfg.width / 2, h)
+        self.zs = np.arange(h / 2, cfg.height, h)
+        self.h, self.c = h, c
+        x, y, z = np.meshgrid(self.xs, self.ys, self.zs, indexing="ij")
+        to_wall = np.minimum.reduce([half_x - np.abs(x), cfg.width / 2 - np.abs(y), z, cfg.height - z])
+        self.free = to_wall >= c
+        self.start_slab = self.xs < -cfg.length / 2  # behind the start face (and the goal face below)
+        self.goal_slab = self.xs > cfg.length / 2
+        if not self.free[self.start_slab].any() or not self.free[self.goal_slab].any():
+            raise ScenarioError(
+                src,
+                "world.passage_clearance",
+                f"{cfg.passage_clearance} m from every wall leaves no room behind the start and goal faces",
+            )
+
+    def admit(self, ob: Obstacle) -> bool:
+        if ob.is_dynamic:
+            return True
+        lo, hi = ob.position(0.0) - ob.half_extents() - self.c, ob.position(0.0) + ob.half_extents() + self.c
+        ix = slice(*np.searchsorted(self.xs, [lo[0], hi[0]]))
+        iy = slice(*np.searchsorted(self.ys, [lo[1], hi[1]]))
+        iz = slice(*np.searchsorted(self.zs, [lo[2], hi[2]]))
+        x, y, z = np.meshgrid(self.xs[ix], self.ys[iy], self.zs[iz], indexing="ij")
+        near = (ob.sdf(np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)) < self.c).reshape(x.shape)
+        trial = self.free.copy()
+        trial[ix, iy, iz] &= ~near
+        if not self._connected(trial):
+            return False
+        self.free = trial
+        return True
+
+    def _connected(self, free: np.ndarray) -> bool:
+        labels, _ = ndimage.label(free)  # face neighbours only
+        start = np.unique(labels[self.start_slab])
+        goal = np.unique(labels[self.goal_slab])
+        return bool(np.intersect1d(start[start > 0], goal[goal > 0]).size)
 
 
 def _corridor_walls(cfg: CorridorConfig) -> tuple[Obstacle, ...]:

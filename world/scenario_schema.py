@@ -202,6 +202,10 @@ class CorridorConfig:
     # Starts/goals keep this from the side walls, floor and ceiling (and from the end walls: at most
     # end_space), checked once the walls exist.
     margin: float = _bounded(1.0, ge=0)
+    # The closed passage stays passable: a static pillar that would leave no route keeping this much
+    # from every wall and pillar (to 0.1 m) end to end is not placed (0: no such check). Moving
+    # obstacles do not count.
+    passage_clearance: float = _bounded(0.6, ge=0)
     bidirectional: bool = True  # odd-numbered drones fly the other way
     density_samples: int = _bounded(100_000, ge=1000)
 

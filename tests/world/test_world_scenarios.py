@@ -491,3 +491,43 @@ def test_sixteen_drones_fit_on_the_corridor_faces():
     )
     for seed in range(1000, 1025):  # one of these failed before a crowded face was started over
         assert expand(sc, seed=seed).n_agents == 16
+
+
+def passage_bottleneck(ex, h=0.1):
+    """The largest clearance c such that the points (on an h grid) at least c from every static
+    surface join the space behind the start face to the space behind the goal face: an independent
+    measure, with the exact distances, of what the corridor's passage keeper guarantees."""
+    from scipy import ndimage
+
+    static = [ob for ob in ex.obstacles if not ob.is_dynamic]
+    xs, ys, zs = np.arange(-10.95, 10.96, h), np.arange(-3.95, 3.96, h), np.arange(0.05, 3.96, h)
+    x, y, z = np.meshgrid(xs, ys, zs, indexing="ij")
+    points = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
+    d = np.min([ob.sdf(points) for ob in static], axis=0).reshape(x.shape)
+    lo, hi = 0.0, 2.0
+    for _ in range(10):
+        c = (lo + hi) / 2
+        labels, _ = ndimage.label(d >= c)
+        start, goal = np.unique(labels[xs < -10]), np.unique(labels[xs > 10])
+        joined = np.intersect1d(start[start > 0], goal[goal > 0]).size > 0
+        lo, hi = (c, hi) if joined else (lo, c)
+    return lo
+
+
+@pytest.mark.parametrize("density, n", [(0.10, 8), (0.25, 25)])
+def test_the_closed_corridor_keeps_a_passage(density, n):
+    sc = parse_scenario(
+        scenario_dict(
+            world={"generator": "corridor", "density": density},
+            agents={"count": n, "placement": "corridor_ends", "min_separation": 0.6},
+        )
+    )
+    ex = expand(sc, seed=1001)
+    assert abs(ex.density - density) < 0.005  # the keeper still reaches the density
+    # 0.6 m asked, 0.1 m lost to the keeper's 0.2 m voxels, 0.05 m to this measure's grid.
+    assert passage_bottleneck(ex) >= 0.6 - 0.1 - 0.05
+
+
+def test_a_passage_clearance_that_cannot_fit_is_refused():
+    with pytest.raises(ScenarioError, match="passage_clearance"):
+        expand(_corridor(passage_clearance=2.5))
