@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -59,7 +60,8 @@ class Corridor:
     reach: np.ndarray  # (P,) n . p of each plane's point
     clearance_m: float
     complete: bool  # every scanned point excluded (False when max_planes cut it short)
-    share: float = 1.0
+    share: float | np.ndarray = 1.0  # one for all planes, or one per plane (with_shares)
+    plane_points: np.ndarray | None = None  # (P,) each plane's index among the scan's points
 
     @property
     def n_planes(self) -> int:
@@ -69,10 +71,16 @@ class Corridor:
     def offsets(self) -> np.ndarray:
         return self.share * self.reach - self.clearance_m
 
+    def with_shares(self, shares: np.ndarray) -> Corridor:
+        """The same planes, each with its own share (P,): a steady surface's plane may claim more
+        than one that may belong to a drone flying at this one (steady_shares)."""
+        shares = np.asarray(shares, float)
+        return Corridor(self.normals, self.reach, self.clearance_m, self.complete, shares, self.plane_points)
+
     def relaxed(self, clearance_m: float) -> Corridor:
         """The same planes, keeping a smaller clearance (the projection's fallback when the full one
         cannot hold with the limits: a drone that an obstacle came too close to backs off less)."""
-        return Corridor(self.normals, self.reach, clearance_m, self.complete, self.share)
+        return Corridor(self.normals, self.reach, clearance_m, self.complete, self.share, self.plane_points)
 
     def violation(self, points: np.ndarray) -> np.ndarray:
         """How far each point (K, 3) lies outside the corridor (0 inside), metres."""
@@ -95,6 +103,26 @@ def for_route(config: CorridorConfig, route_clearance_m: float) -> CorridorConfi
         return config
     share = min(1.0, max(config.share, config.clearance_m / route_clearance_m))
     return dataclasses.replace(config, share=share)
+
+
+# A return counts as steady when its guide-memory voxel was hit on each of this many ticks (0.53 s at
+# 15 Hz): a pillar's are, a drone or an obstacle flying past is not (it leaves a 0.2 m voxel in a few).
+STEADY_TICKS = 8
+
+
+def route_corridor(points: np.ndarray, config: CorridorConfig, guide: Any, goal_rel: np.ndarray) -> Corridor:
+    """The scan corridor of this tick for a planner aimed along `guide` (a ScanGuide, or None). Where
+    the guide's route is a narrow one (ScanGuideConfig.narrow_clearances_m), the planes of steady
+    returns (ScanGuide.steady) claim what the route needs (for_route); the others keep the configured
+    share, so that two drones meeting in the passage still claim disjoint space."""
+    corridor = scan_corridor(points, config)
+    if guide is None or not guide.config.narrow_clearances_m:
+        return corridor
+    raised = for_route(config, guide.route_clearance_m).share
+    if raised == config.share or corridor.n_planes == 0:
+        return corridor
+    steady = guide.steady(points, goal_rel, STEADY_TICKS)
+    return corridor.with_shares(np.where(steady[corridor.plane_points], raised, config.share))
 
 
 def narrow_ladder(config: CorridorConfig | None) -> tuple[float, ...]:
@@ -129,7 +157,8 @@ def scan_corridor(points: np.ndarray, config: CorridorConfig) -> Corridor:
         later = slice(i, None)
         alive[later] &= pts[later] @ (pts[i] / dist[i]) < dist[i] - 1e-9
     normals = pts[planes] / dist[planes, None] if planes else np.zeros((0, 3))
-    return Corridor(normals, dist[planes], config.clearance_m, complete, config.share)
+    index = np.flatnonzero(keep)[order][planes] if planes else np.zeros(0, np.int64)
+    return Corridor(normals, dist[planes], config.clearance_m, complete, config.share, index)
 
 
 def add_corridor_args(parser: argparse.ArgumentParser) -> None:

@@ -261,6 +261,24 @@ class ScanGuide:
             return target
         return target * (min(self.sensing_range, float(np.linalg.norm(goal))) / length)
 
+    def steady(self, points: np.ndarray, goal_rel: np.ndarray, ticks: int) -> np.ndarray:
+        """(m,) bool: which of this tick's returns (ego frame, as given to the last call) lie in a
+        memory voxel hit in each of the last `ticks` ticks, this one included: a surface that stayed
+        put (a pillar, a wall, a parked drone), not one moving through (a flying drone, a moving
+        obstacle crosses a 0.2 m voxel within a few ticks). All False without a memory."""
+        pts = np.asarray(points, float).reshape(-1, 3)
+        out = np.zeros(len(pts), bool)
+        if self.config.memory_calls <= 0 or not len(self._sorted) or not len(pts):
+            return out
+        finite = np.isfinite(pts).all(axis=1)
+        goal = np.asarray(goal_rel, float).reshape(3)
+        codes = _pack(np.floor((pts[finite] - goal) / self.config.memory_voxel_m).astype(np.int64))
+        at = np.minimum(np.searchsorted(self._sorted, codes), len(self._sorted) - 1)
+        found = self._sorted[at] == codes
+        slot = self._slot[at]
+        out[np.flatnonzero(finite)] = found & (self._last[slot] == self._tick) & (self._streak[slot] >= ticks)
+        return out
+
     def _remember(self, points: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """This tick's returns plus the remembered voxels' centres within the grid's reach (ego
         frame). Voxels are keyed in the goal's frame (world axes, origin at the goal), which stays
@@ -296,12 +314,14 @@ class ScanGuide:
         seen[seen] = self._sorted[at[seen]] == codes[seen]
         slot = self._slot[at[seen]]
         self._hits[slot] += 1
+        self._streak[slot] = np.where(self._last[slot] == self._tick - 1, self._streak[slot] + 1, 1)
         self._last[slot] = self._tick
         fresh = codes[~seen]  # sorted, as the dict of old took them in
         count = len(self._codes)
         self._codes = np.concatenate([self._codes, fresh])
         self._hits = np.concatenate([self._hits, np.ones(len(fresh), np.int64)])
         self._last = np.concatenate([self._last, np.full(len(fresh), self._tick, np.int64)])
+        self._streak = np.concatenate([self._streak, np.ones(len(fresh), np.int64)])
         if len(fresh):
             # What np.insert(sorted, at[~seen], fresh) gives, for both arrays from one placement:
             # the fresh keys land before the old ones at their insertion points, in order.
@@ -319,6 +339,7 @@ class ScanGuide:
             stays = alive[self._slot]
             self._sorted, self._slot = self._sorted[stays], renumber[self._slot[stays]]
             self._codes, self._hits, self._last = self._codes[alive], self._hits[alive], self._last[alive]
+            self._streak = self._streak[alive]
 
     def reset(self) -> None:
         """Forget everything (a new flight)."""
@@ -327,6 +348,7 @@ class ScanGuide:
         self._codes = np.zeros(0, np.int64)
         self._hits = np.zeros(0, np.int64)
         self._last = np.zeros(0, np.int64)
+        self._streak = np.zeros(0, np.int64)  # consecutive ticks, up to the last, each voxel was hit in
         self._sorted = np.zeros(0, np.int64)
         self._slot = np.zeros(0, np.int64)
         self._tick = 0

@@ -9,7 +9,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from agent.corridor import CorridorConfig, for_route, narrow_ladder, scan_corridor, standoff
+from agent.corridor import CorridorConfig, narrow_ladder, route_corridor, standoff
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput, local_goal
 from agent.projection_daqp import make_projector
 from agent.scan_guide import ScanGuideConfig, guide_for
@@ -41,7 +41,6 @@ class DirectPlanner:
         # shorter), the guide routes at the corridor's bare clearance and the corridor claims that
         # much room (agent/corridor.py for_route).
         wide = ScanGuideConfig().clearance_m if corridor is None else standoff(corridor)
-        self.narrow_passages = bool(narrow_passages)
         self.guide = guide_for(
             goal_source,
             config.sensing_range,
@@ -74,15 +73,12 @@ class DirectPlanner:
 
     def project(self, scan: ScanInput, inference: Inference) -> Plan:
         start = time.perf_counter()
-        corridor = None if self.corridor is None else scan_corridor(scan.points, self.corridor_now())
+        corridor = (
+            None
+            if self.corridor is None
+            else route_corridor(scan.points, self.corridor, self.guide, scan.goal - scan.position)
+        )
         projection = self.projector.project(
             inference.q_star, scan.velocity, scan.acceleration, inference.g, corridor
         )
         return Plan(projection.q, projection.status, {"qp": (time.perf_counter() - start) * 1e3})
-
-    def corridor_now(self) -> CorridorConfig | None:
-        """The scan corridor for this tick: the configured one, its share raised to what the guide's
-        route needs in a narrow passage (narrow_passages)."""
-        if self.corridor is None or self.guide is None or not self.narrow_passages:
-            return self.corridor
-        return for_route(self.corridor, self.guide.route_clearance_m)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.corridor import CorridorConfig, for_route, narrow_ladder, scan_corridor
+from agent.corridor import CorridorConfig, narrow_ladder, route_corridor
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput
 from agent.policy.runtime import LearnedPolicy
 from agent.projection_daqp import make_projector
@@ -98,7 +98,11 @@ class LearnedPlanner:
     def project(self, scan: ScanInput, inference: Inference) -> Plan:
         start, started_cpu = time.perf_counter(), time.thread_time()
         g = inference.g if self.constraint_row else None
-        corridor = None if self.corridor is None else scan_corridor(scan.points, self.corridor_now())
+        corridor = (
+            None
+            if self.corridor is None
+            else route_corridor(scan.points, self.corridor, self.policy.guide, scan.goal - scan.position)
+        )
         corridor_cpu = time.thread_time()
         projection = self.projector.project(inference.q_star, scan.velocity, scan.acceleration, g, corridor)
         timings = dict(
@@ -108,12 +112,3 @@ class LearnedPlanner:
             cpu_qp=(time.thread_time() - corridor_cpu) * 1e3,
         )
         return Plan(projection.q, projection.status, timings)
-
-    def corridor_now(self) -> CorridorConfig | None:
-        """The scan corridor for this tick: the configured one, its share raised to what the goal
-        feature's route needs where its guide falls back on a narrower standoff (agent/corridor.py
-        for_route)."""
-        guide = self.policy.guide
-        if self.corridor is None or guide is None or not guide.config.narrow_clearances_m:
-            return self.corridor
-        return for_route(self.corridor, guide.route_clearance_m)

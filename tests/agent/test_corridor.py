@@ -126,3 +126,34 @@ def test_the_corridor_claims_what_a_narrow_route_needs():
     assert for_route(base, 0.4).share == pytest.approx(0.75)
     assert standoff(for_route(base, 0.4)) == pytest.approx(0.4)
     assert for_route(base, 0.3).share == 1.0 and for_route(base, 0.1).share == 1.0
+
+
+def test_a_narrow_route_raises_the_share_of_steady_planes_only():
+    """In a narrow passage the planes of a pillar seen for a while claim what the route needs (share
+    1 at a 0.3 m route); a return that has just appeared (a drone flying at this one) keeps 0.5."""
+    from agent.corridor import STEADY_TICKS, route_corridor
+    from agent.scan_guide import ScanGuideConfig, guide_for
+
+    base = CorridorConfig(clearance_m=0.3, share=0.5)
+    guide = guide_for("scan_memory", 4.0, clearance_m=0.6, narrow_clearances_m=(0.3,))
+    goal = np.array([8.0, 0.0, 0.0])
+    ticks = np.arange(-4.0, 4.01, 0.05)
+    y, z = np.meshgrid(ticks, ticks, indexing="ij")
+    plate = np.stack([np.full(y.size, 1.0), y.ravel(), z.ravel()], axis=1)  # a wall across the way
+    plate = plate[(np.hypot(plate[:, 1], plate[:, 2]) >= 0.5) & (np.linalg.norm(plate, axis=1) <= 4.0)]
+    pillars = plate  # with a hole 0.5 m from its rim straight ahead: only a narrow route
+    for _ in range(STEADY_TICKS):
+        guide(pillars, goal)
+    assert guide.route_clearance_m == 0.3
+    drone = np.array([[0.5, 0.8, 0.0]])  # just appeared, beside the way
+    points = np.vstack([pillars, drone])
+    guide(points, goal)
+    corridor = route_corridor(points, base, guide, goal)
+    shares = np.broadcast_to(corridor.share, (corridor.n_planes,))
+    by_point = dict(zip(corridor.plane_points.tolist(), shares.tolist(), strict=True))
+    assert by_point[len(pillars)] == 0.5  # the newcomer's plane
+    assert {s for k, s in by_point.items() if k < len(pillars)} == {1.0}
+    # Without a narrow ladder the corridor is the plain one.
+    plain = route_corridor(points, base, guide_for("scan_memory", 4.0), goal)
+    assert np.all(plain.share == 0.5)
+    assert ScanGuideConfig().narrow_clearances_m == ()

@@ -249,3 +249,24 @@ def test_the_narrow_ladder_changes_nothing_where_the_wide_route_is_as_short():
 def test_a_bad_narrow_ladder_is_refused(ladder):
     with pytest.raises(ValueError, match="narrow_clearances_m"):
         ScanGuideConfig(narrow_clearances_m=ladder)
+
+
+def test_steady_returns_are_those_that_stayed_put():
+    """A plate seen every tick is steady after STEADY-many ticks; a sphere of returns moving 0.15 m a
+    tick (2.25 m/s) never is; without a memory nothing is."""
+    guide = guide_for("scan_memory", R)
+    goal = np.array([8.0, 0.0, 0.0])
+    plate = plate_with_hole(x=2.0)
+    rng = np.random.default_rng(0)
+    ball = rng.normal(size=(200, 3))
+    ball = 0.2 * ball / np.linalg.norm(ball, axis=1, keepdims=True)
+    for tick in range(10):
+        mover = ball + np.array([1.0, -1.5 + 0.15 * tick, 0.5])
+        points = np.vstack([plate, mover])
+        guide(points, goal)
+        steady = guide.steady(points, goal, ticks=8)
+        assert not steady[len(plate) :].any()
+        assert steady[: len(plate)].all() == (tick >= 7)
+    memoryless = guide_for("scan_guide", R)
+    memoryless(plate, goal)
+    assert not memoryless.steady(plate, goal, ticks=1).any()
