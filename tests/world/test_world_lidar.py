@@ -105,8 +105,8 @@ def test_multiray_equals_python_loop(name):
     w = World(expand(load_scenario(SCENARIO_DIR / f"{name}.yaml"), n_agents=6))
     # Put drones in the thick of it, tilted, so that the pattern rotation is exercised too.
     rng = np.random.default_rng(1)
-    lift = [0, 0, 2] if name != "default" else 0
-    _place(w, _free_positions(w, w.n_agents, rng) + lift, rng)
+    lift = np.array([0.0, 0.0, 2.0 if name != "default" else 0.0])
+    _place(w, _free_positions(w, w.n_agents, rng, offset=lift), rng)
     assert _assert_scene_equals_loop(w) > 0
     # The free functions agree too, with a cap that truncates.
     body = int(w.index.drone_body[0])
@@ -127,13 +127,16 @@ def _place(w: World, positions, rng: np.random.Generator | None = None) -> None:
     mujoco.mj_kinematics(w.model, w.data)
 
 
-def _free_positions(w: World, n: int, rng: np.random.Generator, span: float = 3.0) -> np.ndarray:
-    """n random points in the cube of half-side `span` at least 2d from every obstacle: from inside
-    an obstacle (a collided drone, which has no scan) the pieces' inner caps would be hit."""
+def _free_positions(
+    w: World, n: int, rng: np.random.Generator, span: float = 3.0, offset: np.ndarray | None = None
+) -> np.ndarray:
+    """n random points in the cube of half-side `span` around `offset` (default the origin), at least
+    2d from every obstacle: from inside an obstacle (a collided drone, which has no scan) the pieces'
+    inner caps would be hit."""
     geometry = ObstacleGeometry.from_obstacles(w.expanded.obstacles)
     out = []
     while len(out) < n:
-        p = rng.uniform(-span, span, 3)
+        p = rng.uniform(-span, span, 3) + (0.0 if offset is None else offset)
         if geometry.n == 0 or geometry.distances(p, w.obstacle_centers()).min() > 2 * w.radius:
             out.append(p)
     return np.array(out)
