@@ -458,8 +458,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.protocol is not None and (args.qp != "proxqp" or args.gnn_layers != "torch"):
         parser.error("--qp and --gnn-layers are for one scenario: the --protocol study flies the defaults")
-    if args.protocol is not None and args.narrow_passages:
-        parser.error("--narrow-passages is for one scenario: the --protocol study flies the defaults")
     if args.protocol is not None and args.guide_every != 1:
         parser.error("--guide-every is for one scenario: the --protocol study flies every tick's guide")
     if args.protocol is not None:

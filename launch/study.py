@@ -247,6 +247,7 @@ class FlightOptions:
     corridor: CorridorConfig | None = None
     goal_source: str | None = None
     constraint_row: bool = True
+    narrow_passages: bool = False  # direct and learned: make_planner's option of that name
 
 
 def _factory(spec: PlannerSpec, scenario: Scenario, options: FlightOptions) -> Callable[[int], Any]:
@@ -261,6 +262,7 @@ def _factory(spec: PlannerSpec, scenario: Scenario, options: FlightOptions) -> C
         options.constraint_row,
         options.corridor,
         options.goal_source,
+        narrow_passages=options.narrow_passages,
     )
 
 
@@ -272,6 +274,8 @@ def swarm_flags(spec: PlannerSpec, options: FlightOptions) -> tuple[str, ...]:
             f"planner {spec.name!r} has no runtime agent; --distributed flies learned, expert, direct"
         )
     flags = ["--planner", spec.runtime]
+    if options.narrow_passages and spec.runtime != "expert":
+        raise StudyError("--distributed cannot fly --narrow-passages (the agent process has no such flag)")
     if spec.runtime == "expert":
         if options.expert_config.guidance_scope != ExpertConfig().guidance_scope:
             raise StudyError("--distributed flies the expert with its default guidance only")
@@ -317,6 +321,8 @@ def settings(spec: PlannerSpec, scenario: Scenario, options: FlightOptions) -> d
             out["corridor"] = dataclasses.asdict(options.corridor)
         if options.goal_source is not None:
             out["goal_source"] = options.goal_source
+        if options.narrow_passages:
+            out["narrow_passages"] = True
     if spec.runtime == "learned":
         out["checkpoint"] = project_path(spec.checkpoint)  # the CSV names no path of this machine
         if not options.constraint_row:
@@ -909,6 +915,7 @@ def main_from_args(args: argparse.Namespace) -> int:
                 corridor=corridor_from_args(args),
                 goal_source=args.goal_source,
                 constraint_row=not args.no_constraint_row,
+                narrow_passages=args.narrow_passages,
             ),
             workers=args.workers if args.workers is not None else (os.cpu_count() or 1),
             ray_address=args.ray,

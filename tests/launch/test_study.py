@@ -10,6 +10,7 @@ import types
 
 import pytest
 
+from agent.corridor import CorridorConfig
 from launch import mission_runners, study
 from launch.collect import DEFAULT_SCENARIO
 from launch.evaluate import main as evaluate_main
@@ -261,3 +262,21 @@ def test_a_study_flies_in_slices_and_only_the_conditions_asked(tmp_path, monkeyp
         run_study(two, ["direct"], tmp_path / "x", quiet=True, conditions=[study.parse_condition("4@0.05")])
     with pytest.raises(StudyError, match="N@DENSITY"):
         study.parse_condition("8")
+
+
+def test_narrow_passages_is_a_setting_of_the_guided_planners_only():
+    """A study flown with narrow passages does not mix with one flown without (the CSV's settings
+    differ), and the expert's settings do not carry it (it has no scan guide)."""
+    scene = load_scenario(DEFAULT_SCENARIO)
+    on = study.FlightOptions(narrow_passages=True)
+    direct = study.PlannerSpec("direct", "direct")
+    expert = study.PlannerSpec("expert", "expert", budget_s=0.35)
+    assert study.settings(direct, scene, on)["narrow_passages"] is True
+    assert "narrow_passages" not in study.settings(direct, scene, study.FlightOptions())
+    assert "narrow_passages" not in study.settings(expert, scene, on)
+    planner = study._factory(direct, scene, on)(0)
+    assert planner.guide is None  # direct aims straight unless a goal source says otherwise
+    corridor = CorridorConfig(clearance_m=0.3, share=0.5)
+    guided_options = dataclasses.replace(on, goal_source="scan_memory", corridor=corridor)
+    guided = study._factory(direct, scene, guided_options)(0)
+    assert guided.guide.config.narrow_clearances_m == (0.3,)

@@ -52,3 +52,5 @@ def test_distributed_refuses_what_the_runtime_cannot_fly():
     )  # fmt: skip
     expert = swarm_flags(PlannerSpec("expert", "expert", budget_s=0.35), FlightOptions())
     assert expert == ("--planner", "expert", "--budget-s", "0.35")
+    with pytest.raises(StudyError, match="narrow-passages"):
+        swarm_flags(learned, FlightOptions(narrow_passages=True))
