@@ -464,6 +464,8 @@ def _guide(
     best: tuple[np.ndarray, np.ndarray | None, float] | None = None
     best_cost = np.inf
     for clearance in (config.clearance_m, *config.narrow_clearances_m):
+        if best is not None and best_cost - config.narrow_saving_m <= dist_goal:
+            break  # no route is shorter than the straight line: none narrower can win by the saving
         at = (
             config
             if clearance == config.clearance_m
