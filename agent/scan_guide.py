@@ -452,7 +452,8 @@ def _guide(
     """(local goal, the chosen route's exit cell or None when the straight line is clear, the
     clearance the route keeps). prefer: the last exit (ego frame) for the hysteresis; blocked (B, 3):
     ego points whose surroundings the path must avoid, except near the drone and the goal. Tries
-    config.clearance_m, then each of config.narrow_clearances_m while no route leaves the grid."""
+    config.clearance_m, then each of config.narrow_clearances_m, and takes a narrower route where no
+    wider one exists or it is config.narrow_saving_m shorter."""
     goal = np.asarray(goal_rel, float).reshape(3)
     pts = _finite(points)
     dist_goal = float(np.linalg.norm(goal))
@@ -479,8 +480,6 @@ def _guide(
         # standard route goes round the passage (or out through the unseen parts of its walls).
         if best is None or cost < best_cost - config.narrow_saving_m:
             best, best_cost = (target, exit_cell, clearance), cost
-        if exit_cell is None:
-            break  # the straight line is in sight: nothing narrower can be shorter
     # Boxed in at every clearance: nothing better to say than the goal's direction.
     return best if best is not None else (straight, None, config.clearance_m)
 

@@ -271,15 +271,20 @@ def _fill(
     n_dynamic = 0
     fraction = 0.0
     failures = 0
+
+    def refuse() -> None:
+        nonlocal failures
+        failures += 1
+        if failures > 50_000:
+            raise ScenarioError(
+                src, "world.density", f"could not reach density {density} (got {fraction:.3f})"
+            )
+
     while fraction < density:
         dynamic = n_dynamic < dynamic_fraction * (len(obstacles) + 1) - 1e-9
         ob = make_dynamic() if dynamic else make_static()
         if ob is None or not _is_clear(ob, keep, clearance):
-            failures += 1
-            if failures > 50_000:
-                raise ScenarioError(
-                    src, "world.density", f"could not reach density {density} (got {fraction:.3f})"
-                )
+            refuse()
             continue
         hits = _inside_sorted(samples, ob, 0.0)
         fresh = hits[~inside[hits]]
@@ -287,11 +292,7 @@ def _fill(
         if new_fraction >= density and abs(new_fraction - density) > abs(fraction - density) and obstacles:
             break
         if admit is not None and not admit(ob):
-            failures += 1
-            if failures > 50_000:
-                raise ScenarioError(
-                    src, "world.density", f"could not reach density {density} (got {fraction:.3f})"
-                )
+            refuse()
             continue
         inside[fresh] = True
         count += len(fresh)

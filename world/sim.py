@@ -606,12 +606,18 @@ class World:
     def _count_outside(self, agents: list[int]) -> None:
         """Count, for the agents that flew this tick, whether it ended outside the generator's
         region (the flight round the outside of a scene, rather than through it)."""
+        if not agents:
+            return
         region = self.expanded.region
-        for i in agents:
-            a = self._agents[i]
-            a.flying_ticks += 1
-            if region is not None and region.distance_outside(a.position)[0] > OUTSIDE_TOLERANCE_M:
-                a.outside_ticks += 1
+        outside = (
+            np.zeros(len(agents), bool)
+            if region is None
+            else region.distance_outside(np.array([self._agents[i].position for i in agents]))
+            > OUTSIDE_TOLERANCE_M
+        )
+        for i, out in zip(agents, outside, strict=True):
+            self._agents[i].flying_ticks += 1
+            self._agents[i].outside_ticks += int(out)
 
     def _hang_events(
         self, i: int, a: _Agent, tick: int, t_from: float, t_to: float, brake: bool
