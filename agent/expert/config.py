@@ -53,6 +53,9 @@ class ExpertConfig:
     sensed_extra_m: float = 0.5
     sensed_padding_m: float = 2.0
     guidance_resolution_m: float = 0.5
+    # Where that grid cuts the drone off from its goal (a passage narrower than the clearance plus
+    # half a cell: the closed corridor's), the grid is rebuilt once at this finer resolution.
+    guidance_fine_resolution_m: float = 0.25
     guidance_clearance_d: float = 2.0
     # A drone that has moved less than `stuck_distance_m` in `stuck_window_s` of sim time (and is not
     # at its goal) is stuck on an impassable route: the guide blocks that route ahead and solves again.
@@ -74,6 +77,11 @@ class ExpertConfig:
     limit_slack: float = 1e-3  # m/s, m/s^2: accepted excess over v_max / a_max (solver tolerance)
 
     def __post_init__(self) -> None:
+        if not 0 < self.guidance_fine_resolution_m <= self.guidance_resolution_m:
+            raise ValueError(
+                "ExpertConfig.guidance_fine_resolution_m must be in (0, guidance_resolution_m], got "
+                f"{self.guidance_fine_resolution_m}"
+            )
         if self.guidance_scope not in GUIDANCE_SCOPES:
             raise ValueError(
                 f"ExpertConfig.guidance_scope must be one of {GUIDANCE_SCOPES}, got {self.guidance_scope!r}"

@@ -198,10 +198,24 @@ class Guidance:
             near |= np.linalg.norm(self.centres - p, axis=1) <= radius_m
         near &= np.linalg.norm(self.centres - position, axis=1) > ahead_m[0]
         near &= np.linalg.norm(self.centres - self.goal, axis=1) > 1.0
-        count = int((near & self.free).sum())
+        near &= self.free
+        count = int(near.sum())
+        if not count:
+            return 0
         self.free[near] = False
         self._solve()
+        if not self.reaches_goal(position):
+            # The stuck route was the only one (a closed corridor's one passage): blocking it would
+            # leave the drone with no route at all, so keep it and let the planner wait it out.
+            self.free[near] = True
+            self._solve()
+            return 0
         return count
+
+    def reaches_goal(self, position: np.ndarray) -> bool:
+        """Does the drone at `position` join a grid route to the goal?"""
+        cell = self._start_cell(position)
+        return cell is not None and bool(np.isfinite(self.cost[cell]))
 
     def _cell(self, x: np.ndarray) -> int:
         ijk = np.clip(

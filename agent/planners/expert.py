@@ -205,14 +205,17 @@ class ExpertPlanner:
         stale = self._guidance is None or not np.array_equal(self._guidance.goal, goal)
         if stale or subset != self._guided_by:
             source = obstacles if subset is None else select_obstacles(obstacles, np.asarray(subset, int))
-            self._guidance = Guidance(
-                source,
-                scan.position,
-                goal,
-                clearance=c.guidance_clearance_d * self.config.radius,
-                resolution=c.guidance_resolution_m,
-                padding=padding,
-            )
+            for resolution in (c.guidance_resolution_m, c.guidance_fine_resolution_m):
+                self._guidance = Guidance(
+                    source,
+                    scan.position,
+                    goal,
+                    clearance=c.guidance_clearance_d * self.config.radius,
+                    resolution=resolution,
+                    padding=padding,
+                )
+                if self._guidance.reaches_goal(scan.position) or resolution <= c.guidance_fine_resolution_m:
+                    break
             self._guided_by = subset
             self.guidance_builds += 1
         self._check_stuck(scan)

@@ -87,6 +87,43 @@ def test_guidance_goes_through_a_gap_until_told_it_is_stuck_there():
     assert guide.visible(here, guide.local_goal(here, 4.0))
 
 
+# A wall across everything the grid spans (x = 2) with one square hole, 1 m a side, round the x axis:
+# the 0.5 m grid blocks every cell within 0.3 + 0.25 m of the wall, so it has no cell in the hole; the
+# 0.25 m grid (0.3 + 0.125 m) has one line of cells through it.
+HOLE = [
+    {"shape": "box", "center": [2.0, -10.5, 0.0], "half_size": [0.2, 10.0, 20.0]},
+    {"shape": "box", "center": [2.0, 10.5, 0.0], "half_size": [0.2, 10.0, 20.0]},
+    {"shape": "box", "center": [2.0, 0.0, -10.5], "half_size": [0.2, 0.5, 10.0]},
+    {"shape": "box", "center": [2.0, 0.0, 10.5], "half_size": [0.2, 0.5, 10.0]},
+]
+
+
+def test_a_hole_too_narrow_for_the_coarse_grid_is_found_on_the_fine_one():
+    msg, start, goal = obstacles_msg(HOLE), np.zeros(3), np.array([6.0, 0.0, 0.0])
+    assert not Guidance(msg, start, goal, clearance=0.3, resolution=0.5).reaches_goal(start)
+    fine = Guidance(msg, start, goal, clearance=0.3, resolution=0.25)
+    assert fine.reaches_goal(start)
+    here = np.array([1.0, 0.0, 0.0])
+    point = fine.local_goal(here, 4.0)
+    assert point[0] > 2.0 and abs(point[1]) < 0.25  # through the hole
+    # The hole is the only route: being stuck in front of it blocks nothing.
+    assert fine.block_route(here) == 0
+    assert fine.reaches_goal(here)
+
+
+def test_the_expert_flies_through_a_hole_its_coarse_grid_misses():
+    expanded = scenario([([-2.0, 0.0, 0.0], [6.0, 0.0, 0.0])], HOLE)
+    made = []
+
+    def make(i):
+        made.append(ExpertPlanner(DRONE, i))
+        return made[-1]
+
+    result = run_inprocess(expanded, make)
+    assert result["success"], result["agents"]
+    assert made[0]._guidance.res == 0.25
+
+
 def test_guidance_never_aims_through_an_obstacle_when_the_goal_is_near():
     msg = obstacles_msg([{"shape": "cylinder", "center": [1.5, 0, 0], "radius": 0.4, "half_length": 5.0}])
     guide = Guidance(msg, start=np.zeros(3), goal=np.array([3.0, 0.0, 0.0]), clearance=0.3)
