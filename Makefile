@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 run: $(STAMP)
-	$(PY) launch/swarm.py --n 16
+	$(PY) launch/swarm.py --n 16 --rtf auto
 
 lint: $(STAMP)
 	$(PY) -m ruff check .

@@ -17,6 +17,7 @@ from agent.planners import PLANNERS, DroneConfig, make_planner
 from agent.policy.config import GNN_LAYERS
 from agent.projection_daqp import QP_SOLVERS
 from agent.scan_guide import GOAL_SOURCES
+from agent.warm_up import warm_up
 from comms.exit import run_then_exit
 from comms.layer_routes import LAYER_ROUTES, RouteConfig
 from comms.session import ZenohOptions, add_zenoh_args
@@ -120,9 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.scenario)
         config = DroneConfig.from_scenario(scenario)
         # Sim time must repeat exactly: cold QP solves (see agent.projection.Projector).
-        planner = make_planner(
-            args.planner,
-            config,
+        options = dict(
             checkpoint=args.checkpoint,
             warm_start=not args.sim_time,
             agent_id=args.id,
@@ -133,6 +132,11 @@ def main(argv: list[str] | None = None) -> int:
             qp=args.qp,
             gnn_layers=args.gnn_layers,
         )
+        planner = make_planner(args.planner, config, **options)
+        if not args.sim_time:
+            # Real time: the process's first plans are slow; spend them before the first scan.
+            spent = warm_up(make_planner(args.planner, config, **options), 1.0 / scenario.sensing.rate_hz)
+            logging.getLogger(__name__).info("warmed up in %.2f s", spent)
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"agent {args.id}: {err}", file=sys.stderr)
         return 2

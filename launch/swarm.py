@@ -99,6 +99,7 @@ from comms.security import (
 from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions
 from launch.processes import ProcessGroup, format_ids, parse_ids
 from launch.viz import SUBSCRIBED_LINE
+from world.pacing import PaceConfig
 from world.scenarios import ScenarioError, expand, load_scenario
 from world.sim import RESULT_SCHEMA_VERSION, write_result
 
@@ -402,6 +403,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
     parser.add_argument("--sim-time", action="store_true", help="lockstep ticks (deterministic per seed)")
+    parser.add_argument(
+        "--rtf",
+        default=None,
+        metavar="X|auto",
+        help="real time: run the world's clock at X times wall time (0.25 <= X <= 1; the agents still plan"
+        " asynchronously and a late plan is still late), or 'auto': the fastest pace at which the"
+        " agents answer 99 %% of scans in time, found during the run (world/pacing.py; default: 1)",
+    )
     parser.add_argument("--timeout", type=float, default=None, help="mission timeout in sim seconds")
     parser.add_argument(
         "--tick-deadline",
@@ -527,6 +536,7 @@ class Progress:
         self.poses = bus.mailbox("poses", keys.WORLD_POSES)
         self.result_seen = threading.Event()
         self.events: list[dict] = []  # the world's events as they were published
+        self._paces: list[tuple[float, float]] = []  # (wall s, sim s) at each line, for the live pace
         bus.subscribe("result", keys.WORLD_RESULT, lambda key, msg: self.result_seen.set())
         bus.subscribe("event", keys.WORLD_EVENTS, lambda key, msg: self.events.append(dict(msg)))
 
@@ -547,8 +557,15 @@ class Progress:
         return (
             f"tick {clock['tick']:5d}  t={clock['t']:6.2f}s  flying {count.get('flying', 0):3d}  "
             f"reached {count.get('reached', 0):3d}  collided {count.get('collided', 0):3d}  "
-            f"killed/lost {count.get('killed', 0) + count.get('lost', 0):3d}"
+            f"killed/lost {count.get('killed', 0) + count.get('lost', 0):3d}{self._pace(float(clock['t']))}"
         )
+
+    def _pace(self, t: float) -> str:
+        """The clock's pace over the last few seconds of wall time (sim s per wall s), as text."""
+        now = time.monotonic()
+        self._paces = [p for p in self._paces if now - p[0] <= 3.0] + [(now, t)]
+        (w0, t0), (w1, t1) = self._paces[0], self._paces[-1]
+        return f"  pace {(t1 - t0) / (w1 - w0):4.2f}x" if w1 - w0 >= 1.0 else ""
 
 
 def limits_mismatch(checkpoint: Path, scenario: object) -> str | None:
@@ -621,6 +638,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.remote and not args.remote_timeout > 0:
         print(f"swarm: --remote-timeout must be positive seconds, got {args.remote_timeout}", file=sys.stderr)
         return 2
+    if args.rtf is not None:
+        try:
+            PaceConfig.parse(args.rtf)
+        except ValueError as err:
+            print(f"swarm: {err}", file=sys.stderr)
+            return 2
+        if args.sim_time:
+            print("swarm: --rtf serves real time only: sim time waits for every plan", file=sys.stderr)
+            return 2
     if args.tick_deadline is not None and not args.tick_deadline > 0:
         print(f"swarm: --tick-deadline must be positive seconds, got {args.tick_deadline}", file=sys.stderr)
         return 2
@@ -766,6 +792,8 @@ def main(argv: list[str] | None = None) -> int:
             ]
             if args.sim_time:
                 world_argv.append("--sim-time")
+            elif args.rtf is not None:
+                world_argv += ["--rtf", args.rtf]
             if args.timeout is not None:
                 world_argv += ["--timeout", str(args.timeout)]
             if args.tick_deadline is not None:
@@ -1542,12 +1570,16 @@ def headroom_line(result: dict, worst: float, mean: float) -> str:
         f"CPU: {len(agents)} agents {agents_cpu:.1f} cores, the world {world_cpu:.1f},"
         f" of the machine's {os.cpu_count() or 1}"
     )
+    rtf = m.get("real_time_factor") or {}
+    achieved = rtf.get("achieved")
+    clock = "real time" if rtf.get("setting", "1") == "1" else f"the clock (--rtf {rtf['setting']})"
+    pace = f"; the clock ran at {achieved:.2f}x real time" if achieved else ""
     if worst < BEHIND_MIN or mean < BEHIND_MEAN:
         return (
-            f"swarm: the agents FELL BEHIND real time (answered in time min {worst:.0%}, mean {mean:.0%});"
-            f" {used}: fly fewer drones, --sim-time, or a bigger machine"
+            f"swarm: the agents FELL BEHIND {clock} (answered in time min {worst:.0%}, mean {mean:.0%}"
+            f"{pace}); {used}: --rtf auto, fewer drones, --sim-time, or a bigger machine"
         )
-    return f"swarm: real time kept (answered in time min {worst:.0%}, mean {mean:.0%}); {used}"
+    return f"swarm: {clock} kept (answered in time min {worst:.0%}, mean {mean:.0%}{pace}); {used}"
 
 
 def age_line(ages: dict) -> str:

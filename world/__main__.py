@@ -13,6 +13,7 @@ from comms.bus import Bus
 from comms.exit import run_then_exit
 from comms.session import ZenohOptions, add_zenoh_args
 from world.node import WorldNode, WorldNodeConfig
+from world.pacing import PaceConfig
 from world.scenarios import ScenarioError, expand, load_scenario
 from world.sim import World
 
@@ -24,6 +25,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=None, help="default: the scenario's")
     parser.add_argument("--timeout", type=float, default=None, help="mission timeout, sim seconds")
     parser.add_argument("--sim-time", action="store_true")
+    parser.add_argument(
+        "--rtf",
+        default="1",
+        help="real time: the clock's pace, sim seconds per wall second, in [0.25, 1], or 'auto' to find"
+        " the fastest pace at which the agents answer 99 %% of scans in time (default: 1)",
+    )
     parser.add_argument("--planner", default="unknown", help="recorded in the result file")
     parser.add_argument("--result", default=None, help="where to write the world's result JSON")
     parser.add_argument("--tick-deadline", type=float, default=10.0, help="sim time: wall s to wait per tick")
@@ -44,6 +51,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="world: %(levelname)s %(message)s")
     try:
+        pace = PaceConfig.parse(args.rtf)
+        if args.sim_time and (pace.auto or pace.rtf != 1.0):
+            raise ValueError("--rtf: sim time has no pace (each tick waits for every answer)")
         world = build_world(args.scenario, args.n, args.seed, args.timeout)
     except (ScenarioError, ValueError) as err:
         print(f"world: {err}", file=sys.stderr)
@@ -54,6 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         tick_deadline_s=args.tick_deadline,
         startup_timeout_s=args.startup_timeout,
         result_path=Path(args.result) if args.result else None,
+        pace=pace,
     )
     with Bus(ZenohOptions.from_args(args), name="world") as bus:
         node = WorldNode(world, bus, config)

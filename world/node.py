@@ -20,6 +20,7 @@ import numpy as np
 from comms import keys
 from comms.bus import Bus
 from comms.messages import ClockMode
+from world.pacing import PaceConfig, Pacer
 from world.sim import Event, World, result_to_json, write_result
 
 log = logging.getLogger(__name__)
@@ -32,6 +33,7 @@ class WorldNodeConfig:
     tick_deadline_s: float = 10.0  # sim time: longest wall-clock wait for one tick's trajectories
     startup_timeout_s: float = 60.0  # longest wait for every agent's presence before tick 0
     result_path: Path | None = None
+    pace: PaceConfig = PaceConfig()  # real time: the clock's pace (world/pacing.py)
 
 
 @dataclass
@@ -58,6 +60,7 @@ class WorldNode:
         self.links = [AgentLink() for _ in range(world.n_agents)]
         self.scans_published = 0
         self.scan_round_ms: list[float] = []  # wall ms of each LiDAR round (all flying drones)
+        self.pacer = Pacer(config.pace)
         self._left: set[int] = set()  # agents whose presence vanished (set from a Zenoh thread)
         self._killed_notices: set[int] = set()
         self._lock = threading.Lock()
@@ -116,8 +119,10 @@ class WorldNode:
         # subscribes to it).
         self.bus.publish("obstacles", keys.WORLD_OBSTACLES, self.world.obstacle_snapshot())
 
-    def _publish_scans(self) -> None:
+    def _publish_scans(self) -> int:
+        """Cast and send every flying drone's scan; returns how many were sent."""
         w = self.world
+        sent = 0
         start = time.perf_counter()
         # Each scan is sent as soon as it is cast, while the next are cast: in real time an agent's
         # window to answer runs from its scan's arrival to the next tick, so the first drones of a
@@ -142,11 +147,15 @@ class WorldNode:
             )
             self.scans_published += 1
             self.links[i].asked += 1
+            sent += 1
         self.scan_round_ms.append((time.perf_counter() - start) * 1e3)
+        return sent
 
-    def _take_trajectories(self, tick: int) -> None:
+    def _take_trajectories(self, tick: int) -> int:
         """Commit every trajectory newer than the last one taken from its agent. One answering an
-        older scan than this tick's is late: flown in real time, dropped in sim time."""
+        older scan than this tick's is late: flown in real time, dropped in sim time. Returns how many
+        answered this tick's scan (in time)."""
+        in_time = 0
         for key, msg in self.trajs.latest().items():
             agent = keys.parse_agent_id(key)
             if not 0 <= agent < self.world.n_agents:
@@ -161,6 +170,7 @@ class WorldNode:
                     continue
             else:
                 link.answered += 1
+                in_time += 1
             link.ages[tick - msg["tick"]] = link.ages.get(tick - msg["tick"], 0) + 1
             link.plan_ms.append(float(msg["plan_ms"]))
             link.statuses[msg["status"]] = link.statuses.get(msg["status"], 0) + 1
@@ -168,6 +178,7 @@ class WorldNode:
                 self.world.commit(agent, float(msg["t0"]), msg["control_points"], float(msg["duration"]))
             except ValueError as err:  # validated by the codec already; keep flying the previous plan
                 log.warning("agent %d: trajectory rejected: %s", agent, err)
+        return in_time
 
     def _wait_for_answers(self) -> None:
         """Sim time: until each flying, present agent has answered this tick, or the deadline."""
@@ -228,17 +239,23 @@ class WorldNode:
         self.wait_for_agents()
         w = self.world
         start_wall = time.monotonic()
+        next_wall = start_wall  # real time: when the tick being flown ends on the wall clock
         self._publish_world([])
         while not self.stop.is_set() and not w.done():
             events = self._handle_departures()
             tick = w.tick
             self._publish_obstacles()
-            self._publish_scans()
+            asked = self._publish_scans()
             if self.config.sim_time:
                 self._wait_for_answers()
             else:
-                time.sleep(max(0.0, start_wall + (tick + 1) * w.tick_dt - time.monotonic()))
-            self._take_trajectories(tick)
+                next_wall += self.pacer.tick_wall_s(w.tick_dt)
+                time.sleep(max(0.0, next_wall - time.monotonic()))
+            in_time = self._take_trajectories(tick)
+            if not self.config.sim_time:
+                pace = self.pacer.observe(tick, asked, in_time)
+                if pace is not None:
+                    log.info("tick %d: real-time factor now %.3g", tick, pace)
             events += w.advance()
             self._publish_world(events)
         result = self.result(wall_s=time.monotonic() - start_wall)
@@ -283,10 +300,21 @@ class WorldNode:
                 "lidar_round_ms": _percentiles(self.scan_round_ms),
                 "commit_age_ticks": _ages(self.links),
                 "wall_s": wall_s,
+                "real_time_factor": None if self.config.sim_time else self._real_time_factor(wall_s),
                 "cpu_s": time.process_time(),  # the world process's, all threads, since it started
             },
         }
         return self.world.result(extra)
+
+    def _real_time_factor(self, wall_s: float) -> dict:
+        """The pace asked for and achieved: sim seconds flown per wall second over the whole run (the
+        first tick's wait for the agents excluded), the pace at the end and, under auto, each change."""
+        return {
+            "setting": self.config.pace.label(),
+            "achieved": self.world.t / wall_s if wall_s > 0 else None,
+            "final": self.pacer.pace,
+            "changes": list(self.pacer.changes),
+        }
 
 
 def _ages(links: list[AgentLink]) -> dict | None:

@@ -225,6 +225,28 @@ def test_interrupt_stops_every_child(tmp_path, crossing):
     assert not processes_mentioning(str(out)), "no orphans after Ctrl-C"
 
 
+def test_the_pace_is_checked_before_any_process_starts(tmp_path, crossing):
+    proc, _ = run_swarm(tmp_path, "--scenario", str(crossing), "--rtf", "2", timeout=60)
+    assert proc.returncode == 2 and "--rtf" in proc.stderr and "[0.25, 1]" in proc.stderr
+    proc, _ = run_swarm(tmp_path, "--scenario", str(crossing), "--rtf", "auto", "--sim-time", timeout=60)
+    assert proc.returncode == 2 and "real time only" in proc.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.slow
+def test_a_paced_clock_flies_the_mission_at_that_pace(tmp_path, crossing):
+    proc, result = run_swarm(
+        tmp_path, "--n", "4", "--scenario", str(crossing), "--timeout", "3", "--rtf", "0.5", timeout=120
+    )
+    assert proc.returncode == 0, proc.stderr
+    rtf = result["measurements"]["real_time_factor"]
+    assert rtf["setting"] == "0.5" and rtf["final"] == 0.5 and not rtf["changes"]
+    # Each tick lasts twice its sim time on the wall clock (a slow machine can only make it slower).
+    assert 0.3 < rtf["achieved"] <= 0.5 + 1e-3
+    assert result["measurements"]["wall_s"] >= 2 * result["t_end"] - 0.1
+    assert "x real time" in proc.stdout
+
+
 @pytest.mark.slow
 def test_sixteen_agents_in_real_time(tmp_path):
     proc, result = run_swarm(tmp_path, "--n", "16", "--timeout", "20", timeout=300)
@@ -382,6 +404,10 @@ def test_the_summary_says_when_agents_fall_behind_real_time():
     assert "FELL BEHIND" in headroom_line(result, 0.98, 0.985)  # the mean below 99 %
     kept = headroom_line(result, 0.98, 0.995)
     assert kept.startswith("swarm: real time kept") and "2 agents 1.2 cores" in kept
+    # A paced run names its pace, and the pace it achieved.
+    result["measurements"]["real_time_factor"] = {"setting": "auto", "achieved": 0.42, "final": 0.4}
+    kept = headroom_line(result, 0.99, 0.995)
+    assert kept.startswith("swarm: the clock (--rtf auto) kept") and "0.42x real time" in kept
 
 
 def test_the_summary_says_how_old_the_flown_trajectories_were():
