@@ -293,7 +293,7 @@ class AgentNode:
         self._heard_tick: dict[int, int] = {}  # the newest tick each peer's messages claimed
         self._dropped: dict[int, str] = {}
         self.privileged: PrivilegedFeed | None = None
-        self._tracks_peers = planner.uses_layers or getattr(planner, "privileged", False)
+        self._tracks_peers = planner.uses_layers or planner.privileged
         self._scan_key = keys.scan(me)
         self.scans = bus.mailbox("scan", self._scan_key)
         self.slots = (
@@ -313,7 +313,7 @@ class AgentNode:
         # Every planner watches presence: the world's token (its death stops this agent) and the
         # peers' (a dead peer leaves the graph).
         bus.watch_presence(keys.ALL_PRESENCE, on_join=self._on_join, on_leave=self._on_leave)
-        if getattr(planner, "privileged", False):
+        if planner.privileged:
             self.privileged = PrivilegedFeed(
                 bus,
                 planner,

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from comms import keys
+from comms.ranges import format_ranges, parse_ranges
 
 # The key classes a fault can apply to (message kinds of comms/messages.py on agent keys).
 FAULT_CLASSES = ("layer", "traj", "scan")
@@ -195,36 +196,6 @@ _NO_LINK_FAULT = LinkFault()
 _GROUP_SEPARATORS = re.compile(r"[|/]")
 
 
-def _parse_ids(text: str, what: str) -> frozenset[int]:
-    ids: set[int] = set()
-    for item in text.split(","):
-        item = item.strip()
-        m = re.fullmatch(r"(\d+)(?:-(\d+))?", item)
-        if m is None:
-            raise ValueError(f"{what}: {item!r} is not an agent id or a range like 0-3")
-        lo, hi = int(m.group(1)), int(m.group(2) if m.group(2) is not None else m.group(1))
-        if hi < lo:
-            raise ValueError(f"{what}: range {item!r} runs backwards")
-        ids.update(range(lo, hi + 1))
-    return frozenset(ids)
-
-
-def _ids_text(ids: Iterable[int]) -> str:
-    """Sorted ids with runs as ranges: {0, 1, 2, 5} -> '0-2,5'."""
-    out: list[str] = []
-    run: list[int] = []
-    for i in sorted(ids):
-        if run and i == run[-1] + 1:
-            run.append(i)
-            continue
-        if run:
-            out.append(str(run[0]) if len(run) == 1 else f"{run[0]}-{run[-1]}")
-        run = [i]
-    if run:
-        out.append(str(run[0]) if len(run) == 1 else f"{run[0]}-{run[-1]}")
-    return ",".join(out)
-
-
 @dataclass(frozen=True)
 class Partition:
     """From sim time `start_s` for `duration_s`, agents on different sides hear nothing of each other.
@@ -246,7 +217,7 @@ class Partition:
                 raise ValueError(f"agent ids must be non-negative ints, got {sorted(g, key=str)}")
             twice = seen & g
             if twice:
-                raise ValueError(f"agents {_ids_text(twice)} are in two groups of one partition")
+                raise ValueError(f"agents {format_ranges(twice)} are in two groups of one partition")
             seen |= g
         object.__setattr__(self, "groups", tuple(sorted(groups, key=min)))
         for name in ("start_s", "duration_s"):
@@ -270,7 +241,8 @@ class Partition:
             start_s, duration_s = float(start), float(duration)
         except ValueError:
             raise ValueError(f"partition {text!r}: START and DURATION must be seconds") from None
-        groups = tuple(_parse_ids(g, f"partition {text!r}") for g in _GROUP_SEPARATORS.split(groups_text))
+        sides = _GROUP_SEPARATORS.split(groups_text)
+        groups = tuple(frozenset(parse_ranges(g, f"partition {text!r}")) for g in sides)
         return cls(groups, start_s, duration_s)
 
     @property
@@ -296,10 +268,10 @@ class Partition:
         return self.start_s - eps <= t < self.end_s - eps
 
     def to_text(self) -> str:
-        return "/".join(_ids_text(g) for g in self.groups) + f"@{self.start_s!r}:{self.duration_s!r}"
+        return "/".join(format_ranges(g) for g in self.groups) + f"@{self.start_s!r}:{self.duration_s!r}"
 
     def describe(self) -> str:
-        sides = " | ".join(_ids_text(g) for g in self.groups)
+        sides = " | ".join(format_ranges(g) for g in self.groups)
         return f"partition {sides} | the rest, from {self.start_s:g} s for {self.duration_s:g} s"
 
     def as_dict(self) -> dict[str, Any]:

@@ -42,7 +42,8 @@ from agent.policy.files import write_json_atomically
 from agent.policy.safe_set import SafeSetLabeller, cloud_without_self, joint_cloud, sample_trajectories
 from agent.policy.training import end_point_angles
 from agent.projection import Projector
-from launch.evaluate import parse_seeds, progress_bar, progress_line
+from comms.ranges import parse_ranges
+from launch.evaluation.progress import progress_bar, progress_line
 from world.inprocess import run_inprocess
 from world.scenarios import ScenarioError, expand, load_scenario
 from world.sim import World
@@ -267,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     try:
-        seeds = parse_seeds(args.seeds)
+        seeds = list(parse_ranges(args.seeds, "--seeds"))
         load_scenario(args.scenario)
     except (ScenarioError, ValueError) as err:
         print(f"collect: {err}", file=sys.stderr)

@@ -42,9 +42,10 @@ from typing import Any
 from agent.plan_slots import PLAN_SLOT_DIR
 from comms import keys
 from comms.bus import Bus
+from comms.ranges import format_ranges, parse_ranges
 from comms.security import LAUNCHER_USER, HostCredentials, HostSecurity, SecurityError, agent_user
 from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions
-from launch.processes import ProcessGroup, format_ids, parse_ids
+from launch.processes import ProcessGroup
 
 ROOT = Path(__file__).resolve().parents[1]
 FORKABLE_PLANNERS = ("direct", "learned", "expert")  # what launch/zygote.py knows how to preload
@@ -371,14 +372,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
         creds = HostCredentials.load(args.credentials)
-        agents = parse_ids(args.agents)
+        agents = parse_ranges(args.agents, "--agents")
     except (SecurityError, ValueError) as err:
         print(f"host: {err}", file=sys.stderr)
         return 2
     if agents != creds.agents:
         print(
-            f"host: --agents {format_ids(agents)} but the host file {args.credentials} is for host"
-            f" {creds.name!r} with agents {format_ids(creds.agents)}",
+            f"host: --agents {format_ranges(agents)} but the host file {args.credentials} is for host"
+            f" {creds.name!r} with agents {format_ranges(creds.agents)}",
             file=sys.stderr,
         )
         return 2
@@ -435,7 +436,7 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"host: {creds.name!r}: router at {router.endpoint} joined the run's router at"
                 f" {creds.endpoint}"
-                f" ({'secured' if security else '--insecure run'}); agents {format_ids(creds.agents)},"
+                f" ({'secured' if security else '--insecure run'}); agents {format_ranges(creds.agents)},"
                 f" planner {planner}; run folder {run_dir}"
             )
             launcher = HostLauncher(args, creds, run_dir, router, security, planner, checkpoint)

@@ -283,33 +283,6 @@ class ProcessGroup:
         return {name: child.exit_code for name, child in self.children.items()}
 
 
-def parse_ids(text: str) -> tuple[int, ...]:
-    """Agent ids as a command line gives them: `8-15`, `3`, `0,2,5-7` (sorted, no repeats).
-    ValueError naming what is wrong."""
-    ids: set[int] = set()
-    for part in str(text).split(","):
-        lo, dash, hi = part.strip().partition("-")
-        try:
-            first, last = int(lo), int(hi if dash else lo)
-        except ValueError:
-            raise ValueError(f"agent ids must look like 8-15, 3 or 0,2,5-7, got {text!r}") from None
-        if first < 0 or last < first:
-            raise ValueError(f"agent range {part.strip()!r} in {text!r} must be non-negative and ascending")
-        ids.update(range(first, last + 1))
-    return tuple(sorted(ids))
-
-
-def format_ids(ids: tuple[int, ...] | list[int]) -> str:
-    """The inverse of parse_ids, with ranges: (8, 9, 10, 12) -> '8-10,12'."""
-    out: list[str] = []
-    for k in sorted(ids):
-        if out and k == int(out[-1].rsplit("-", 1)[-1]) + 1:
-            out[-1] = f"{out[-1].split('-')[0]}-{k}"
-        else:
-            out.append(str(k))
-    return ",".join(out)
-
-
 def pid_gone(pid: int) -> bool:
     """No such process, or only its zombie (dead, not yet reaped by its parent)."""
     try:

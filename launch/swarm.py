@@ -82,6 +82,7 @@ from comms.faults import (
     sim_seconds,
 )
 from comms.layer_routes import LAYER_ROUTES
+from comms.ranges import format_ranges, parse_ranges
 from comms.recorder import Recorder
 from comms.security import (
     HOSTS_DIR,
@@ -97,7 +98,7 @@ from comms.security import (
     write_client_config,
 )
 from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions
-from launch.processes import ProcessGroup, format_ids, parse_ids
+from launch.processes import ProcessGroup
 from launch.viz import SUBSCRIBED_LINE
 from world.pacing import PaceConfig
 from world.scenarios import ScenarioError, expand, load_scenario
@@ -182,7 +183,7 @@ class RemoteSpec:
     def parse(cls, text: str) -> RemoteSpec:
         name, eq, ids = text.rpartition("=")
         try:
-            spec = cls(check_host_name(name) if eq else None, parse_ids(ids))
+            spec = cls(check_host_name(name) if eq else None, parse_ranges(ids, "agent ids"))
         except ValueError as err:
             raise argparse.ArgumentTypeError(
                 f"--remote-agents expects [NAME=]IDS (e.g. 8-15 or gpu1=8-15): {err}"
@@ -1012,8 +1013,8 @@ def write_host_files(
         path = creds.write(run_dir / HOSTS_DIR / f"{name}.json")
         files[name] = path
         print(
-            f"swarm: remote host {name!r}: agents {format_ids(ids)}: copy {path} there and run"
-            f" python launch/host.py --connect {router.endpoint} --agents {format_ids(ids)}"
+            f"swarm: remote host {name!r}: agents {format_ranges(ids)}: copy {path} there and run"
+            f" python launch/host.py --connect {router.endpoint} --agents {format_ranges(ids)}"
             f" --credentials {path.name}"
         )
     return files
@@ -1032,7 +1033,7 @@ def wait_for_remote(
         present = keys.agent_ids(bus.alive())
         missing = {h: set(ids) - present for h, ids in args.remote.items() if set(ids) - present}
         if not missing:
-            where = ", ".join(f"{h}: {format_ids(ids)}" for h, ids in args.remote.items())
+            where = ", ".join(f"{h}: {format_ranges(ids)}" for h, ids in args.remote.items())
             print(f"swarm: remote agents present ({where})")
             return True
         now = time.monotonic()
@@ -1053,9 +1054,9 @@ def wait_for_remote(
         return False
     for host, ids in missing.items():
         print(
-            f"swarm: remote host {host!r}: agents {format_ids(sorted(ids))} not present after"
+            f"swarm: remote host {host!r}: agents {format_ranges(sorted(ids))} not present after"
             f" {args.remote_timeout:g} s: run python launch/host.py --connect ENDPOINT --agents"
-            f" {format_ids(args.remote[host])} --credentials {host_files[host].name} on that host"
+            f" {format_ranges(args.remote[host])} --credentials {host_files[host].name} on that host"
             f" (its host file: {host_files[host]})",
             file=sys.stderr,
         )

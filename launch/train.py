@@ -40,7 +40,8 @@ from agent.policy.training import (
     train,
 )
 from agent.scan_guide import GOAL_SOURCES
-from launch.evaluate import evaluate, parse_seeds
+from comms.ranges import parse_ranges
+from launch.evaluation.missions import evaluate
 from world.sim import attitude_from_acceleration
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -234,7 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="the network reads neither acceleration nor attitude (against copying the expert's turn)",
     )
-    # The paper's ablations (launch/study.py MODEL_PLANNERS): each trains its own model from scratch.
+    # The paper's ablations (launch/evaluation/study.py MODEL_PLANNERS): each trains its own model from
+    # scratch.
     parser.add_argument(
         "--no-gnn",
         action="store_true",
@@ -348,7 +350,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"train: leaving out {m.meta['file']} (the expert failed there)", flush=True)
             if not missions:
                 raise DatasetError("every expert mission failed: nothing to learn from (--include-failed)")
-        eval_seeds = parse_seeds(args.eval_seeds) if args.eval_seeds.strip() else []
+        eval_seeds = list(parse_ranges(args.eval_seeds, "--eval-seeds")) if args.eval_seeds.strip() else []
         if args.eval_every < 1:
             raise ValueError("--eval-every must be >= 1")
     except (DatasetError, ValueError) as err:

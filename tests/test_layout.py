@@ -57,3 +57,103 @@ def test_only_comms_imports_zenoh(path: Path) -> None:
         return
     bad = sorted(m for m in imported_modules(path) if m == "zenoh" or m.startswith("zenoh."))
     assert not bad, f"{path.relative_to(ROOT)} imports zenoh: only comms/ may"
+
+
+# --- the import graph ----------------------------------------------------------------------------
+
+PROJECT = ("agent", "world", "comms", "launch")
+# The packages by floor, lowest first: a package imports only from its own floor or below.
+FLOORS = {"comms": 0, "world": 1, "agent": 2, "launch": 3}
+# The arrows that still run up a floor (world/ using the agent's trajectory type and, for the in-process
+# harness, its planner types): to be moved to a floor both stand on. No new one may appear.
+KNOWN_UPWARD = {
+    ("world/benchmarks.py", "agent.trajectory"),
+    ("world/inprocess.py", "agent.planners.base"),
+    ("world/inprocess.py", "agent.trajectory"),
+    ("world/sim.py", "agent.trajectory"),
+    ("world/tracking.py", "agent.trajectory"),
+}
+
+
+def project_files() -> list[Path]:
+    return [p for package in PROJECT for p in sorted((ROOT / package).rglob("*.py"))]
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Project module -> the project modules it imports (a `from package import module` counts as the
+    module when it is one, else as the package)."""
+    modules = {module_name(p): p for p in project_files()}
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        targets = set()
+        for m in imported_modules(path):
+            while m and m not in modules:
+                m = m.rpartition(".")[0]
+            if m and m != name:
+                targets.add(m)
+        graph[name] = targets
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_the_cycle_finder_finds_a_cycle() -> None:
+    assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_no_module_imports_itself_round_a_circle() -> None:
+    found = cycles(import_graph())
+    assert not found, f"import cycles: {found}"
+
+
+def test_packages_import_only_from_their_floor_or_below() -> None:
+    upward = set()
+    for path in project_files():
+        here = path.relative_to(ROOT).parts[0]
+        for m in imported_modules(path):
+            there = m.split(".")[0]
+            if there in FLOORS and FLOORS[there] > FLOORS[here]:
+                upward.add((str(path.relative_to(ROOT)), m))
+    new = sorted(upward - KNOWN_UPWARD)
+    assert not new, f"imports that run up a floor ({' < '.join(FLOORS)}): {new}"
+    gone = sorted(KNOWN_UPWARD - upward)
+    assert not gone, f"no longer imported, drop from KNOWN_UPWARD: {gone}"

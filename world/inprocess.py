@@ -69,9 +69,7 @@ def run_inprocess(
     horizon = expanded.scenario.limits.horizon
     planners = [make_planner(i) for i in world.possible_agents]
     if lidar is None:
-        lidar = not all(
-            getattr(p, "privileged", False) and not getattr(p, "reads_scan", False) for p in planners
-        )
+        lidar = not all(p.privileged and not p.reads_scan for p in planners)
     statuses: dict[str, int] = {}
     plan_ms: list[float] = []
     layer_msgs: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # sender -> (position, (L, G) features)
@@ -106,7 +104,7 @@ def run_inprocess(
         for i in flying:
             planner = planners[i]
             neighbours = {}
-            if getattr(planner, "uses_layers", False):
+            if planner.uses_layers:
                 radius = planner.config.sensing_range
                 neighbours = {
                     j: feats

@@ -85,6 +85,10 @@ class Planner(Protocol):
 
     name: str
     uses_layers: bool  # does it exchange swarm/<id>/layer<k> messages?
+    # Does it read the world's exact obstacles and the other drones' committed trajectories
+    # (observe_obstacles, observe_trajectory: the expert's privileged feed)?
+    privileged: bool
+    reads_scan: bool  # does it need the LiDAR's points? (False: the world may skip casting them)
 
     def infer(self, scan: ScanInput, neighbours: Mapping[int, np.ndarray]) -> Inference: ...
 

@@ -36,6 +36,7 @@ class DaggerPlanner:
     name = "dagger"
     uses_layers = True  # the learner's layer messages
     privileged = False  # the learner needs its LiDAR
+    reads_scan = True
 
     def __init__(
         self,

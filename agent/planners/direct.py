@@ -19,6 +19,8 @@ from agent.trajectory import N_CONTROL_POINTS, q_from_control_points
 class DirectPlanner:
     name = "direct"
     uses_layers = False
+    privileged = False
+    reads_scan = True
 
     def __init__(
         self,

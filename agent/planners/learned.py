@@ -20,6 +20,8 @@ from agent.projection_daqp import make_projector
 class LearnedPlanner:
     name = "learned"
     uses_layers = True
+    privileged = False
+    reads_scan = True
 
     def __init__(
         self,

@@ -2,7 +2,8 @@
 checkpoint's PolicyConfig is that model.
 
 launch/reproduce.py `--ablation NAME` applies `train_options` to every train stage of a recipe (the data
-stages are shared), and launch/study.py refuses a checkpoint flown under a name whose `check` fails.
+stages are shared), and the study (launch/evaluation/study.py) refuses a checkpoint flown under a name
+whose `check` fails.
 
 The shipped recipe already trains the max-pool encoder (the paper's "w/o DMoN"; DMoN's losses stayed at
 their uninformative start, docs/NOTES.md), so its own model *is* `no_dmon`, and the DMoN contrast runs the

@@ -67,6 +67,8 @@ class RecordingPlanner:
 
     name = "recording"
     uses_layers = True
+    privileged = False
+    reads_scan = True
 
     def __init__(self) -> None:
         self.config = type("C", (), {"sensing_range": 100.0, "horizon": 1.0})()

@@ -32,7 +32,8 @@ def test_unknown_planner_lists_the_valid_ones():
 def test_expert_is_privileged_and_checks_its_budget():
     expert = make_planner("expert", CONFIG, agent_id=3, budget_s=0.35)
     assert expert.privileged and not expert.uses_layers
-    assert not getattr(make_planner("direct", CONFIG), "privileged", False)
+    direct = make_planner("direct", CONFIG)
+    assert not direct.privileged and direct.reads_scan
     with pytest.raises(ValueError, match="budget-s must be positive"):
         make_planner("expert", CONFIG, budget_s=0.0)
 

@@ -15,7 +15,7 @@ from agent.policy.model import PolicyNet
 from agent.policy.runtime import LearnedPolicy
 from agent.projection import Limits
 from agent.scan_guide import MEMORY_CALLS, ScanGuide, ScanGuideConfig, guide_for
-from launch.evaluate import _planner_for
+from launch.evaluation.missions import planner_for
 
 R = 4.0
 GOAL = np.array([14.0, 0.0, 0.0])
@@ -161,9 +161,9 @@ def test_planners_stagger_the_phase_by_agent_id():
     direct = make_planner("direct", CONFIG, goal_source="scan_guide", guide_every=3, agent_id=7)
     assert (direct.guide.config.route_every, direct.guide.config.route_phase) == (3, 1)
     assert make_planner("direct", CONFIG, goal_source="scan_guide").guide.config.route_every == 1
-    # The in-process harness: evaluate's factory as launch/study.py binds it (positionally, then
+    # The in-process harness: evaluate's factory as the study binds it (positionally, then
     # make(agent_id)) and as evaluate binds guide_every.
-    bound = functools.partial(_planner_for, "direct", CONFIG, None, None, None, True, None, "scan_guide")
+    bound = functools.partial(planner_for, "direct", CONFIG, None, None, None, True, None, "scan_guide")
     assert bound(5).guide.config.route_every == 1
     staggered = functools.partial(bound, guide_every=4)
     assert [staggered(i).guide.config.route_phase for i in range(5)] == [0, 1, 2, 3, 0]

@@ -284,7 +284,7 @@ def test_partition_syntax_and_sides() -> None:
     [
         ("0-3|4-7", "GROUPS@START:DURATION"),
         ("0-3|4-7@5", "GROUPS@START:DURATION"),
-        ("0-3|x@5:10", "'x' is not an agent id"),
+        ("0-3|x@5:10", "'x' in 'x' is not a number or a range"),
         ("3-1@0:1", "runs backwards"),
         ("0-3|3-5@0:1", "agents 3 are in two groups"),
         ("0-3@-1:1", "start"),

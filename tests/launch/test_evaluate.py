@@ -9,7 +9,7 @@ import pytest
 
 from agent.corridor import CorridorConfig
 from launch.collect import DEFAULT_SCENARIO
-from launch.evaluate import collision_kinds, evaluate, with_density
+from launch.evaluation.missions import collision_kinds, evaluate, with_density
 from world.scenarios import expand, load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -11,6 +11,7 @@ import pytest
 from agent.__main__ import main as agent_main
 from agent.__main__ import parse_args as agent_args
 from launch import evaluate, swarm
+from launch.evaluation import missions
 from tests.launch.test_swarm import CROSSING, processes_mentioning, run_swarm
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -67,22 +68,22 @@ def test_evaluate_refuses_a_rate_below_one_and_with_a_protocol(capsys):
 def test_evaluate_staggers_the_drones_and_reports_the_rate(monkeypatch):
     """In process, one short mission: every drone's guide at the rate, its phase its id modulo it."""
     built = []
-    real = evaluate.make_planner
+    real = missions.make_planner
 
     def recorded(*args, **kwargs):
         planner = real(*args, **kwargs)
         built.append((kwargs["agent_id"], planner.guide.config.route_every, planner.guide.config.route_phase))
         return planner
 
-    monkeypatch.setattr(evaluate, "make_planner", recorded)
-    report = evaluate.evaluate(
+    monkeypatch.setattr(missions, "make_planner", recorded)
+    report = missions.evaluate(
         DEFAULT, [1], timeout_s=0.5, planner="direct", goal_source="scan_guide", guide_every=3, quiet=True
     )
     assert report["guide_every"] == 3 and report["goal_source"] == "scan_guide"
     flown = built[1:]  # the first is evaluate's check before the sweep
     assert sorted(flown) == [(i, 3, i % 3) for i in range(len(flown))] and len(flown) >= 3
     monkeypatch.undo()
-    assert evaluate.evaluate(DEFAULT, [1], timeout_s=0.1, planner="direct", quiet=True)["guide_every"] == 1
+    assert missions.evaluate(DEFAULT, [1], timeout_s=0.1, planner="direct", quiet=True)["guide_every"] == 1
 
 
 def test_the_learned_planner_searches_its_route_every_other_tick_in_real_time_only():

@@ -12,6 +12,7 @@ import pytest
 from agent.__main__ import parse_args as agent_args
 from agent.projection_daqp import DAQPProjector
 from launch import evaluate, swarm
+from launch.evaluation import missions
 from tests.launch.test_swarm import CROSSING, processes_mentioning, run_swarm
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -71,15 +72,15 @@ def test_numpy_gnn_layers_are_the_learned_planners_default_in_real_time_only(cap
 
 def test_evaluate_builds_every_drones_projection_with_the_solver(monkeypatch):
     built = []
-    real = evaluate.make_planner
+    real = missions.make_planner
 
     def recorded(*args, **kwargs):
         planner = real(*args, **kwargs)
         built.append(type(planner.projector))
         return planner
 
-    monkeypatch.setattr(evaluate, "make_planner", recorded)
-    report = evaluate.evaluate(DEFAULT, [1], timeout_s=0.3, planner="direct", qp="daqp", quiet=True)
+    monkeypatch.setattr(missions, "make_planner", recorded)
+    report = missions.evaluate(DEFAULT, [1], timeout_s=0.3, planner="direct", qp="daqp", quiet=True)
     assert report["qp"] == "daqp"
     assert len(built) >= 3 and set(built) == {DAQPProjector}
 

@@ -1,5 +1,5 @@
-"""launch/study.py: the success-rate and travel-time study (Wilson intervals, the protocols' conditions,
-a resumable missions CSV, the missing-model error) and one tiny study flown end to end."""
+"""launch/evaluation/study.py: the success-rate and travel-time study (Wilson intervals, the protocols'
+conditions, a resumable missions CSV, the missing-model error) and one tiny study flown end to end."""
 
 from __future__ import annotations
 
@@ -11,10 +11,11 @@ import types
 import pytest
 
 from agent.corridor import CorridorConfig
-from launch import mission_runners, study
 from launch.collect import DEFAULT_SCENARIO
 from launch.evaluate import main as evaluate_main
-from launch.study import (
+from launch.evaluation import runners as mission_runners
+from launch.evaluation import study
+from launch.evaluation.study import (
     PROTOCOLS,
     Condition,
     FlightOptions,

@@ -1,11 +1,19 @@
-"""launch/mission_runners.py: the same tiny study flown in a local pool, as Ray tasks on a local Ray
+"""launch/evaluation/runners.py: the same tiny study flown in a local pool, as Ray tasks on a local Ray
 instance, and through the real processes (launch/swarm.py in sim time) gives the same rows."""
 
 from __future__ import annotations
 
 import pytest
 
-from launch.study import FlightOptions, PlannerSpec, Protocol, StudyError, read_rows, run_study, swarm_flags
+from launch.evaluation.study import (
+    FlightOptions,
+    PlannerSpec,
+    Protocol,
+    StudyError,
+    read_rows,
+    run_study,
+    swarm_flags,
+)
 
 # Two drones, one mission a scene (forest and corridor), 3 s of sim time: `direct` flies straight at its
 # goal, so the outcome is decided by the world alone and every runner must agree on it.

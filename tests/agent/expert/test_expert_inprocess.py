@@ -9,7 +9,6 @@ from agent.planners.base import Inference, Plan
 from agent.planners.direct import DirectPlanner
 from agent.planners.expert import ExpertPlanner
 from comms.messages import PlanStatus
-from launch.evaluate import parse_seeds
 from world.inprocess import run_inprocess
 
 
@@ -131,20 +130,13 @@ def test_guidance_never_aims_through_an_obstacle_when_the_goal_is_near():
     assert guide.visible(np.zeros(3), point) and abs(point[1]) > 0.5
 
 
-def test_parse_seeds():
-    assert parse_seeds("0-3") == [0, 1, 2, 3]
-    assert parse_seeds("5") == [5]
-    assert parse_seeds("0,2,5-6") == [0, 2, 5, 6]
-    with pytest.raises(ValueError):
-        parse_seeds(",")
-
-
 class _Recorder:
     """A planner that hovers and logs what it received and when (to pin the harness's tick order)."""
 
     name = "recorder"
     uses_layers = False
     privileged = True
+    reads_scan = False
 
     def __init__(self, agent_id, log):
         self.agent_id, self.log, self.config = agent_id, log, DRONE

@@ -26,7 +26,7 @@ from agent.policy.training import (
 )
 from launch.collect import DEFAULT_SCENARIO
 from launch.collect import main as collect_main
-from launch.evaluate import evaluate
+from launch.evaluation.missions import evaluate
 from launch.train import attitude_of
 from launch.train import main as train_main
 from world.scenarios import load_scenario

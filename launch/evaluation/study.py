@@ -32,18 +32,12 @@ from agent.planners import PLANNERS
 from agent.planners.base import DroneConfig
 from agent.policy.ablations import ABLATIONS
 from agent.policy.files import project_path
-from launch.evaluate import (
-    ExpertThroughProjection,
-    _planner_for,
-    collision_kinds,
-    progress_bar,
-    progress_line,
-    with_density,
-)
-from launch.mission_runners import Job, MissionError, run_distributed, run_pool, run_ray
+from launch.evaluation.missions import ExpertThroughProjection, collision_kinds, planner_for, with_density
+from launch.evaluation.progress import progress_bar, progress_line
+from launch.evaluation.runners import Job, MissionError, run_distributed, run_pool, run_ray
 from world.scenarios import ExpandedScenario, Scenario, ScenarioError, load_scenario
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 # The paper's two test scenes; each condition is derived from them by overriding N and density.
 DEFAULT_SCENES = ("scenarios/forest-d10-n8.yaml", "scenarios/corridor-d10-n8.yaml")
 EXPERT_BUDGET_S = 0.35  # the paper's MADER budget per optimisation
@@ -253,7 +247,7 @@ class FlightOptions:
 def _factory(spec: PlannerSpec, scenario: Scenario, options: FlightOptions) -> Callable[[int], Any]:
     """make(agent_id) for one planner in one scenario (picklable: the pool sends it to workers)."""
     return functools.partial(
-        _planner_for,
+        planner_for,
         spec.runtime,
         DroneConfig.from_scenario(scenario),
         spec.budget_s,

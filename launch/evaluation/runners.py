@@ -2,7 +2,7 @@
 one at a time through the real processes (`--distributed`: launch/swarm.py in sim time, Zenoh and all).
 
 Each runner takes the study's jobs and yields one CSV row per mission as it ends, in any order, so
-launch/study.py writes each row the moment it exists (a study stopped early keeps what it flew).
+the study (study.py) writes each row the moment it exists (a study stopped early keeps what it flew).
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ import yaml
 from world.inprocess import run_inprocess
 from world.scenarios import ExpandedScenario, expand, scenario_to_dict
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 Row = dict[str, Any]
-# (mission, its expanded world, the world's result dict) -> the CSV row: launch/study.py's mission_row.
+# (mission, its expanded world, the world's result dict) -> the CSV row: study.py's mission_row.
 RowOf = Callable[[Any, ExpandedScenario, dict[str, Any]], Row]
 
 
@@ -36,7 +36,7 @@ class Job:
     """One mission and what flies it: `make(agent_id)` builds a planner in process; `swarm_flags` are
     the same planner's launch/swarm.py flags (for --distributed)."""
 
-    mission: Any  # launch/study.py Mission
+    mission: Any  # study.py Mission
     make: Callable[[int], Any]
     swarm_flags: tuple[str, ...]
     row_of: RowOf
