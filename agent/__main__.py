@@ -14,6 +14,7 @@ from agent.corridor import add_corridor_args, corridor_from_args
 from agent.node import NodeConfig, run_agent
 from agent.plan_slots import parse_plan_slots
 from agent.planners import PLANNERS, DroneConfig, make_planner
+from agent.planners.base import Planner
 from agent.policy.config import GNN_LAYERS
 from agent.projection_daqp import QP_SOLVERS
 from agent.scan_guide import GOAL_SOURCES
@@ -21,7 +22,7 @@ from agent.warm_up import warm_up
 from comms.exit import run_then_exit
 from comms.layer_routes import LAYER_ROUTES, RouteConfig
 from comms.session import ZenohOptions, add_zenoh_args
-from world.scenarios import ScenarioError, load_scenario
+from world.scenarios import Scenario, ScenarioError, load_scenario
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -102,6 +103,26 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+def planner_from_args(args: argparse.Namespace, scenario: Scenario) -> Planner:
+    """The planner the agent's flags name, for the scenario's drone (what `main` flies; the plan-replay
+    benchmark builds its planners so too). ValueError / FileNotFoundError / NotImplementedError for a
+    bad combination."""
+    # Sim time must repeat exactly: cold QP solves (see agent.projection.Projector).
+    return make_planner(
+        args.planner,
+        DroneConfig.from_scenario(scenario),
+        checkpoint=args.checkpoint,
+        warm_start=not args.sim_time,
+        agent_id=args.id,
+        budget_s=args.budget_s,
+        corridor=corridor_from_args(args),
+        goal_source=args.goal_source,
+        guide_every=args.guide_every,
+        qp=args.qp,
+        gnn_layers=args.gnn_layers,
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format=f"agent {args.id}: %(levelname)s %(message)s")
@@ -120,22 +141,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         scenario = load_scenario(args.scenario)
         config = DroneConfig.from_scenario(scenario)
-        # Sim time must repeat exactly: cold QP solves (see agent.projection.Projector).
-        options = dict(
-            checkpoint=args.checkpoint,
-            warm_start=not args.sim_time,
-            agent_id=args.id,
-            budget_s=args.budget_s,
-            corridor=corridor_from_args(args),
-            goal_source=args.goal_source,
-            guide_every=args.guide_every,
-            qp=args.qp,
-            gnn_layers=args.gnn_layers,
-        )
-        planner = make_planner(args.planner, config, **options)
+        planner = planner_from_args(args, scenario)
         if not args.sim_time:
             # Real time: the process's first plans are slow; spend them before the first scan.
-            spent = warm_up(make_planner(args.planner, config, **options), 1.0 / scenario.sensing.rate_hz)
+            spent = warm_up(planner_from_args(args, scenario), 1.0 / scenario.sensing.rate_hz)
             logging.getLogger(__name__).info("warmed up in %.2f s", spent)
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"agent {args.id}: {err}", file=sys.stderr)

@@ -6,10 +6,12 @@ rays: the ray scene vs a Python mj_ray loop), world (step rate), policy (one lea
 at the default scene's median scan, FLOPs vs sgemm rate, memory), expert (replan time, 8 drones at 10%
 density), tracking (Crazyflie mode: SE(3) controller errors on a figure-eight and on B-spline plans at 1
 m/s, and the sim-time speed of 16 Crazyflies against the kinematic mode), shipped (the shipped model's whole
-plan, scan guide and corridor QP included, 16 drones in process), and only when asked, swarm (8, 16, 24 and
-32 learned agents in real time through the real processes, each size with the per-neighbour layer routes and
-with the old all-layers wildcard: launch/realtime_bench.py --compare routes). Speed figures are not asserted
-by tests: run this by hand and read the ratios.
+plan, scan guide and corridor QP included, 16 drones in process), replay (a recorded 16-drone flight
+replayed plan by plan on one core, per-stage CPU, outputs checked: agent/plan_replay.py; `--recording`
+replays a given one), and only when asked, swarm (8, 16, 24 and 32 learned agents in real time through
+the real processes, each size with the per-neighbour layer routes and with the old all-layers wildcard:
+launch/realtime_bench.py --compare routes). Speed figures are not asserted by tests: run this by hand
+and read the ratios.
 """
 
 from __future__ import annotations
@@ -124,6 +126,9 @@ def _sections() -> dict[str, Callable[[], dict]]:
             "projection_replay": replay,
         }
 
+    def replay() -> dict:
+        return bench_plan_replay()
+
     def swarm() -> dict:
         from launch.realtime_bench import compare
 
@@ -140,6 +145,7 @@ def _sections() -> dict[str, Callable[[], dict]]:
         "policy": policy,
         "tracking": tracking,
         "shipped": shipped,
+        "replay": replay,
         "swarm": swarm,
     }
 
@@ -191,6 +197,90 @@ def bench_shipped_plan(
     }
 
 
+def replay_flags(scenario: object) -> list[str]:
+    """The learned agents' planner flags as real time flies them (swarm.py's REAL_TIME_* defaults and
+    its default scan corridor), written out: the recorded flight and its replay both take these."""
+    from launch.swarm import (
+        DEFAULT_CORRIDOR_SHARE,
+        REAL_TIME_GNN_LAYERS,
+        REAL_TIME_GUIDE_EVERY,
+        REAL_TIME_QP,
+        default_corridor_m,
+    )
+
+    return [
+        "--planner", "learned",
+        "--corridor", str(default_corridor_m(scenario.limits.radius)),  # type: ignore[attr-defined]
+        "--corridor-share", str(DEFAULT_CORRIDOR_SHARE),
+        "--guide-every", str(REAL_TIME_GUIDE_EVERY),
+        "--qp", REAL_TIME_QP,
+        "--gnn-layers", REAL_TIME_GNN_LAYERS,
+    ]  # fmt: skip
+
+
+def bench_plan_replay(recording: str | None = None, n_agents: int = 16) -> dict:
+    """The plan-time figure that counts: a recorded 16-drone flight of the default scene, the shipped
+    model with real time's planner settings, replayed through fresh planners one agent after another on
+    one core and one thread (agent/plan_replay.py), with each plan's CPU by stage and the check that
+    every replayed trajectory is the one the agent sent. The flight is recorded first, in sim time
+    (`swarm.py --sim-time`: every agent plans every tick on its neighbours' messages of the tick before,
+    so the replay must match it exactly), unless `recording` names a run.mcap flown with these flags."""
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    import torch
+
+    from agent import __main__ as agent_main
+    from agent.plan_replay import read_flight, replay
+    from launch.swarm import ROOT, shipped_model_for
+    from world.scenarios import load_scenario
+
+    scenario_path = ROOT / "scenarios" / "default.yaml"
+    scenario = load_scenario(scenario_path)
+    checkpoint, no_model = shipped_model_for(scenario)
+    if checkpoint is None:
+        raise RuntimeError(f"bench --only replay: {no_model}")
+    flags = replay_flags(scenario)
+    with tempfile.TemporaryDirectory() as tmp:
+        if recording is None:
+            argv = [sys.executable, str(ROOT / "launch" / "swarm.py"), "--n", str(n_agents), "--sim-time"]
+            argv += [*flags, "--checkpoint", str(checkpoint), "--out", tmp, "--quiet"]
+            started = time.perf_counter()
+            done = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
+            if done.returncode != 0:
+                raise RuntimeError(f"bench --only replay: the recorded flight failed: {done.stderr[-2000:]}")
+            recorded_s = time.perf_counter() - started
+            recording = str(sorted(Path(tmp).glob("*/run.mcap"))[-1])
+        else:
+            recorded_s = None
+        flight = read_flight(recording)
+
+    def planner(agent_id: int) -> object:
+        args = agent_main.parse_args(
+            ["--id", str(agent_id), "--scenario", str(scenario_path), "--checkpoint", str(checkpoint),
+             *flags, "--sim-time"]
+        )  # fmt: skip
+        return agent_main.planner_from_args(args, scenario)
+
+    # One core, one thread: the plan's own cost, not the machine's parallelism.
+    cores, threads = os.sched_getaffinity(0), torch.get_num_threads()
+    os.sched_setaffinity(0, {min(cores)})
+    torch.set_num_threads(1)
+    try:
+        report = replay(flight, planner)
+    finally:
+        os.sched_setaffinity(0, cores)
+        torch.set_num_threads(threads)
+    return {
+        "scene": f"default, {len(flight.agents)} drones, sim time",
+        "flags": " ".join(flags),
+        "recording": "recorded for this run" if recorded_s is not None else recording,
+        "recorded_s": recorded_s,
+        **report.summary(),
+    }
+
+
 # The swarm section flies whole swarms in real time (minutes): only with --only swarm.
 SWARM_SIZES = (8, 16, 24, 32)
 ON_REQUEST = {"swarm"}
@@ -201,7 +291,15 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="launch/bench.py", description=__doc__)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--only", action="append", choices=sorted(sections), help="run only these sections")
+    parser.add_argument(
+        "--recording",
+        default=None,
+        metavar="RUN.mcap",
+        help="replay: this recording (a sim-time flight with the section's flags) instead of a new one",
+    )
     args = parser.parse_args(argv)
+    if args.recording is not None:
+        sections["replay"] = lambda: bench_plan_replay(args.recording)
     chosen = args.only or [name for name in sections if name not in ON_REQUEST]
     out: dict = {
         "machine": {
