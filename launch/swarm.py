@@ -58,7 +58,7 @@ from typing import Any
 from agent.corridor import CorridorConfig
 from agent.node import NodeConfig
 from agent.plan_slots import PLAN_SLOT_DIR, parse_plan_slots
-from agent.planners import PLANNERS
+from agent.planners import PLANNERS, DroneConfig
 from agent.policy.config import GNN_LAYERS
 from agent.projection_daqp import QP_SOLVERS
 from agent.scan_guide import GOAL_SOURCES
@@ -571,19 +571,11 @@ class Progress:
 
 def limits_mismatch(checkpoint: Path, scenario: object) -> str | None:
     """None when `checkpoint` was trained for the scenario's drone (limits, horizon, range); else the
-    differences, in words."""
-    from agent.policy.checkpoint import load_checkpoint  # torch, only when a model is there
+    differences, in words (the learned planner's own check)."""
+    from agent.policy.checkpoint import drone_mismatch, load_checkpoint  # torch, only when a model is there
 
-    trained = load_checkpoint(checkpoint).config
-    lim, sensing = scenario.limits, scenario.sensing  # type: ignore[attr-defined]
-    pairs = {
-        "v_max": (trained.v_max, tuple(map(float, lim.v_max))),
-        "a_max": (trained.a_max, tuple(map(float, lim.a_max))),
-        "horizon": (trained.horizon, float(lim.horizon)),
-        "range": (trained.R, float(sensing.range)),
-    }
-    off = [f"{k} {theirs} vs {ours}" for k, (theirs, ours) in pairs.items() if theirs != ours]
-    return ", ".join(off) if off else None
+    off = drone_mismatch(load_checkpoint(checkpoint).config, DroneConfig.from_scenario(scenario))
+    return "; ".join(off) if off else None
 
 
 def shipped_model_for(scenario: object) -> tuple[Path | None, str | None]:
@@ -1419,6 +1411,7 @@ def partial_result(scenario: Any, expanded: Any, args: argparse.Namespace, outco
             "travel_time_s": reached_t.get(i),
             "collided": bool(collisions.get(i)),
             "collisions": collisions.get(i, []),
+            "margin_breaches": sum(1 for e in events if e["kind"] == "breach" and e["agent"] == i),
             "killed": killed.get(i),
         }
         for i in range(n)

@@ -13,6 +13,7 @@ import numpy as np
 
 from agent.corridor import CorridorConfig, narrow_ladder, route_corridor
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput
+from agent.policy.checkpoint import drone_mismatch
 from agent.policy.runtime import LearnedPolicy
 from agent.projection_daqp import make_projector
 
@@ -56,17 +57,7 @@ class LearnedPlanner:
             # (DirectPlanner says how); otherwise the checkpoint's own setting.
             guide_narrow_m=narrow_ladder(corridor) if narrow_passages else None,
         )
-        trained = self.policy.config
-        mismatched = [
-            f"{name}: checkpoint {theirs}, scenario {ours}"
-            for name, theirs, ours in (
-                ("v_max", tuple(trained.v_max), tuple(map(float, config.limits.v_max))),
-                ("a_max", tuple(trained.a_max), tuple(map(float, config.limits.a_max))),
-                ("horizon", trained.horizon, config.horizon),
-                ("sensing range R", trained.R, config.sensing_range),
-            )
-            if not np.allclose(theirs, ours)
-        ]
+        mismatched = drone_mismatch(self.policy.config, config)
         if mismatched:
             raise ValueError(
                 f"checkpoint {checkpoint} was trained for another drone: " + "; ".join(mismatched)

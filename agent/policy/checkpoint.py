@@ -13,8 +13,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
+from agent.planners.base import DroneConfig
 from agent.policy.config import ConfigError, PolicyConfig
 from agent.policy.files import write_atomically
 from agent.policy.model import PolicyNet
@@ -59,6 +61,22 @@ def save_checkpoint(
     }
     write_atomically(path, lambda f: torch.save(payload, f))
     return path
+
+
+def drone_mismatch(trained: PolicyConfig, drone: DroneConfig) -> list[str]:
+    """How the drone a checkpoint was trained for differs from `drone` (velocity and acceleration
+    limits, horizon, sensing range), one phrase per difference; empty when they agree to float
+    tolerance. The planner refuses such a checkpoint, and the launcher skips it as a default."""
+    return [
+        f"{name}: checkpoint {theirs}, scenario {ours}"
+        for name, theirs, ours in (
+            ("v_max", tuple(trained.v_max), tuple(map(float, drone.limits.v_max))),
+            ("a_max", tuple(trained.a_max), tuple(map(float, drone.limits.a_max))),
+            ("horizon", trained.horizon, drone.horizon),
+            ("sensing range R", trained.R, drone.sensing_range),
+        )
+        if not np.allclose(theirs, ours)
+    ]
 
 
 def load_checkpoint(path: str | Path, mapped: bool = False) -> Checkpoint:

@@ -389,3 +389,26 @@ def test_agents_give_up_on_lost_neighbours_before_the_world_gives_up_on_them(cap
         == 2
     )
     assert "neighbour_wait_s" in capsys.readouterr().err
+
+
+def test_the_partial_result_counts_what_the_world_said_before_it_died(tmp_path: Path) -> None:
+    """A killed world's result is rebuilt from its events: reached, collisions, kills and breaches."""
+    from world.scenarios import expand, load_scenario
+
+    scenario = load_scenario(EMPTY_CROSSING)
+    expanded = expand(scenario)
+    events = [
+        {"kind": "breach", "agent": 1, "t": 0.5, "partner": "obstacle:0", "detail": ""},
+        {"kind": "breach", "agent": 1, "t": 0.9, "partner": "obstacle:2", "detail": ""},
+        {"kind": "collision", "agent": 2, "t": 1.0, "partner": "agent:3", "detail": "0.2"},
+        {"kind": "reached", "agent": 0, "t": 1.2, "partner": "", "detail": ""},
+    ]
+    poses = {"statuses": ["reached", "flying", "collided", "collided"][: expanded.n_agents]}
+    outcome = swarm.Outcome(world_events=events, last_clock={"t": 1.3, "tick": 20}, last_poses=poses)
+    args = swarm.parse_args(["--scenario", EMPTY_CROSSING, "--sim-time", "--planner", "direct"])
+    result = swarm.partial_result(scenario, expanded, args, outcome)
+    agents = result["agents"]
+    assert [a["margin_breaches"] for a in agents] == [0, 2, 0, 0][: expanded.n_agents]
+    assert agents[0]["reached"] and agents[0]["travel_time_s"] == 1.2
+    assert agents[2]["collided"] and agents[2]["collisions"][0]["with"] == "agent:3"
+    assert result["ticks"] == 20 and result["completed"] is False and not result["success"]

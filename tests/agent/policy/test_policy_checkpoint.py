@@ -109,3 +109,23 @@ def test_save_rejects_bad_meta_and_mismatched_config(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="differs"):
         save_checkpoint(tmp_path / "p.pt", PolicyNet(CFG), CFG.replace(G=4))
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_drone_a_checkpoint_was_trained_for_is_compared_to_float_tolerance() -> None:
+    from agent.planners.base import DroneConfig
+    from agent.policy.checkpoint import drone_mismatch
+    from agent.projection import Limits
+
+    def drone(v_max=(3.5, 3.5, 3.5), horizon=1.0, sensing_range=None) -> DroneConfig:
+        return DroneConfig(
+            Limits(v_max, CFG.a_max), horizon, CFG.R if sensing_range is None else sensing_range, 0.15
+        )
+
+    assert drone_mismatch(CFG, drone()) == []
+    assert drone_mismatch(CFG, drone(v_max=(3.5 + 1e-12, 3.5, 3.5))) == []  # a YAML round trip's noise
+    off = drone_mismatch(CFG, drone(v_max=(1.0, 1.0, 1.0), sensing_range=CFG.R + 1.0))
+    assert (
+        len(off) == 2
+        and off[0].startswith("v_max: checkpoint (3.5, 3.5, 3.5)")
+        and "sensing range R" in off[1]
+    )
