@@ -28,7 +28,6 @@ if __package__ in (None, ""):  # run as a file: make the project importable with
 
 import argparse
 import json
-import os
 import queue
 import signal
 import socket
@@ -45,10 +44,9 @@ from comms.bus import Bus
 from comms.ranges import format_ranges, parse_ranges
 from comms.security import LAUNCHER_USER, HostCredentials, HostSecurity, SecurityError, agent_user
 from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions
-from launch.processes import ProcessGroup
+from launch.processes import FORKABLE_PLANNERS, ProcessGroup, child_environment
 
 ROOT = Path(__file__).resolve().parents[1]
-FORKABLE_PLANNERS = ("direct", "learned", "expert")  # what launch/zygote.py knows how to preload
 HOST_RESULT_NAME = "host_result.json"
 # Wall seconds to wait for the run's world to appear (the run's launcher starts it with its own agents).
 WORLD_WAIT_S = 120.0
@@ -171,10 +169,7 @@ class HostLauncher:
 
     def start_agents(self, scenario_path: Path) -> None:
         run = self.creds.run
-        env = dict(
-            os.environ,
-            PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
-        )
+        env = child_environment()
         if not self.args.no_fork_server and self.planner in FORKABLE_PLANNERS:
             self.group.start_fork_server(planner=self.planner, grace_s=self.args.grace, env=env)
         for i in self.creds.agents:

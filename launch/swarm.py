@@ -98,7 +98,7 @@ from comms.security import (
     write_client_config,
 )
 from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions
-from launch.processes import ProcessGroup
+from launch.processes import FORKABLE_PLANNERS, ProcessGroup, child_environment
 from launch.viz import SUBSCRIBED_LINE
 from world.pacing import PaceConfig
 from world.scenarios import ScenarioError, expand, load_scenario
@@ -157,7 +157,6 @@ REAL_TIME_AGENT_NICE = 10
 # 5.3 without slots; 61/64 drones reached and 1 collision against 47/64 and 14 (docs/NOTES.md,
 # "Fourteenth session"). In sim time the world waits for every plan: no slots.
 REAL_TIME_PLAN_SLOTS = "auto"
-FORKABLE_PLANNERS = ("direct", "learned", "expert")  # launch/zygote.py knows what these import
 RECORDING_NAME = "run.mcap"  # in the run folder; format: comms/recording.py
 # Seconds to wait, after the world exits, for its result message to reach the recorder.
 RESULT_WAIT_S = 2.0
@@ -795,10 +794,7 @@ def main(argv: list[str] | None = None) -> int:
                 # The launcher gives up on remote hosts first, with an error naming them: the world
                 # must not start without them before that.
                 world_argv += ["--startup-timeout", str(args.remote_timeout + 60.0)]
-            env = dict(
-                os.environ,
-                PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
-            )
+            env = child_environment()
             if use_fork_server(args):
                 # Importing (torch: seconds) overlaps with the world's start-up.
                 group.start_fork_server(planner=args.planner, grace_s=args.grace, env=env)
@@ -821,10 +817,7 @@ def main(argv: list[str] | None = None) -> int:
                 if args.checkpoint:
                     agent_argv += ["--checkpoint", args.checkpoint]
                 agent_argv += agent_flags(args)
-                if group.fork_server is not None:
-                    group.spawn_forked(f"agent-{i}", agent_argv)
-                else:
-                    group.spawn(f"agent-{i}", [sys.executable, "-m", "agent", *agent_argv], env)
+                group.spawn_agent(f"agent-{i}", agent_argv, env)
             try:
                 with Bus(launcher_opts, name="launcher") as bus:
                     if args.remote and not wait_for_remote(bus, world, args, host_files, interrupted):
