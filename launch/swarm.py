@@ -1086,6 +1086,13 @@ def session_options(
     )
 
 
+def scenario_file_label(path: str) -> str:
+    """A scenario file as a recording names it: relative to the project when inside it (the recording
+    then opens on any checkout), else as given."""
+    resolved = Path(path).resolve()
+    return str(resolved.relative_to(ROOT)) if resolved.is_relative_to(ROOT) else str(path)
+
+
 def run_metadata(args: argparse.Namespace, scenario: object, expanded: object) -> dict:
     """What a recording says about its run (its `run` metadata record): enough for launch/plot.py."""
     return {
@@ -1095,6 +1102,8 @@ def run_metadata(args: argparse.Namespace, scenario: object, expanded: object) -
         "planner": args.planner,
         "mode": "sim_time" if args.sim_time else "real_time",
         "radius": float(scenario.limits.radius),  # type: ignore[attr-defined]
+        "sensing_range": float(scenario.sensing.range),  # type: ignore[attr-defined]
+        "scenario_file": scenario_file_label(args.scenario),
         "kills": [{"agent": k.agent, "at_s": k.at_s} for k, _, _ in args.run_faults.kills],
         "stops": [
             {"agent": s.agent, "at_s": s.at_s, "duration_s": s.duration_s}

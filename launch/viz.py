@@ -299,13 +299,14 @@ def run_geometry(
     comm_radius: float | None = None,
 ) -> tuple[float, float, str]:
     """(d, R, where R came from). Explicit values win; then the scenario file (given, or named by the
-    recording's argv, or swarm.py's default); then the recording's own fields; then the defaults."""
+    recording's metadata; a recording made before it did names it on its command line, or flew
+    swarm.py's default); then the recording's own fields; then the defaults."""
     from world.scenarios import ScenarioError, Sensing, load_scenario
 
     info = dict(run_info or {})
     source = "given"
     if scenario is None and info:
-        scenario = _scenario_from_argv(info.get("argv"))
+        scenario = info.get("scenario_file") or _scenario_from_argv(info.get("argv"))
     loaded = None
     if scenario is not None and (radius is None or comm_radius is None):
         path = Path(scenario)

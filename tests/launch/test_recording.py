@@ -68,6 +68,8 @@ def test_recording_holds_every_message_the_result_file_counts(recorded_run):
     assert (keys.presence(1), True) in presence and (keys.presence(1), False) in presence
     assert m["recording"]["by_class"] == by_class and m["recording"]["file"] == "run.mcap"
     assert rec.run_info()["radius"] == 0.15 and rec.run_info()["kills"] == [{"agent": 1, "at_s": 0.5}]
+    # What the viewer needs to draw it, named by the recording itself.
+    assert rec.run_info()["sensing_range"] == 4.0 and rec.run_info()["scenario_file"].endswith(".yaml")
 
 
 def start_replay(recording: Path, *args: str) -> tuple[subprocess.Popen, str]:

@@ -209,6 +209,16 @@ def test_run_geometry_reads_r_from_the_recorded_scenario_and_lets_flags_win():
     assert viz.run_geometry(None)[1] == 4.0  # nothing known: the default sensing range
 
 
+def test_run_geometry_takes_the_scenario_the_recording_names(tmp_path):
+    text = (ROOT / "scenarios" / "empty-crossing.yaml").read_text()
+    assert "range: 4.0" in text
+    wide = tmp_path / "wide.yaml"
+    wide.write_text(text.replace("range: 4.0", "range: 6.5"))
+    info = {"scenario_file": str(wide), "argv": ["--scenario", "scenarios/empty-crossing.yaml"]}
+    _, r, source = viz.run_geometry(info)
+    assert r == 6.5 and source.startswith("scenario ")  # the metadata's file, not the command line's
+
+
 def test_event_lines_name_who_said_it():
     text, level = viz.event_text(keys.WORLD_EVENTS, event(3, "collision", 1, "obstacle:4"))
     assert level == "ERROR" and "drone 1 collision with obstacle:4" in text and "[world]" in text
