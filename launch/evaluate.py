@@ -12,12 +12,6 @@ mean travel time of the agents that reached their goals. A progress line per see
 
 from __future__ import annotations
 
-if __package__ in (None, ""):  # run as a file: make the project importable without installing it
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 import argparse
 import json
 import sys

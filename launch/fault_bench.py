@@ -18,12 +18,6 @@ One swarm at a time (the machine may be shared). Prints a table; `--json` prints
 
 from __future__ import annotations
 
-if __package__ in (None, ""):  # run as a file: make the project importable without installing it
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 import argparse
 import json
 import subprocess

@@ -20,12 +20,6 @@ without a result (the link lost, or the world killed), 130 on Ctrl-C.
 
 from __future__ import annotations
 
-if __package__ in (None, ""):  # run as a file: make the project importable without installing it
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 import argparse
 import json
 import queue

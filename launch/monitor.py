@@ -10,12 +10,6 @@ message rates. It publishes nothing, so any number of monitors can watch one run
 
 from __future__ import annotations
 
-if __package__ in (None, ""):  # run as a file: make the project importable without installing it
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 import argparse
 import sys
 import threading

@@ -31,12 +31,6 @@ their presence before tick 0. Kills and stops of remote agents are carried out b
 
 from __future__ import annotations
 
-if __package__ in (None, ""):  # run as a file: make the project importable without installing it
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 import argparse
 import importlib.util
 import json

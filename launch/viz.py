@@ -44,12 +44,6 @@ saliency would plug in at `SwarmViz(saliency=...)`.
 
 from __future__ import annotations
 
-if __package__ in (None, ""):  # run as a file: make the project importable without installing it
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 import argparse
 import os
 import queue

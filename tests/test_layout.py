@@ -157,3 +157,18 @@ def test_packages_import_only_from_their_floor_or_below() -> None:
     assert not new, f"imports that run up a floor ({' < '.join(FLOORS)}): {new}"
     gone = sorted(KNOWN_UPWARD - upward)
     assert not gone, f"no longer imported, drop from KNOWN_UPWARD: {gone}"
+
+
+@pytest.mark.parametrize("path", project_files(), ids=lambda p: str(p.relative_to(ROOT)))
+def test_no_module_edits_the_import_path(path: Path) -> None:
+    """The project is installed (`pip install -e .`): scripts import it as any user's code would."""
+    tree = ast.parse(path.read_text())
+    edits = [
+        node.lineno
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Attribute)
+        and node.attr == "path"
+        and isinstance(node.value, ast.Name)
+        and node.value.id == "sys"
+    ]
+    assert not edits, f"{path.relative_to(ROOT)} touches sys.path (lines {edits})"

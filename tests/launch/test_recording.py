@@ -136,7 +136,6 @@ def test_plot_writes_the_pngs_of_a_run_with_a_kill(recorded_run, tmp_path):
 
 
 def test_plot_distances_agree_with_the_result_file(recorded_run):
-    sys.path.insert(0, str(ROOT))
     from launch.plot import distances, load_run
 
     data = load_run(recorded_run)
