@@ -38,11 +38,10 @@ import numpy as np
 
 from agent.plan_slots import PlanSlots
 from agent.planners import Plan, Planner, ScanInput
-from agent.trajectory import control_points_from_q
+from agent.planners.base import wire_commit
 from comms import keys
 from comms.bus import Bus
 from comms.layer_routes import LayerRoutes, RouteConfig
-from comms.messages import WIRE_QUANTUM_M
 from comms.neighbours import NeighbourTable
 from comms.session import ZenohOptions
 
@@ -535,12 +534,7 @@ class AgentNode:
             self.stats.privileged_wait_timeouts = self.privileged.timeouts
         plan = self.planner.project(scan, inference)
         elapsed_ms = (time.perf_counter() - started) * 1e3
-        if plan.control_points_world is not None:  # e.g. the expert re-publishing its previous plan
-            t0, control_points, duration = plan.t0, plan.control_points_world, plan.duration
-        else:
-            t0, duration = scan.t, self.planner.config.horizon
-            control_points = control_points_from_q(plan.q) + scan.position[None, :]
-        control_points = np.round(np.asarray(control_points) / WIRE_QUANTUM_M) * WIRE_QUANTUM_M
+        t0, control_points, duration = wire_commit(plan, scan, self.planner.config.horizon)
         self.bus.publish(
             "traj",
             keys.traj(me),

@@ -24,10 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from agent.planners.base import Plan, Planner, ScanInput
-from agent.trajectory import control_points_from_q
+from agent.planners.base import Planner, ScanInput, wire_commit
 from comms import keys
-from comms.messages import WIRE_QUANTUM_M
 from comms.neighbours import NeighbourTable
 from comms.recording import iter_messages
 
@@ -60,15 +58,6 @@ def read_flight(path: str | Path) -> RecordedFlight:
         else:
             flight.layers[int(msg["tick"])].append((agent, keys.parse_layer(m.key)[1], msg))
     return flight
-
-
-def wire_control_points(plan: Plan, scan: ScanInput) -> np.ndarray:
-    """The world-frame control points an agent sends for `plan` (agent/node.py), rounded as on the wire."""
-    if plan.control_points_world is not None:
-        cp = np.asarray(plan.control_points_world, float)
-    else:
-        cp = control_points_from_q(plan.q) + scan.position[None, :]
-    return np.round(cp / WIRE_QUANTUM_M) * WIRE_QUANTUM_M
 
 
 @dataclass
@@ -140,7 +129,7 @@ def replay(
             if not check:
                 continue
             sent = flight.trajectories[agent][tick]
-            mine = wire_control_points(plan, scan)
+            _, mine, _ = wire_commit(plan, scan, planner.config.horizon)
             theirs = np.asarray(sent["control_points"], float)
             report.checked += 1
             if np.array_equal(mine, theirs) and plan.status.value == sent["status"]:

@@ -11,11 +11,10 @@ first, with a throwaway planner: the real one starts with no memory of it.
 from __future__ import annotations
 
 import time
-from typing import Any
 
 import numpy as np
 
-from agent.planners.base import ScanInput
+from agent.planners.base import Planner, ScanInput
 
 WARM_UP_PLANS = 3
 
@@ -38,7 +37,7 @@ def made_up_scan(tick: int, t: float) -> ScanInput:
     )
 
 
-def warm_up(planner: Any, tick_dt: float, plans: int = WARM_UP_PLANS) -> float:
+def warm_up(planner: Planner, tick_dt: float, plans: int = WARM_UP_PLANS) -> float:
     """Plan `plans` times with `planner` (to be thrown away) on made-up scans, with its own messages
     of the last plan as a neighbour's; returns the wall seconds it took."""
     started = time.perf_counter()

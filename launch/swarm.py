@@ -1033,7 +1033,7 @@ def wait_for_remote(
         return False
     for host, ids in missing.items():
         print(
-            f"swarm: remote host {host!r}: agents {format_ranges(sorted(ids))} not present after"
+            f"swarm: remote host {host!r}: agents {format_ranges(ids)} not present after"
             f" {args.remote_timeout:g} s: run python launch/host.py --connect ENDPOINT --agents"
             f" {format_ranges(args.remote[host])} --credentials {host_files[host].name} on that host"
             f" (its host file: {host_files[host]})",

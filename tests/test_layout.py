@@ -69,7 +69,6 @@ FLOORS = {"comms": 0, "world": 1, "agent": 2, "launch": 3}
 KNOWN_UPWARD = {
     ("world/benchmarks.py", "agent.trajectory"),
     ("world/inprocess.py", "agent.planners.base"),
-    ("world/inprocess.py", "agent.trajectory"),
     ("world/sim.py", "agent.trajectory"),
     ("world/tracking.py", "agent.trajectory"),
 }

@@ -16,9 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from agent.planners.base import Plan, ScanInput
-from agent.trajectory import control_points_from_q
-from comms.messages import WIRE_QUANTUM_M
+from agent.planners.base import Plan, ScanInput, wire_commit
 from world.scenarios import ExpandedScenario
 from world.sim import World
 
@@ -26,16 +24,6 @@ Progress = Callable[[World], None]
 # Called once a tick, after every commit and before the world advances: (world, the tick's scans,
 # the tick's plans), both keyed by agent id (flying agents only).
 TickObserver = Callable[[World, dict[int, ScanInput], dict[int, Plan]], None]
-
-
-def plan_to_commit(plan: Plan, scan: ScanInput, horizon: float) -> tuple[float, np.ndarray, float]:
-    """(t0, world control points (10, 3), duration) to publish for a plan: the plan's own world-frame
-    trajectory when it carries one (the expert's ExpertPlan, e.g. a kept previous plan), else the
-    ego-frame q shifted to the drone's position, from now."""
-    cp_world = getattr(plan, "control_points_world", None)
-    if cp_world is not None:
-        return float(plan.t0), np.asarray(cp_world, float), float(plan.duration)
-    return float(scan.t), control_points_from_q(plan.q) + scan.position[None, :], float(horizon)
 
 
 def _percentiles(ms: list[float]) -> dict[str, float]:
@@ -125,8 +113,7 @@ def run_inprocess(
             plan = plans[i] = planners[i].project(scans[i], inferences[i])
             plan_ms.append(infer_ms[i] + (time.perf_counter() - t_project) * 1e3)
             statuses[plan.status.value] = statuses.get(plan.status.value, 0) + 1
-            t0, cp, duration = plan_to_commit(plan, scans[i], horizon)
-            cp = np.round(cp / WIRE_QUANTUM_M) * WIRE_QUANTUM_M
+            t0, cp, duration = wire_commit(plan, scans[i], horizon)
             world.commit(i, t0, cp, duration)
             msg = {
                 "tick": world.tick,

@@ -14,8 +14,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from agent.projection import Limits
-from agent.trajectory import BSpline
-from comms.messages import PlanStatus
+from agent.trajectory import BSpline, control_points_from_q
+from comms.messages import WIRE_QUANTUM_M, PlanStatus
 
 
 @dataclass(frozen=True)
@@ -78,6 +78,20 @@ class Plan:
     t0: float | None = None
     control_points_world: np.ndarray | None = None  # (10, 3)
     duration: float | None = None
+
+
+def wire_commit(plan: Plan, scan: ScanInput, horizon: float) -> tuple[float, np.ndarray, float]:
+    """(t0, world control points (10, 3), duration) an agent sends for `plan`: the plan's own
+    world-frame trajectory when it carries one (the expert's ExpertPlan, e.g. a kept previous plan),
+    else the ego-frame q shifted to the drone's position, from now; the control points rounded to the
+    wire's quantum, so the runtime, the in-process harness and a replay commit the same numbers."""
+    if plan.control_points_world is not None:
+        t0, duration = float(plan.t0), float(plan.duration)
+        cp = np.asarray(plan.control_points_world, float)
+    else:
+        t0, duration = float(scan.t), float(horizon)
+        cp = control_points_from_q(plan.q) + scan.position[None, :]
+    return t0, np.round(cp / WIRE_QUANTUM_M) * WIRE_QUANTUM_M, duration
 
 
 class Planner(Protocol):
