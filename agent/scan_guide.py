@@ -79,7 +79,13 @@ class ScanGuideConfig:
     exists is this tick's (ScanGuide.route_clearance_m says which, so that the planner's scan corridor
     can claim as much room as the route needs), and so is a narrower route that is narrow_saving_m
     shorter than the wider one (unknown space counts as free, so in a closed passage the wide route
-    often heads for the unseen parts of its walls). Empty: bit for bit the guide without the option."""
+    often heads for the unseen parts of its walls). Empty: bit for bit the guide without the option.
+    memory_exact: the memory keeps one return of each voxel (its last) instead of the voxel's centre,
+    which lies up to 0.17 m (half a 0.2 m voxel's diagonal) from the return it stands for: enough to
+    close a passage routed at a narrow clearance. Measured with `direct` and narrow passages on the
+    closed corridor (corridor-d10-n8), seed 1013: a drone boxed in at every clearance by remembered
+    centres for 45 s had a 0.3 m route on this tick's returns alone; with exact memory it reached.
+    guide_for turns it on with a narrow ladder."""
 
     clearance_m: float = 0.6
     resolution_m: float = 0.5
@@ -91,6 +97,7 @@ class ScanGuideConfig:
     memory_calls: int = 0
     memory_voxel_m: float = 0.2
     memory_hits: int = 3
+    memory_exact: bool = False
     route_every: int = 1
     route_phase: int = 0
     narrow_clearances_m: tuple[float, ...] = ()
@@ -296,7 +303,10 @@ class ScanGuide:
         kept = (self._hits >= c.memory_hits) & (self._last != self._tick)
         if not kept.any():
             return pts
-        remembered = (_unpack(self._codes[kept]).astype(float) + 0.5) * c.memory_voxel_m + goal
+        if c.memory_exact:
+            remembered = self._points[kept] + goal
+        else:
+            remembered = (_unpack(self._codes[kept]).astype(float) + 0.5) * c.memory_voxel_m + goal
         reach = self.sensing_range + 2 * c.resolution_m + c.clearance_m
         remembered = remembered[np.all(np.abs(remembered) <= reach, axis=1)]
         return np.vstack([pts, remembered])
@@ -308,7 +318,17 @@ class ScanGuide:
         if c.memory_calls <= 0:
             return
         self._tick += 1
-        codes = _sorted_unique(_pack(np.floor((pts - goal) / c.memory_voxel_m).astype(np.int64)))
+        if c.memory_exact:
+            # One return per voxel (the first of the sorted keys), kept in the goal's frame.
+            all_codes = _pack(np.floor((pts - goal) / c.memory_voxel_m).astype(np.int64))
+            order = np.argsort(all_codes, kind="stable")
+            sorted_codes = all_codes[order]
+            first = np.ones(len(sorted_codes), bool)
+            first[1:] = sorted_codes[1:] != sorted_codes[:-1]
+            codes, where = sorted_codes[first], (pts - goal)[order][first]
+        else:
+            codes = _sorted_unique(_pack(np.floor((pts - goal) / c.memory_voxel_m).astype(np.int64)))
+            where = None
         at = np.searchsorted(self._sorted, codes)
         seen = at < len(self._sorted)
         seen[seen] = self._sorted[at[seen]] == codes[seen]
@@ -316,6 +336,9 @@ class ScanGuide:
         self._hits[slot] += 1
         self._streak[slot] = np.where(self._last[slot] == self._tick - 1, self._streak[slot] + 1, 1)
         self._last[slot] = self._tick
+        if where is not None:
+            self._points[slot] = where[seen]
+            self._points = np.concatenate([self._points, where[~seen]])
         fresh = codes[~seen]  # sorted, as the dict of old took them in
         count = len(self._codes)
         self._codes = np.concatenate([self._codes, fresh])
@@ -339,6 +362,8 @@ class ScanGuide:
             stays = alive[self._slot]
             self._sorted, self._slot = self._sorted[stays], renumber[self._slot[stays]]
             self._codes, self._hits, self._last = self._codes[alive], self._hits[alive], self._last[alive]
+            if c.memory_exact:
+                self._points = self._points[alive]
             self._streak = self._streak[alive]
 
     def reset(self) -> None:
@@ -346,6 +371,7 @@ class ScanGuide:
         # The voxel memory (_remember): per voxel in first-hit order its key (_pack), the ticks it
         # was hit in and the last one; and the keys sorted with each one's place in that order.
         self._codes = np.zeros(0, np.int64)
+        self._points = np.zeros((0, 3))  # config.memory_exact: each voxel's last return, minus the goal
         self._hits = np.zeros(0, np.int64)
         self._last = np.zeros(0, np.int64)
         self._streak = np.zeros(0, np.int64)  # consecutive ticks, up to the last, each voxel was hit in
@@ -408,7 +434,8 @@ def guide_for(
 ) -> ScanGuide | None:
     """The guide a goal source names (None for "straight"); clearance_m: the path's standoff
     (default ScanGuideConfig's); route_every, route_phase: how often it searches its route;
-    narrow_clearances_m: the narrower standoffs it may fall back on (ScanGuideConfig's). ValueError
+    narrow_clearances_m: the narrower standoffs it may fall back on (ScanGuideConfig's), and with
+    them a memory of exact returns (ScanGuideConfig.memory_exact: narrow routes need them). ValueError
     for an unknown source or a bad rate, "straight" included."""
     if goal_source not in GOAL_SOURCES:
         raise ValueError(f"goal_source must be one of {', '.join(GOAL_SOURCES)}, got {goal_source!r}")
@@ -423,7 +450,9 @@ def guide_for(
     if clearance_m is not None:
         config = dataclasses.replace(config, clearance_m=clearance_m)
     if narrow_clearances_m:
-        config = dataclasses.replace(config, narrow_clearances_m=tuple(map(float, narrow_clearances_m)))
+        config = dataclasses.replace(
+            config, narrow_clearances_m=tuple(map(float, narrow_clearances_m)), memory_exact=True
+        )
     return ScanGuide(sensing_range, config)
 
 

@@ -245,6 +245,28 @@ def test_the_narrow_ladder_changes_nothing_where_the_wide_route_is_as_short():
     assert laddered.route_clearance_m == 0.6
 
 
+def test_a_remembered_narrow_passage_stays_open_with_exact_memory():
+    """The hole seen for memory_hits ticks, then out of sight: remembered as voxel centres, its rim
+    moves up to 0.17 m inwards and closes the 0.3 m route; remembered as the returns themselves,
+    the guide still aims through it. guide_for keeps exact returns wherever it has a narrow ladder."""
+    points, goal = plate_with_hole(hole_radius=0.5), np.array([8.0, 0.0, 0.0])
+    targets = {}
+    for exact in (False, True):
+        config = ScanGuideConfig(
+            memory_calls=20, memory_hits=3, narrow_clearances_m=(0.3,), memory_exact=exact
+        )
+        guide = ScanGuide(R, config)
+        for _ in range(config.memory_hits):
+            guide(points, goal)
+        targets[exact] = guide(np.zeros((0, 3)), goal)
+        assert guide.route_clearance_m == (0.3 if exact else 0.6)
+    assert np.hypot(*targets[False][1:]) > 1.0  # round the plate
+    assert targets[True][0] > 1.5 and np.hypot(*targets[True][1:]) < 0.3  # through the hole
+    assert clearance_along(points, targets[True]) >= 0.3 - 1e-3
+    assert guide_for("scan_memory", R, narrow_clearances_m=(0.3,)).config.memory_exact
+    assert not guide_for("scan_memory", R).config.memory_exact
+
+
 @pytest.mark.parametrize("ladder", [(0.7,), (0.3, 0.45), (0.0,), (float("nan"),)])
 def test_a_bad_narrow_ladder_is_refused(ladder):
     with pytest.raises(ValueError, match="narrow_clearances_m"):
