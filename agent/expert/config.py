@@ -50,6 +50,10 @@ class ExpertConfig:
     # (PolicyConfig.goal_source "scan_guide"); the expert then needs the LiDAR (collect.py scans).
     # "scan_memory": the same with the guide's point memory (goal_source "scan_memory").
     guidance_scope: str = "global"
+    # "scan" / "scan_memory": the narrower standoffs the scan guide may fall back on in a passage
+    # (ScanGuideConfig.narrow_clearances_m), as the learner's goal feature does with
+    # PolicyConfig.guide_narrow_m; empty: none.
+    scan_guide_narrow_m: tuple[float, ...] = ()
     sensed_extra_m: float = 0.5
     sensed_padding_m: float = 2.0
     guidance_resolution_m: float = 0.5
@@ -82,6 +86,7 @@ class ExpertConfig:
                 "ExpertConfig.guidance_fine_resolution_m must be in (0, guidance_resolution_m], got "
                 f"{self.guidance_fine_resolution_m}"
             )
+        object.__setattr__(self, "scan_guide_narrow_m", tuple(float(c) for c in self.scan_guide_narrow_m))
         if self.guidance_scope not in GUIDANCE_SCOPES:
             raise ValueError(
                 f"ExpertConfig.guidance_scope must be one of {GUIDANCE_SCOPES}, got {self.guidance_scope!r}"

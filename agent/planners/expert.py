@@ -67,7 +67,11 @@ class ExpertPlanner:
         # "scan" / "scan_memory" scope: the learner's own guide on the drone's scan, so the labels
         # head where the learned planner's goal feature points (PolicyConfig.goal_source).
         scope = self.expert.config.guidance_scope
-        self._scan_guide = guide_for(SCAN_SCOPES.get(scope, "scan_guide"), config.sensing_range)
+        self._scan_guide = guide_for(
+            SCAN_SCOPES.get(scope, "scan_guide"),
+            config.sensing_range,
+            narrow_clearances_m=self.expert.config.scan_guide_narrow_m,
+        )
         self.stuck_events = 0
         self._basis = _basis_matrix(config.spline, np.linspace(0.0, config.horizon, 21))
 
