@@ -65,6 +65,9 @@ class CollectConfig:
     # as the shipped planner does; None: the paper's projection alone.
     corridor_m: float | None = None
     corridor_share: float = 1.0  # CorridorConfig.share: 0.5 flies as swarm.py's learned planner does
+    # "scan" / "scan_memory" guidance: the narrow ladder of the expert's scan guide
+    # (ExpertConfig.scan_guide_narrow_m), to match a learner trained with PolicyConfig.guide_narrow_m.
+    guide_narrow_m: tuple[float, ...] = ()
 
 
 def mission_path(out: Path, seed: int) -> Path:
@@ -164,7 +167,10 @@ def collect_mission(config: CollectConfig, seed: int) -> dict[str, Any]:
     planners: list[Any] = []
 
     def make(i: int) -> Any:
-        expert = ExpertPlanner(drone, i, expert_config=ExpertConfig(guidance_scope=config.guidance))
+        expert_config = ExpertConfig(
+            guidance_scope=config.guidance, scan_guide_narrow_m=config.guide_narrow_m
+        )
+        expert = ExpertPlanner(drone, i, expert_config=expert_config)
         if config.dagger is None:
             return expert
         corridor = (
@@ -212,6 +218,8 @@ def write_manifest(out: Path, config: CollectConfig, rows: list[dict[str, Any]])
     manifest = {
         "scenario": config.scenario.stem,
         "random_per_sample": config.random_per_sample,
+        "guidance": config.guidance,
+        "guide_narrow_m": list(config.guide_narrow_m),
         "missions": sorted(rows, key=lambda r: r["seed"]),
         "samples": sum(r["samples"] for r in rows),
         "successful_missions": sum(r["success"] for r in rows),
@@ -260,9 +268,19 @@ def main(argv: list[str] | None = None) -> int:
         default=1.0,
         help="DAgger, with --corridor: the fraction of each return's distance the learner may claim",
     )
+    parser.add_argument(
+        "--guide-narrow",
+        type=float,
+        nargs="*",
+        default=[],
+        metavar="CLEARANCE_M",
+        help="scan guidance: the narrower standoffs its guide may fall back on in a passage (the learner's"
+        " --guide-narrow in train.py; default none)",
+    )
     args = parser.parse_args(argv)
     try:
         seeds = list(parse_ranges(args.seeds, "--seeds"))
+        ExpertConfig(guidance_scope=args.guidance, scan_guide_narrow_m=tuple(args.guide_narrow))
         load_scenario(args.scenario)
     except (ScenarioError, ValueError) as err:
         print(f"collect: {err}", file=sys.stderr)
@@ -287,6 +305,7 @@ def main(argv: list[str] | None = None) -> int:
         args.takeover_margin,
         args.corridor,
         args.corridor_share,
+        tuple(args.guide_narrow),
     )
     args.out.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from agent.scan_guide import ScanGuideConfig
+
 
 @dataclass(frozen=True)
 class ExpertConfig:
@@ -87,6 +89,7 @@ class ExpertConfig:
                 f"{self.guidance_fine_resolution_m}"
             )
         object.__setattr__(self, "scan_guide_narrow_m", tuple(float(c) for c in self.scan_guide_narrow_m))
+        ScanGuideConfig(narrow_clearances_m=self.scan_guide_narrow_m)  # a bad ladder is refused, by name
         if self.guidance_scope not in GUIDANCE_SCOPES:
             raise ValueError(
                 f"ExpertConfig.guidance_scope must be one of {GUIDANCE_SCOPES}, got {self.guidance_scope!r}"

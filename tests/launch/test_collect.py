@@ -75,7 +75,16 @@ def test_bad_arguments_fail_before_flying(tmp_path, capsys):
     bad.write_text("version: 1\nname: x\n")
     assert main(["--scenario", str(bad), "--out", str(tmp_path)]) == 2
     assert "bad.yaml" in capsys.readouterr().err
+    assert main(["--guidance", "scan_memory", "--guide-narrow", "0.7", "--out", str(tmp_path)]) == 2
+    assert "narrow_clearances_m" in capsys.readouterr().err
     assert not (tmp_path / "manifest.json").exists()
+
+
+def test_the_scan_guided_expert_takes_the_narrow_ladder(tmp_path):
+    out = tmp_path / "narrow"
+    assert main([*ARGS, "--guidance", "scan_memory", "--guide-narrow", "0.3", "--out", str(out)]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["guidance"] == "scan_memory" and manifest["guide_narrow_m"] == [0.3]
 
 
 def test_a_dagger_round_records_the_experts_labels_and_its_round(tmp_path, capsys):
