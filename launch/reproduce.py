@@ -31,14 +31,14 @@ from launch import collect, train
 ROOT = Path(__file__).resolve().parents[1]
 _COLLECT_KEYS = {
     "seeds", "out", "random", "workers", "guidance", "dagger", "round", "takeover_margin", "n", "max_ticks",
-    "corridor", "corridor_share",
+    "corridor", "corridor_share", "guide_narrow", "scenario",
 }  # fmt: skip
 _TRAIN_KEYS = {
     "data", "out", "epochs", "qp_after", "batch", "lr", "lr_schedule", "seed", "collision_weight",
     "dmon_weight", "init", "eval_seeds", "eval_every", "eval_workers", "threads", "point_encoder",
     "dmon_init_scale", "q_residual", "q_scale", "kaiming",
     "no_acceleration_input", "eval_corridor", "eval_corridor_share", "goal_source", "q_base", "q_goal_fade_m",
-    "guide_clearance",
+    "guide_clearance", "guide_narrow",
     "no_gnn", "no_constraint",
 }  # fmt: skip
 _PATH_KEYS = {"out", "dagger", "init", "data"}  # relative to the work folder
@@ -76,7 +76,11 @@ def load_recipe(path: Path) -> dict[str, Any]:
 
 
 def stage_argv(kind: str, options: dict[str, Any], work: Path, scenario: str) -> list[str]:
-    """The command line of launch/collect.py or launch/train.py for one stage."""
+    """The command line of launch/collect.py or launch/train.py for one stage. A collect stage flies
+    the recipe's scenario unless it names its own (`scenario`, relative to the project's root)."""
+    options = dict(options)
+    if kind == "collect":
+        scenario = str(ROOT / options.pop("scenario")) if "scenario" in options else scenario
     argv = ["--scenario", scenario] if kind == "collect" else []
     for key, value in options.items():
         flag = "--" + key.replace("_", "-")

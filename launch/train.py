@@ -189,6 +189,7 @@ def policy_config_from_args(args: argparse.Namespace, meta: dict[str, Any]) -> P
         use_acceleration=not args.no_acceleration_input,
         goal_source=args.goal_source,
         guide_clearance_m=args.guide_clearance,
+        guide_narrow_m=tuple(args.guide_narrow),
         gnn=not args.no_gnn,
         use_constraint=not args.no_constraint,
     )
@@ -272,6 +273,16 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="M",
         help="the scan guide's standoff from every return for the goal feature (default: the guide's, 0.6 m;"
         " match it to the corridor you fly: clearance / share)",
+    )
+    parser.add_argument(
+        "--guide-narrow",
+        type=float,
+        nargs="*",
+        default=[],
+        metavar="M",
+        help="the narrower standoffs the goal feature's scan guide falls back on in a passage"
+        " (PolicyConfig.guide_narrow_m; the model then flies narrow passages by default; match the data's"
+        " collect.py --guide-narrow; default none)",
     )
     parser.add_argument(
         "--kaiming", action="store_true", help="He initialisation of the ReLU layers (model.kaiming_init_)"

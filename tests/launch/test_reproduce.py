@@ -19,6 +19,9 @@ def test_the_shipped_recipes_are_valid():
     for path in recipes:
         recipe = load_recipe(path)
         assert (ROOT / recipe["scenario"]).is_file()
+        for stage in recipe["stages"]:  # a collect stage's own scene too
+            if "scenario" in stage.get("collect", {}):
+                assert (ROOT / stage["collect"]["scenario"]).is_file()
 
 
 def test_a_stage_becomes_a_command_line(tmp_path):
@@ -32,6 +35,10 @@ def test_a_stage_becomes_a_command_line(tmp_path):
                     "--epochs", "3", "--q-residual"]  # fmt: skip
     collect = stage_argv("collect", {"seeds": "1-2", "out": "r0"}, tmp_path, "s.yaml")
     assert collect[:2] == ["--scenario", "s.yaml"] and "--seeds" in collect
+    own = stage_argv(
+        "collect", {"seeds": "1", "out": "c0", "scenario": "scenarios/c.yaml"}, tmp_path, "s.yaml"
+    )
+    assert own[:2] == ["--scenario", str(ROOT / "scenarios" / "c.yaml")] and own.count("--scenario") == 1
 
 
 @pytest.mark.parametrize(
