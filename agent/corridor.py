@@ -34,26 +34,17 @@ class CorridorConfig:
     share: the fraction of each return's distance the drone may claim. 1 claims everything up to
     the clearance; 0.5 claims half (a buffered Voronoi cell): two drones that both fly inside such
     corridors claim disjoint space even when they fly at each other, which 1 does not guarantee
-    (every return is taken as static), at the price of half the room near static obstacles.
-    steady_share: with a scan guide that remembers its returns (goal source scan_memory), the share
-    of a plane whose return stayed put (ScanGuide.steady: a pillar, a wall) on every route, not only
-    on a narrow one; None: only a narrow route raises it (route_corridor)."""
+    (every return is taken as static), at the price of half the room near static obstacles."""
 
     clearance_m: float = 0.3
     max_planes: int = 24
     share: float = 1.0
-    steady_share: float | None = None
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.clearance_m) and self.clearance_m > 0):
             raise ValueError(f"CorridorConfig.clearance_m must be positive metres, got {self.clearance_m}")
         if not 0 < self.share <= 1:
             raise ValueError(f"CorridorConfig.share must be in (0, 1], got {self.share}")
-        if self.steady_share is not None and not self.share <= self.steady_share <= 1:
-            raise ValueError(
-                f"CorridorConfig.steady_share must be in [share, 1] = [{self.share}, 1], got"
-                f" {self.steady_share}"
-            )
         if self.max_planes < 1:
             raise ValueError(f"CorridorConfig.max_planes must be at least 1, got {self.max_planes}")
 
@@ -122,16 +113,12 @@ STEADY_TICKS = 8
 def route_corridor(points: np.ndarray, config: CorridorConfig, guide: Any, goal_rel: np.ndarray) -> Corridor:
     """The scan corridor of this tick for a planner aimed along `guide` (a ScanGuide, or None). Where
     the guide's route is a narrow one (ScanGuideConfig.narrow_clearances_m), the planes of steady
-    returns (ScanGuide.steady) claim what the route needs (for_route), and on every route at least
-    config.steady_share; the others keep the configured share, so that two drones meeting in the
-    passage still claim disjoint space."""
+    returns (ScanGuide.steady) claim what the route needs (for_route); the others keep the configured
+    share, so that two drones meeting in the passage still claim disjoint space."""
     corridor = scan_corridor(points, config)
-    if guide is None or (not guide.config.narrow_clearances_m and config.steady_share is None):
+    if guide is None or not guide.config.narrow_clearances_m:
         return corridor
-    raised = (
-        for_route(config, guide.route_clearance_m).share if guide.config.narrow_clearances_m else config.share
-    )
-    raised = max(raised, config.steady_share or config.share)
+    raised = for_route(config, guide.route_clearance_m).share
     if raised == config.share or corridor.n_planes == 0:
         return corridor
     steady = guide.steady(points, goal_rel, STEADY_TICKS)

@@ -157,35 +157,3 @@ def test_a_narrow_route_raises_the_share_of_steady_planes_only():
     plain = route_corridor(points, base, guide_for("scan_memory", 4.0), goal)
     assert np.all(plain.share == 0.5)
     assert ScanGuideConfig().narrow_clearances_m == ()
-
-
-def test_steady_share_raises_steady_planes_on_a_wide_route_too():
-    """With steady_share a wall seen for a while claims that share on a wide route (no narrow ladder);
-    a return that has just appeared keeps the configured share. Out of [share, 1] is refused."""
-    from agent.corridor import STEADY_TICKS, route_corridor
-    from agent.scan_guide import guide_for
-
-    config = CorridorConfig(clearance_m=0.3, share=0.5, steady_share=1.0)
-    guide = guide_for("scan_memory", 4.0, clearance_m=0.6)
-    goal = np.array([0.0, 8.0, 0.0])  # along the wall: the wide route is clear
-    ticks = np.arange(-3.0, 3.01, 0.05)
-    y, z = np.meshgrid(ticks, ticks, indexing="ij")
-    wall = np.stack([np.full(y.size, 1.5), y.ravel(), z.ravel()], axis=1)
-    for _ in range(STEADY_TICKS):
-        guide(wall, goal)
-    assert guide.route_clearance_m == 0.6
-    points = np.vstack([wall, [[-1.0, 0.5, 0.0]]])  # a newcomer behind the drone
-    guide(points, goal)
-    corridor = route_corridor(points, config, guide, goal)
-    by_point = dict(
-        zip(
-            corridor.plane_points.tolist(), np.broadcast_to(corridor.share, (corridor.n_planes,)), strict=True
-        )
-    )
-    assert by_point[len(wall)] == 0.5
-    assert {float(s) for k, s in by_point.items() if k < len(wall)} == {1.0}
-    unraised = route_corridor(points, CorridorConfig(clearance_m=0.3, share=0.5), guide, goal)
-    assert np.all(unraised.share == 0.5)
-    for bad in (0.4, 1.1):
-        with pytest.raises(ValueError, match="steady_share"):
-            CorridorConfig(clearance_m=0.3, share=0.5, steady_share=bad)
