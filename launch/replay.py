@@ -10,6 +10,10 @@ recorded message on its key with its recorded bytes, in order, with the recorded
 its messages go straight into launch/viz.py's viewer code, with no router and no pacing (Rerun's
 timeline plays the run); `--speed`, `--pace` and the Zenoh flags then do not apply. To watch a paced
 replay live, run this without --viz and `python launch/viz.py --connect ENDPOINT` beside it.
+
+`--foxglove OUT.mcap` converts the recording (RECORDING may also be the run folder) into an MCAP file
+with Foxglove's own schemas, on the run's sim clock, and prints what it wrote (the optional extra:
+pip install -e .[foxglove]; launch/viewing/foxglove_mcap.py, docs/FOXGLOVE.md). Nothing is published.
 """
 
 from __future__ import annotations
@@ -32,7 +36,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="launch/replay.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("recording", help="an MCAP recording (RUN/run.mcap)")
+    parser.add_argument(
+        "recording", help="an MCAP recording (RUN/run.mcap; with --foxglove the run folder RUN also)"
+    )
     parser.add_argument(
         "--speed", type=float, default=1.0, help="playback speed factor (inf: as fast as possible; default 1)"
     )
@@ -68,6 +74,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         metavar="SIM_S",
         help="with --viz: draw the run up to this sim time only (e.g. a moment to look at)",
     )
+    parser.add_argument(
+        "--foxglove",
+        metavar="OUT.mcap",
+        default=None,
+        help="write the run as an MCAP file Foxglove draws (its schemas, sim-time stamps) instead of"
+        " publishing it (the 'foxglove' extra)",
+    )
     add_zenoh_args(parser)  # without --connect: our own router, listening on the first --listen
     add_viewer_args(parser)
     args = parser.parse_args(argv)
@@ -87,7 +100,27 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ] + (["--no-scans"] if args.no_scans else [])
     if viewer_flags and not args.viz:
         parser.error(f"{', '.join(viewer_flags)}: only with --viz")
+    if args.foxglove and args.viz:
+        parser.error("--foxglove and --viz: one at a time")
     return args
+
+
+def to_foxglove(args: argparse.Namespace) -> int:
+    """--foxglove: the recording converted into Foxglove's schemas (launch/viewing/foxglove_mcap.py)."""
+    from launch.viewing.foxglove_mcap import FoxgloveUnavailable, convert
+
+    try:
+        report = convert(args.recording, args.foxglove, allow_truncated=args.allow_truncated)
+    except (RecordingError, FoxgloveUnavailable, ValueError, OSError) as e:
+        print(f"replay: {e}", file=sys.stderr)
+        return 2
+    print(f"replay: {report.summary()}", flush=True)
+    for kind, error in sorted(report.errors.items()):
+        print(
+            f"replay: {report.undecodable[kind]} {kind} messages did not decode, e.g. {error}",
+            file=sys.stderr,
+        )
+    return 0
 
 
 def view(args: argparse.Namespace) -> int:
@@ -125,6 +158,8 @@ def view(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if args.foxglove:
+        return to_foxglove(args)
     if args.viz:
         return view(args)
     if not args.speed > 0:
