@@ -59,7 +59,12 @@ def _expert(config: DroneConfig, options: dict[str, Any]) -> Planner:
     budget = options.get("budget_s")
     if budget is not None and not budget > 0:
         raise ValueError(f"the expert's --budget-s must be positive seconds, got {budget}")
-    return ExpertPlanner(config, agent_id=options.get("agent_id", 0), budget_s=budget)
+    return ExpertPlanner(
+        config,
+        agent_id=options.get("agent_id", 0),
+        budget_s=budget,
+        expert_config=options.get("expert_config"),
+    )
 
 
 PLANNERS: dict[str, Callable[[DroneConfig, dict[str, Any]], Planner]] = {
@@ -87,7 +92,10 @@ def make_planner(name: str, config: DroneConfig, **options: Any) -> Planner:
     scan guide searches its route on one tick in K, drone `agent_id` at phase agent_id % K so that
     drones search on different ticks; default 1, every tick), `qp` (direct and learned: the solver of
     eq. (1), "proxqp" (default) or "daqp", agent/projection_daqp.py), `gnn_layers` (learned: "torch",
-    the default, or "numpy", agent/policy/numpy_layers.py)."""
+    the default, or "numpy", agent/policy/numpy_layers.py), `narrow_passages` (direct and learned: the
+    guide's fallback on the corridor's bare clearance), `constraint_row` (learned: False projects onto
+    the limits only), `expert_config` (expert: an ExpertConfig). agent/planners/settings.py resolves
+    these from the planner flags, defaults included."""
     try:
         factory = PLANNERS[name]
     except KeyError:
