@@ -10,14 +10,11 @@ import sys
 from pathlib import Path
 from typing import NoReturn
 
-from agent.corridor import add_corridor_args, corridor_from_args
 from agent.node import NodeConfig, run_agent
 from agent.plan_slots import parse_plan_slots
-from agent.planners import PLANNERS, DroneConfig, make_planner
+from agent.planners import DroneConfig
 from agent.planners.base import Planner
-from agent.policy.config import GNN_LAYERS
-from agent.projection_daqp import QP_SOLVERS
-from agent.scan_guide import GOAL_SOURCES
+from agent.planners.settings import PlannerSettings, add_planner_args, settings_from_args
 from agent.warm_up import warm_up
 from comms.exit import run_then_exit
 from comms.layer_routes import LAYER_ROUTES, RouteConfig
@@ -29,41 +26,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="python -m agent", description=__doc__)
     parser.add_argument("--id", type=int, required=True, help="this drone's id (0..N-1)")
     parser.add_argument("--scenario", required=True, help="scenario YAML (for limits and sensing)")
-    parser.add_argument("--planner", default="direct", choices=sorted(PLANNERS))
-    parser.add_argument("--checkpoint", default=None, help="trained model (learned planner)")
-    parser.add_argument(
-        "--budget-s", type=float, default=None, help="expert: seconds per replan (default unlimited)"
-    )
-    add_corridor_args(parser)
-    parser.add_argument(
-        "--goal-source",
-        choices=GOAL_SOURCES,
-        default=None,
-        help="direct: aim straight at the goal (default) or at the scan guide's local goal"
-        " (agent/scan_guide.py); learned: the checkpoint's unless given",
-    )
-    parser.add_argument(
-        "--guide-every",
-        type=int,
-        default=1,
-        metavar="K",
-        help="direct/learned with a scan guide: search its route on one tick in K (this drone at phase"
-        " id %% K), keeping the last target in between; saves CPU (default 1: every tick)",
-    )
-    parser.add_argument(
-        "--qp",
-        choices=QP_SOLVERS,
-        default="proxqp",
-        help="direct/learned: the solver of the projection, eq. (1): ProxQP (default) or DAQP, the same"
-        " problem at a fraction of the CPU (agent/projection_daqp.py)",
-    )
-    parser.add_argument(
-        "--gnn-layers",
-        choices=GNN_LAYERS,
-        default="torch",
-        help="learned: the GNN layers in torch (default, as the model cards were measured) or numpy"
-        " (the same numbers within 1e-5, less CPU: agent/policy/numpy_layers.py)",
-    )
+    add_planner_args(parser)  # resolved by the rules every front end shares (launched agents get all)
     parser.add_argument(
         "--nice",
         type=int,
@@ -103,24 +66,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+def planner_settings(args: argparse.Namespace, scenario: Scenario) -> PlannerSettings:
+    """The settings the agent's planner flags ask for, for the scenario's drone, in sim time or real
+    time as the process runs (agent/planners/settings.py; the launchers pass every one). ValueError
+    for a bad combination."""
+    drone = DroneConfig.from_scenario(scenario)
+    return settings_from_args(args, drone, args.sim_time, say=lambda note: print(f"agent {args.id}: {note}"))
+
+
 def planner_from_args(args: argparse.Namespace, scenario: Scenario) -> Planner:
     """The planner the agent's flags name, for the scenario's drone (what `main` flies; the plan-replay
     benchmark builds its planners so too). ValueError / FileNotFoundError / NotImplementedError for a
     bad combination."""
-    # Sim time must repeat exactly: cold QP solves (see agent.projection.Projector).
-    return make_planner(
-        args.planner,
-        DroneConfig.from_scenario(scenario),
-        checkpoint=args.checkpoint,
-        warm_start=not args.sim_time,
-        agent_id=args.id,
-        budget_s=args.budget_s,
-        corridor=corridor_from_args(args),
-        goal_source=args.goal_source,
-        guide_every=args.guide_every,
-        qp=args.qp,
-        gnn_layers=args.gnn_layers,
-    )
+    return planner_settings(args, scenario).build(DroneConfig.from_scenario(scenario), args.id, args.sim_time)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,19 +90,14 @@ def main(argv: list[str] | None = None) -> int:
     if not 0 <= args.nice <= 19:
         print(f"agent {args.id}: --nice must be 0-19 (a lower priority), got {args.nice}", file=sys.stderr)
         return 2
-    if args.guide_every < 1:
-        print(
-            f"agent {args.id}: --guide-every must be >= 1 (ticks per route search), got {args.guide_every}",
-            file=sys.stderr,
-        )
-        return 2
     try:
         scenario = load_scenario(args.scenario)
         config = DroneConfig.from_scenario(scenario)
-        planner = planner_from_args(args, scenario)
+        settings = planner_settings(args, scenario)
+        planner = settings.build(config, args.id, args.sim_time)
         if not args.sim_time:
             # Real time: the process's first plans are slow; spend them before the first scan.
-            spent = warm_up(planner_from_args(args, scenario), 1.0 / scenario.sensing.rate_hz)
+            spent = warm_up(settings.build(config, args.id, args.sim_time), 1.0 / scenario.sensing.rate_hz)
             logging.getLogger(__name__).info("warmed up in %.2f s", spent)
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"agent {args.id}: {err}", file=sys.stderr)

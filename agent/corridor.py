@@ -18,7 +18,6 @@ needs about ten planes.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 from dataclasses import dataclass
 from typing import Any
@@ -159,29 +158,3 @@ def scan_corridor(points: np.ndarray, config: CorridorConfig) -> Corridor:
     normals = pts[planes] / dist[planes, None] if planes else np.zeros((0, 3))
     index = np.flatnonzero(keep)[order][planes] if planes else np.zeros(0, np.int64)
     return Corridor(normals, dist[planes], config.clearance_m, complete, config.share, index)
-
-
-def add_corridor_args(parser: argparse.ArgumentParser) -> None:
-    """--corridor CLEARANCE_M (default off) and --corridor-share, for the tools that take a
-    CorridorConfig as given (the agent process, evaluate.py); `corridor_from_args` reads them."""
-    parser.add_argument(
-        "--corridor",
-        type=float,
-        default=None,
-        metavar="CLEARANCE_M",
-        help="direct/learned: keep every free control point inside the scan's free region with this"
-        " clearance (agent/corridor.py); default off",
-    )
-    parser.add_argument(
-        "--corridor-share",
-        type=float,
-        default=1.0,
-        help="with --corridor: the fraction of each return's distance a drone may claim (0.5: buffered"
-        " Voronoi cells, drones flying at each other keep apart)",
-    )
-
-
-def corridor_from_args(args: argparse.Namespace) -> CorridorConfig | None:
-    if args.corridor is None:
-        return None
-    return CorridorConfig(clearance_m=args.corridor, share=args.corridor_share)

@@ -115,7 +115,7 @@ def _sections() -> dict[str, Callable[[], dict]]:
             "every_tick": bench_shipped_plan(),
             "guide_every_2": guide_every_2,
             "guide_every_2_daqp": bench_shipped_plan(guide_every=2, qp="daqp"),
-            # real time's defaults, all of them (swarm.py REAL_TIME_*)
+            # real time's defaults, all of them (agent/planners/settings.py REAL_TIME_*)
             "guide_every_2_daqp_numpy": bench_shipped_plan(guide_every=2, qp="daqp", gnn_layers="numpy"),
             "projection_replay": replay,
         }
@@ -150,33 +150,25 @@ def bench_shipped_plan(
     """The shipped model's whole plan as `swarm.py --n 16` runs it (scan guide, network, corridor QP in
     real-time warm mode) on the default scene's 16 drones, in process (one core, no Zenoh): the plan
     latency percentiles over `ticks` ticks, and the wall time. guide_every: `--guide-every` (real time
-    flies 2 by default, swarm.py REAL_TIME_GUIDE_EVERY); qp: `--qp` (real time: daqp, REAL_TIME_QP);
-    gnn_layers: `--gnn-layers` (real time: numpy, REAL_TIME_GNN_LAYERS)."""
-    from agent.corridor import CorridorConfig
-    from agent.planners import DroneConfig, make_planner
-    from launch.swarm import DEFAULT_CORRIDOR_SHARE, ROOT, default_corridor_m, shipped_model_for
+    flies 2 by default, agent/planners/settings.py REAL_TIME_GUIDE_EVERY); qp: `--qp` (real time: daqp,
+    REAL_TIME_QP); gnn_layers: `--gnn-layers` (real time: numpy, REAL_TIME_GNN_LAYERS)."""
+    import functools
+
+    from agent.planners import DroneConfig
+    from agent.planners.settings import resolve
+    from launch.swarm import ROOT
     from world.inprocess import run_inprocess
     from world.scenarios import expand, load_scenario
 
     scenario = load_scenario(ROOT / "scenarios" / "default.yaml")
     config = DroneConfig.from_scenario(scenario)
-    corridor = CorridorConfig(default_corridor_m(scenario.limits.radius), share=DEFAULT_CORRIDOR_SHARE)
-    checkpoint, no_model = shipped_model_for(scenario)
-    if checkpoint is None:
-        raise RuntimeError(f"bench --only shipped: {no_model}")
-
-    def planner(agent_id: int) -> object:
-        return make_planner(
-            "learned",
-            config,
-            checkpoint=checkpoint,
-            warm_start=True,
-            corridor=corridor,
-            agent_id=agent_id,
-            guide_every=guide_every,
-            qp=qp,
-            gnn_layers=gnn_layers,
+    try:
+        settings = resolve(
+            config, sim_time=False, planner="learned", guide_every=guide_every, qp=qp, gnn_layers=gnn_layers
         )
+    except ValueError as err:  # no shipped model for the scene
+        raise RuntimeError(f"bench --only shipped: {err}") from None
+    planner = functools.partial(settings.build, config, sim_time=False)
 
     result = run_inprocess(expand(scenario, n_agents=16), planner, max_ticks=ticks)
     m = result["measurements"]
@@ -192,24 +184,13 @@ def bench_shipped_plan(
 
 
 def replay_flags(scenario: object) -> list[str]:
-    """The learned agents' planner flags as real time flies them (swarm.py's REAL_TIME_* defaults and
-    its default scan corridor), written out: the recorded flight and its replay both take these."""
-    from launch.swarm import (
-        DEFAULT_CORRIDOR_SHARE,
-        REAL_TIME_GNN_LAYERS,
-        REAL_TIME_GUIDE_EVERY,
-        REAL_TIME_QP,
-        default_corridor_m,
-    )
+    """The learned agents' planner flags as real time flies them by default (the shipped model, its
+    scan corridor, the real-time defaults of agent/planners/settings.py), every one written out: the
+    recorded flight and its replay both take these. ValueError where no model ships for the scene."""
+    from agent.planners import DroneConfig
+    from agent.planners.settings import resolve
 
-    return [
-        "--planner", "learned",
-        "--corridor", str(default_corridor_m(scenario.limits.radius)),  # type: ignore[attr-defined]
-        "--corridor-share", str(DEFAULT_CORRIDOR_SHARE),
-        "--guide-every", str(REAL_TIME_GUIDE_EVERY),
-        "--qp", REAL_TIME_QP,
-        "--gnn-layers", REAL_TIME_GNN_LAYERS,
-    ]  # fmt: skip
+    return resolve(DroneConfig.from_scenario(scenario), sim_time=False, planner="learned").to_argv()
 
 
 def bench_plan_replay(recording: str | None = None, n_agents: int = 16) -> dict:
@@ -227,19 +208,19 @@ def bench_plan_replay(recording: str | None = None, n_agents: int = 16) -> dict:
 
     from agent import __main__ as agent_main
     from agent.plan_replay import read_flight, replay
-    from launch.swarm import ROOT, shipped_model_for
+    from launch.swarm import ROOT
     from world.scenarios import load_scenario
 
     scenario_path = ROOT / "scenarios" / "default.yaml"
     scenario = load_scenario(scenario_path)
-    checkpoint, no_model = shipped_model_for(scenario)
-    if checkpoint is None:
-        raise RuntimeError(f"bench --only replay: {no_model}")
-    flags = replay_flags(scenario)
+    try:
+        flags = replay_flags(scenario)
+    except ValueError as err:  # no shipped model for the scene
+        raise RuntimeError(f"bench --only replay: {err}") from None
     with tempfile.TemporaryDirectory() as tmp:
         if recording is None:
             argv = [sys.executable, str(ROOT / "launch" / "swarm.py"), "--n", str(n_agents), "--sim-time"]
-            argv += [*flags, "--checkpoint", str(checkpoint), "--out", tmp, "--quiet"]
+            argv += [*flags, "--out", tmp, "--quiet"]
             started = time.perf_counter()
             done = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
             if done.returncode != 0:
@@ -252,9 +233,8 @@ def bench_plan_replay(recording: str | None = None, n_agents: int = 16) -> dict:
 
     def planner(agent_id: int) -> object:
         args = agent_main.parse_args(
-            ["--id", str(agent_id), "--scenario", str(scenario_path), "--checkpoint", str(checkpoint),
-             *flags, "--sim-time"]
-        )  # fmt: skip
+            ["--id", str(agent_id), "--scenario", str(scenario_path), *flags, "--sim-time"]
+        )
         return agent_main.planner_from_args(args, scenario)
 
     # One core, one thread: the plan's own cost, not the machine's parallelism.

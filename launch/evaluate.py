@@ -1,9 +1,10 @@
-"""`python launch/evaluate.py --scenario FILE --seeds 0-9 [--planner expert|learned|direct]
-[--checkpoint PT] [--n 8] [--budget-s X] [--json]`: fly a planner (default the privileged expert) in
-process (world/inprocess.py: the sim-time runtime's tick order, no Zenoh, fast) over seeds and
-report, per seed, success, collisions, travel times and replan latency, then the success rate and the
-mean travel time of the agents that reached their goals. A progress line per seed goes to stderr;
-`--json` prints one JSON document.
+"""`python launch/evaluate.py --scenario FILE --seeds 0-9 [--planner learned|direct|expert]
+[--checkpoint PT] [--n 8] [--budget-s X] [--json]`: fly a planner in process (world/inprocess.py: the
+sim-time runtime's tick order, no Zenoh, fast) over seeds and report, per seed, success, collisions,
+travel times and replan latency, then the success rate and the mean travel time of the agents that
+reached their goals. The planner and its settings default as `launch/swarm.py --sim-time` flies them
+(agent/planners/settings.py: the shipped model in its scan corridor where one fits the scenario's
+drone). A progress line per seed goes to stderr; `--json` prints one JSON document.
 
 `--protocol paper|quick --planners expert,direct,learned,... [--scenario FILE ...] --out DIR
 [--checkpoint NAME=PT ...]` runs the paper's success-rate and travel-time study instead
@@ -18,32 +19,25 @@ import sys
 import time
 from pathlib import Path
 
-from agent.corridor import add_corridor_args, corridor_from_args
-from agent.expert.config import GUIDANCE_SCOPES, ExpertConfig
-from agent.planners import PLANNERS
-from agent.policy.config import GNN_LAYERS
-from agent.projection_daqp import QP_SOLVERS
-from agent.scan_guide import GOAL_SOURCES
+from agent.planners import PLANNERS, DroneConfig
+from agent.planners.settings import IN_PROCESS_PLANNERS, add_planner_args, settings_from_args
 from comms.ranges import parse_ranges
-from launch.evaluation.missions import ExpertThroughProjection, evaluate
-from world.scenarios import ScenarioError
+from launch.evaluation.missions import evaluate
+from world.scenarios import ScenarioError, load_scenario
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="launch/evaluate.py", description=__doc__)
     # One file, required, without --protocol; a protocol takes several (default: forest and corridor).
     parser.add_argument("--scenario", nargs="+", default=None, metavar="FILE", help="scenario YAML")
-    parser.add_argument(
-        "--planner",
-        default=None,
-        choices=sorted([*PLANNERS, ExpertThroughProjection.name]),
-        help="default expert",
-    )
+    # --checkpoint is evaluate's own: with --protocol it names one model per planner.
+    add_planner_args(parser, planners=sorted([*PLANNERS, *IN_PROCESS_PLANNERS]), omit=("checkpoint",))
     parser.add_argument(
         "--checkpoint",
         action="append",
         default=None,
-        help="trained policy (learned planner); with --protocol NAME=PT, once per model planner",
+        help="trained policy (learned planner; default: the shipped one trained for the scenario's drone);"
+        " with --protocol NAME=PT, once per model planner",
     )
     parser.add_argument("--seeds", default=None, help="e.g. 0-9 or 0,3,5-7 (default 0-9)")
     parser.add_argument("--n", type=int, default=None, help="number of drones (default: the file's)")
@@ -51,19 +45,7 @@ def main(argv: list[str] | None = None) -> int:
         "--density", type=float, default=None, help="the generator's obstacle density (default: the file's)"
     )
     parser.add_argument(
-        "--budget-s",
-        type=float,
-        default=None,
-        help="expert: time budget per replan (default unlimited; with --protocol the paper's 0.35 s)",
-    )
-    parser.add_argument(
         "--timeout", type=float, default=None, help="mission timeout, sim s (default: the file's)"
-    )
-    parser.add_argument(
-        "--guidance",
-        choices=GUIDANCE_SCOPES,
-        default="global",
-        help="expert: guide around every static obstacle (global) or only those within R (sensed)",
     )
     parser.add_argument(
         "--out",
@@ -76,47 +58,6 @@ def main(argv: list[str] | None = None) -> int:
         type=int,
         default=None,
         help="seeds flown in parallel processes (default 1; with --protocol, one per CPU core)",
-    )
-    parser.add_argument(
-        "--no-constraint-row",
-        action="store_true",
-        help="learned: project onto the limits only, without the learned row (diagnostic)",
-    )
-    parser.add_argument(
-        "--goal-source",
-        choices=GOAL_SOURCES,
-        default=None,
-        help="direct: aim straight at the goal (default) or at the scan guide's local goal"
-        " (agent/scan_guide.py); learned: override the checkpoint's goal feature (diagnostic)",
-    )
-    parser.add_argument(
-        "--guide-every",
-        type=int,
-        default=1,
-        metavar="K",
-        help="direct/learned with a scan guide: search its route on one tick in K (staggered by drone"
-        " id), keeping the last target in between; saves CPU (default 1: every tick)",
-    )
-    parser.add_argument(
-        "--qp",
-        choices=QP_SOLVERS,
-        default="proxqp",
-        help="direct/learned: the projection's QP solver, ProxQP (default) or DAQP"
-        " (agent/projection_daqp.py)",
-    )
-    parser.add_argument(
-        "--gnn-layers",
-        choices=GNN_LAYERS,
-        default="torch",
-        help="learned: the GNN layers in torch (default) or numpy (agent/policy/numpy_layers.py)",
-    )
-    add_corridor_args(parser)
-    parser.add_argument(
-        "--narrow-passages",
-        action="store_true",
-        help="direct/learned with --corridor and a scan guide: where no route keeps the corridor's"
-        " standoff (clearance / share), or a narrower one is 2 m shorter, route at its bare clearance"
-        " and let the corridor claim that much room (agent/scan_guide.py narrow_clearances_m)",
     )
     parser.add_argument(
         "--protocol",
@@ -157,9 +98,9 @@ def main(argv: list[str] | None = None) -> int:
         " one at a time) instead of in process",
     )
     args = parser.parse_args(argv)
-    if args.protocol is not None and (args.qp != "proxqp" or args.gnn_layers != "torch"):
+    if args.protocol is not None and (args.qp is not None or args.gnn_layers is not None):
         parser.error("--qp and --gnn-layers are for one scenario: the --protocol study flies the defaults")
-    if args.protocol is not None and args.guide_every != 1:
+    if args.protocol is not None and args.guide_every is not None:
         parser.error("--guide-every is for one scenario: the --protocol study flies every tick's guide")
     if args.protocol is not None:
         from launch.evaluation.study import main_from_args  # imported here: a plain sweep needs none of it
@@ -175,27 +116,20 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("several --scenario files need --protocol")
     try:
         seeds = list(parse_ranges(args.seeds if args.seeds is not None else "0-9", "--seeds"))
-        corridor = corridor_from_args(args)
+        drone = DroneConfig.from_scenario(load_scenario(args.scenario[0]))
+        checkpoint = args.checkpoint[-1] if args.checkpoint else None
+        # In process is sim time: the defaults of `swarm.py --sim-time`.
+        settings = settings_from_args(args, drone, sim_time=True, say=_note, checkpoint=checkpoint)
         start = time.perf_counter()
         report = evaluate(
             args.scenario[0],
             seeds,
-            args.n,
-            args.budget_s,
-            args.timeout,
-            Path(args.out) if args.out else None,
-            expert_config=ExpertConfig(guidance_scope=args.guidance),
-            planner=args.planner if args.planner is not None else "expert",
-            checkpoint=args.checkpoint[-1] if args.checkpoint else None,
+            settings,
+            n_agents=args.n,
+            timeout_s=args.timeout,
+            out_dir=Path(args.out) if args.out else None,
             workers=args.workers if args.workers is not None else 1,
-            constraint_row=not args.no_constraint_row,
-            corridor=corridor,
-            goal_source=args.goal_source,
             density=args.density,
-            guide_every=args.guide_every,
-            qp=args.qp,
-            gnn_layers=args.gnn_layers,
-            narrow_passages=args.narrow_passages,
         )
     except (ScenarioError, ValueError, FileNotFoundError, NotImplementedError) as err:
         print(f"evaluate: {err}", file=sys.stderr)
@@ -206,14 +140,15 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(report, indent=2, default=float))
     else:
         mtt = s["mean_travel_time_s"]
+        corridor = settings.corridor
         print(
             f"{report['scenario']} ({report['planner']}"
             f"{'' if corridor is None else f', corridor {corridor.clearance_m} m share {corridor.share}'}"
-            f"{'' if args.goal_source is None else f', goal {args.goal_source}'}"
-            f"{'' if args.guide_every == 1 else f', guide route every {args.guide_every} ticks'}"
-            f"{'' if args.qp == 'proxqp' else f', QP {args.qp}'}"
-            f"{'' if args.gnn_layers == 'torch' else f', GNN layers {args.gnn_layers}'}"
-            f"{', narrow passages' if args.narrow_passages else ''}"
+            f"{'' if settings.goal_source is None else f', goal {settings.goal_source}'}"
+            f"{'' if settings.guide_every == 1 else f', guide route every {settings.guide_every} ticks'}"
+            f"{'' if settings.qp == 'proxqp' else f', QP {settings.qp}'}"
+            f"{'' if settings.gnn_layers == 'torch' else f', GNN layers {settings.gnn_layers}'}"
+            f"{', narrow passages' if settings.narrow_passages else ''}"
             f"{'' if args.density is None else f', density {args.density:g}'}):"
             f" success {s['successes']}/{s['missions']}"
             f" ({100 * s['success_rate']:.0f}%), drones reached {s['reached']}/{s['drones']},"
@@ -222,6 +157,10 @@ def main(argv: list[str] | None = None) -> int:
             f" replan p50 {s['replan_ms_p50_median']:.1f} ms p99 max {s['replan_ms_p99_max']:.1f} ms"
         )
     return 0
+
+
+def _note(text: str) -> None:
+    print(f"evaluate: {text}", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -32,13 +32,17 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from agent.plan_slots import PLAN_SLOT_DIR
+import yaml
+
+from agent.planners import DroneConfig
+from agent.planners.settings import PlannerSettings, settings_from_argv
 from comms import keys
 from comms.bus import Bus
 from comms.ranges import format_ranges, parse_ranges
 from comms.security import LAUNCHER_USER, HostCredentials, HostSecurity, SecurityError, agent_user
 from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions
-from launch.processes import FORKABLE_PLANNERS, ProcessGroup, child_environment
+from launch.processes import FORKABLE_PLANNERS, ProcessGroup, agent_argv, child_environment
+from world.scenarios import ScenarioError, parse_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 HOST_RESULT_NAME = "host_result.json"
@@ -134,8 +138,7 @@ class HostLauncher:
         run_dir: Path,
         router: Router,
         security: HostSecurity | None,
-        planner: str,
-        checkpoint: str | None,
+        planner: PlannerSettings,
     ) -> None:
         self.args = args
         self.creds = creds
@@ -143,7 +146,6 @@ class HostLauncher:
         self.router = router
         self.security = security
         self.planner = planner
-        self.checkpoint = checkpoint
         self.group = ProcessGroup(run_dir / "logs")
         self.kills: list[dict[str, Any]] = []  # kills carried out here, in order
         self.stops: list[dict[str, Any]] = []  # stops carried out here, in order (each with its resume)
@@ -164,27 +166,14 @@ class HostLauncher:
     def start_agents(self, scenario_path: Path) -> None:
         run = self.creds.run
         env = child_environment()
-        if not self.args.no_fork_server and self.planner in FORKABLE_PLANNERS:
-            self.group.start_fork_server(planner=self.planner, grace_s=self.args.grace, env=env)
+        if not self.args.no_fork_server and self.planner.planner in FORKABLE_PLANNERS:
+            self.group.start_fork_server(planner=self.planner.planner, grace_s=self.args.grace, env=env)
+        faults = [str(a) for a in run.get("fault_argv", [])]  # the run's receive-side faults
+        flags = [str(a) for a in run.get("agent_flags", [])]
         for i in self.creds.agents:
-            agent_argv = [
-                "--id",
-                str(i),
-                "--scenario",
-                str(scenario_path),
-                *self.options(agent_user(i)).to_argv(),
-                *[str(a) for a in run.get("fault_argv", [])],  # the run's receive-side faults
-                "--planner",
-                self.planner,
-                "--stats-out",
-                str(self.run_dir / "agents" / f"{i}.json"),
-                "--plan-slot-dir",  # this host's own: slots share its cores
-                str(self.run_dir / PLAN_SLOT_DIR),
-            ]
-            if self.checkpoint:
-                agent_argv += ["--checkpoint", self.checkpoint]
-            agent_argv += [str(a) for a in run.get("agent_flags", [])]
-            self.group.spawn_agent(f"agent-{i}", agent_argv, env)
+            session = [*self.options(agent_user(i)).to_argv(), *faults]
+            argv = agent_argv(i, scenario_path, session, self.run_dir, self.planner, flags)
+            self.group.spawn_agent(f"agent-{i}", argv, env)
 
     def _on_kill(self, key: str, msg: dict) -> None:
         if int(msg["agent"]) in self.creds.agents:
@@ -342,7 +331,7 @@ class HostLauncher:
             "run_endpoint": self.creds.endpoint,
             "router": self.router.endpoint,
             "secured": self.security is not None,
-            "planner": self.planner,
+            "planner": self.planner.planner,
             "scenario": self.creds.run.get("scenario_name"),
             "seed": self.creds.run.get("seed"),
             "ending": self.ending,
@@ -355,6 +344,16 @@ class HostLauncher:
             },
             "agents_stats": stats,
         }
+
+
+def host_planner(args: argparse.Namespace, run: dict[str, Any]) -> PlannerSettings:
+    """The run's planner settings (its host file's agent flags for them), with this host's --planner
+    and --checkpoint instead where given. ValueError / ScenarioError for settings that cannot fly."""
+    argv = [str(a) for a in run.get("planner_argv", [])]
+    argv += ["--planner", args.planner] if args.planner else []
+    argv += ["--checkpoint", args.checkpoint] if args.checkpoint else []
+    scenario = parse_scenario(yaml.safe_load(run["scenario_yaml"]), source=str(run.get("scenario_file")))
+    return settings_from_argv(argv, DroneConfig.from_scenario(scenario), bool(run.get("sim_time")))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -373,29 +372,32 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
     run = creds.run
-    planner = args.planner or run.get("planner")
-    if planner not in FORKABLE_PLANNERS:
+    name = args.planner or run.get("planner")
+    if name not in FORKABLE_PLANNERS:
         print(
-            f"host: unknown planner {planner!r}; valid planners: {', '.join(FORKABLE_PLANNERS)}",
-            file=sys.stderr,
+            f"host: unknown planner {name!r}; valid planners: {', '.join(FORKABLE_PLANNERS)}", file=sys.stderr
         )
         return 2
-    checkpoint = args.checkpoint or run.get("checkpoint")
-    if planner == "learned" and not (checkpoint and Path(checkpoint).is_file()):
-        print(
-            f"host: the learned planner needs its model on this host: --checkpoint PATH"
-            f" (the run's {run.get('checkpoint')!r} is not here)",
-            file=sys.stderr,
-        )
-        return 2
-    if planner != run.get("planner"):
-        print(
-            f"host: flying {planner!r} where the run flies {run.get('planner')!r}"
-            " (the world records the run's)"
-        )
     if "scenario_yaml" not in run:
         print(f"host: the host file {args.credentials} carries no scenario", file=sys.stderr)
         return 2
+    try:
+        planner = host_planner(args, run)
+    except (ScenarioError, ValueError) as err:
+        print(f"host: {err}", file=sys.stderr)
+        return 2
+    if planner.planner == "learned" and not Path(str(planner.checkpoint)).is_file():
+        print(
+            f"host: the learned planner needs its model on this host: --checkpoint PATH"
+            f" ({planner.checkpoint!r} is not here)",
+            file=sys.stderr,
+        )
+        return 2
+    if planner.planner != run.get("planner"):
+        print(
+            f"host: flying {planner.planner!r} where the run flies {run.get('planner')!r}"
+            " (the world records the run's)"
+        )
     creds.endpoint = args.connect or creds.endpoint
     run_dir = host_run_dir(args.out, creds.name)
     scenario_path = run_dir / str(run.get("scenario_file") or "scenario.yaml")
@@ -426,9 +428,9 @@ def main(argv: list[str] | None = None) -> int:
                 f"host: {creds.name!r}: router at {router.endpoint} joined the run's router at"
                 f" {creds.endpoint}"
                 f" ({'secured' if security else '--insecure run'}); agents {format_ranges(creds.agents)},"
-                f" planner {planner}; run folder {run_dir}"
+                f" planner {planner.planner}; run folder {run_dir}"
             )
-            launcher = HostLauncher(args, creds, run_dir, router, security, planner, checkpoint)
+            launcher = HostLauncher(args, creds, run_dir, router, security, planner)
             try:
                 launcher.start_agents(scenario_path)
                 code = launcher.run(interrupted)

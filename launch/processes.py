@@ -15,10 +15,13 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from agent.plan_slots import PLAN_SLOT_DIR
+from agent.planners.settings import PlannerSettings
 from agent.preload import PRELOAD
 
 ZYGOTE = Path(__file__).resolve().parent / "zygote.py"
@@ -33,6 +36,34 @@ def child_environment() -> dict[str, str]:
     fork server the launchers start runs under (`python -m agent` finds the project from anywhere)."""
     path = os.pathsep.join(filter(None, [str(PROJECT_ROOT), os.environ.get("PYTHONPATH")]))
     return dict(os.environ, PYTHONPATH=path)
+
+
+def agent_argv(
+    agent_id: int,
+    scenario: str | Path,
+    session: Sequence[str],
+    run_dir: Path,
+    planner: PlannerSettings,
+    flags: Sequence[str] = (),
+) -> list[str]:
+    """`python -m agent`'s command line for one agent of a run (launch/swarm.py's and a remote host's,
+    launch/host.py): its id and scenario, how it joins the run (`session`: its Zenoh flags, the faults'
+    among them), its stats file and the plan slots' folder in `run_dir`, every planner setting written
+    out (PlannerSettings.to_argv: the agent resolves no default of its own) and the launcher's process
+    `flags`."""
+    return [
+        "--id",
+        str(agent_id),
+        "--scenario",
+        str(scenario),
+        *session,
+        "--stats-out",
+        str(run_dir / "agents" / f"{agent_id}.json"),
+        "--plan-slot-dir",  # the machine's own: slots share its cores
+        str(run_dir / PLAN_SLOT_DIR),
+        *planner.to_argv(),
+        *flags,
+    ]
 
 
 class ForkServerError(RuntimeError):

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from agent.planners.settings import REFERENCE_GNN_LAYERS, REFERENCE_GUIDE_EVERY, REFERENCE_QP
 from comms.recording import read_recording
 from launch.fault_bench import run_swarm
 from launch.swarm import stage_cpu_means
@@ -42,15 +43,15 @@ COMPARISONS = {
     "record": (("--no-record",), ("--record",)),
     "security": (("--insecure", "--no-record"), ("--no-record",)),
     "routes": (("--layer-routes", "all", "--no-record"), ("--no-record",)),
-    # The scan guide's route searched every tick against the real-time default, one tick in 2
-    # (swarm.py REAL_TIME_GUIDE_EVERY; ScanGuideConfig.route_every); guide4: the default against one
-    # tick in 4.
-    "guide": (("--guide-every", "1", "--no-record"), ("--no-record",)),
+    # The scan guide's route searched every tick (sim time's setting) against the real-time default, one
+    # tick in 2 (agent/planners/settings.py REAL_TIME_GUIDE_EVERY; ScanGuideConfig.route_every); guide4:
+    # the default against one tick in 4.
+    "guide": (("--guide-every", str(REFERENCE_GUIDE_EVERY), "--no-record"), ("--no-record",)),
     "guide4": (("--no-record",), ("--guide-every", "4", "--no-record")),
-    # The projection solved by ProxQP against the real-time default, DAQP (swarm.py REAL_TIME_QP).
-    "qp": (("--qp", "proxqp", "--no-record"), ("--no-record",)),
-    # The GNN layers in torch against the real-time default, numpy (swarm.py REAL_TIME_GNN_LAYERS).
-    "layers": (("--gnn-layers", "torch", "--no-record"), ("--no-record",)),
+    # The projection solved by ProxQP against the real-time default, DAQP (REAL_TIME_QP).
+    "qp": (("--qp", REFERENCE_QP, "--no-record"), ("--no-record",)),
+    # The GNN layers in torch against the real-time default, numpy (REAL_TIME_GNN_LAYERS).
+    "layers": (("--gnn-layers", REFERENCE_GNN_LAYERS, "--no-record"), ("--no-record",)),
     # Agents at the world's CPU priority against the real-time default below it (REAL_TIME_AGENT_NICE).
     "nice": (("--agent-nice", "0", "--no-record"), ("--no-record",)),
     # Every agent planning when its scan comes against the real-time default, plan slots

@@ -1,7 +1,8 @@
 """`python launch/saliency_failure.py --checkpoint PT --seed S [--out FILE.png]`: look at one failure of
 a learned planner with PointBackProp (the paper's Algorithm 1, agent/policy/saliency.py).
 
-Flies the seed in process (world/inprocess.py; `--corridor` as in evaluate.py), takes the first drone
+Flies the seed in process (world/inprocess.py; the learned planner's flags and defaults as
+`evaluate.py --planner learned` takes them: agent/planners/settings.py), takes the first drone
 that collides, and at the tick before its collision draws, from above and from the side: its scan with
 each point's saliency as opacity, the obstacle it then hit, the trajectory it committed and the
 direction of its goal. With no collision it takes the first drone that timed out, at its last tick,
@@ -18,9 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from agent.corridor import add_corridor_args, corridor_from_args
 from agent.planners.base import DroneConfig
-from agent.planners.learned import LearnedPlanner
+from agent.planners.settings import add_planner_args, settings_from_args
 from agent.policy.saliency import scan_saliency
 from agent.trajectory import control_points_from_q
 from world.collisions import ObstacleGeometry
@@ -36,16 +36,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", default=str(ROOT / "scenarios" / "forest-d10-n8.yaml"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("saliency-failure.png"))
-    add_corridor_args(parser)
+    add_planner_args(parser, omit=("planner", "checkpoint", "budget_s", "guidance"))  # the learned planner's
     args = parser.parse_args(argv)
-    corridor = corridor_from_args(args)
     scenario = load_scenario(args.scenario)
     expanded = expand(scenario, seed=args.seed)
     drone = DroneConfig.from_scenario(scenario)
-    planners: list[LearnedPlanner] = []
+    try:
+        settings = settings_from_args(args, drone, sim_time=True, planner="learned")
+    except ValueError as err:
+        print(f"saliency_failure: {err}", file=sys.stderr)
+        return 2
+    planners: list[Any] = []  # LearnedPlanner, per drone
 
-    def make(i: int) -> LearnedPlanner:
-        planners.append(LearnedPlanner(drone, args.checkpoint, warm_start=False, corridor=corridor))
+    def make(i: int) -> Any:
+        planners.append(settings.build(drone, i, sim_time=True))
         return planners[-1]
 
     history: dict[int, list[dict[str, Any]]] = {}

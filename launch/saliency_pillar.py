@@ -8,7 +8,8 @@ black, drone 1's blue, opacity = PointBackProp saliency (agent/policy/saliency.p
 they committed and the paths flown so far. Prints, per model and drone, the saliency's mean over the scan
 and the shares of it on the pillar and on the other drone (the paper reads the balance between the two
 drones off this figure).
-Defaults: the shipped model and its w/o-GNN ablation (models/).
+Defaults: the shipped model and its w/o-GNN ablation (models/), each flown as `evaluate.py --planner
+learned` flies it (agent/planners/settings.py: inside its default scan corridor).
 """
 
 from __future__ import annotations
@@ -21,9 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from agent.corridor import add_corridor_args, corridor_from_args
 from agent.planners.base import DroneConfig
-from agent.planners.learned import LearnedPlanner
+from agent.planners.settings import PlannerSettings, add_planner_args, settings_from_args
 from agent.policy.saliency import scan_saliency
 from agent.trajectory import control_points_from_q
 from world.collisions import ObstacleGeometry
@@ -53,17 +53,15 @@ class Snapshot:
     saliency: dict[int, np.ndarray] | None = None
 
 
-def fly(
-    scenario: Scenario, checkpoint: Path, corridor
-) -> tuple[Snapshot | None, dict[str, Any], list[LearnedPlanner]]:
-    """Fly the scene with one model; of the ticks where each drone senses the pillar and the other, the
-    one where both are nearest the pillar."""
+def fly(scenario: Scenario, settings: PlannerSettings) -> tuple[Snapshot | None, dict[str, Any], list[Any]]:
+    """Fly the scene with one model's learned planner; of the ticks where each drone senses the pillar
+    and the other, the one where both are nearest the pillar."""
     expanded = expand(scenario)
     drone = DroneConfig.from_scenario(scenario)
-    planners: list[LearnedPlanner] = []
+    planners: list[Any] = []  # LearnedPlanner, per drone
 
-    def make(i: int) -> LearnedPlanner:
-        planners.append(LearnedPlanner(drone, str(checkpoint), warm_start=False, corridor=corridor))
+    def make(i: int) -> Any:
+        planners.append(settings.build(drone, i, sim_time=True))
         return planners[-1]
 
     geometry = ObstacleGeometry.from_obstacles(expanded.obstacles)
@@ -134,19 +132,23 @@ def main(argv: list[str] | None = None) -> int:
         help="a model to draw, once per panel (default: the shipped model and its w/o-GNN ablation)",
     )
     parser.add_argument("--out", type=Path, default=Path("saliency-pillar.png"))
-    add_corridor_args(parser)
+    add_planner_args(parser, omit=("planner", "checkpoint", "budget_s", "guidance"))  # the learned planner's
     args = parser.parse_args(argv)
     models = [tuple(m.split("=", 1)) for m in args.model] if args.model else DEFAULT_MODELS
     for label, path in models:
         if not Path(path).is_file():
             print(f"saliency_pillar: model {label!r}: {path} not found", file=sys.stderr)
             return 2
-    corridor = corridor_from_args(args)
     scenario = load_scenario(SCENE)
     drone = DroneConfig.from_scenario(scenario)
     panels = []
     for label, path in models:
-        snapshot, result, planners = fly(scenario, Path(path), corridor)
+        try:
+            settings = settings_from_args(args, drone, sim_time=True, planner="learned", checkpoint=str(path))
+        except ValueError as err:
+            print(f"saliency_pillar: model {label!r}: {err}", file=sys.stderr)
+            return 2
+        snapshot, result, planners = fly(scenario, settings)
         outcome = ", ".join(f"drone {a['id']} {a['status']}" for a in result["agents"])
         if snapshot is None:
             print(

@@ -49,13 +49,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agent.corridor import CorridorConfig
 from agent.node import NodeConfig
-from agent.plan_slots import PLAN_SLOT_DIR, parse_plan_slots
-from agent.planners import PLANNERS, DroneConfig
-from agent.policy.config import GNN_LAYERS
-from agent.projection_daqp import QP_SOLVERS
-from agent.scan_guide import GOAL_SOURCES
+from agent.plan_slots import parse_plan_slots
+from agent.planners import DroneConfig
+from agent.planners.settings import PlannerSettings, add_planner_args, settings_from_args
 from comms import keys
 from comms.bus import Bus
 from comms.faults import (
@@ -92,7 +89,7 @@ from comms.security import (
     write_client_config,
 )
 from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions
-from launch.processes import FORKABLE_PLANNERS, ProcessGroup, child_environment
+from launch.processes import FORKABLE_PLANNERS, ProcessGroup, agent_argv, child_environment
 from launch.viz import SUBSCRIBED_LINE
 from world.pacing import PaceConfig
 from world.scenarios import ScenarioError, expand, load_scenario
@@ -109,35 +106,6 @@ faults from the scenario file and from flags (the file's faults: block, comms/RE
   file's partitions, kill and stop lists. --no-scenario-faults ignores the file's block."""
 DEFAULT_SCENARIO = ROOT / "scenarios" / "default.yaml"
 VIEWER_START_S = 30.0  # how long --viz waits for the viewer to subscribe before the world starts
-# The shipped models (models/README.md): the learned planner flies by default the first one trained for
-# the scenario's drone (limits, horizon, range); where none is, the default is the `direct` test planner.
-SHIPPED_MODELS = (
-    ROOT / "models" / "forest-d10-n8.pt",  # the kinematic quadrotor's limits (every kinematic scene)
-    ROOT / "models" / "forest-d10-n8-crazyflie.pt",  # the Crazyflie 2's (the *-crazyflie scenes)
-)
-# The learned planner flies inside its scan corridor by default (models/README.md: the network alone
-# does not keep clear of trunks); `--corridor off` flies the paper's projection alone. The clearance is
-# this many drone radii (limits.radius): 0.3 m for the kinematic drone (0.15 m), 0.2 m for the
-# Crazyflie (0.1 m). Measured with the Crazyflie model on its test seeds: at 0.3 m six missions of 20
-# timed out in gaps the corridor would not let the drone into, at 0.2 m fewer
-# (models/forest-d10-n8-crazyflie.md).
-DEFAULT_CORRIDOR_RADII = 2.0
-# Claiming half of each return's distance: measured on forest-d10-n8's test seeds it cut the learned
-# planner's collisions with moving obstacles (docs/NOTES.md, "Issue 9 (fourth session)").
-DEFAULT_CORRIDOR_SHARE = 0.5
-# In real time the learned planner's scan guide searches its route on one tick in 2 (staggered by drone
-# id), keeping its last target in between: measured on forest-d10-n8's test seeds the shipped model flew
-# 17/20 missions either way (docs/NOTES.md, "Eleventh session"). One tick in 4 saves more CPU (8 agents
-# on a 2-core AMD VM answered 74-85 % of ticks in time against 48-51 %) but flies worse in process:
-# the Crazyflie model 15/20 missions and a collision against 19/20 and none, the kinematic one 49/60
-# against 52/60 ("Thirteenth session"). Sim time keeps every tick (its CPU does not change the outcome).
-REAL_TIME_GUIDE_EVERY = 2
-# In real time the learned planner's projection is solved by DAQP (agent/projection_daqp.py): the same
-# problem, exact where ProxQP stops at its tolerance, 6.8x less CPU per call on a recorded flight.
-REAL_TIME_QP = "daqp"
-# In real time the learned planner's GNN layers run in numpy (agent/policy/numpy_layers.py): torch's
-# numbers within 1e-5, 0.32 against 0.55 ms isolated on one core.
-REAL_TIME_GNN_LAYERS = "numpy"
 # In real time the agents run 10 steps of CPU priority below the world and the launcher (the router):
 # the world stands in for physics and sensors, which no drone's computer slows down, and at equal
 # priority, with each agent a scheduling group of its own (Linux autogroup), 16 learned agents left
@@ -310,53 +278,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--scenario", default=str(DEFAULT_SCENARIO), help="scenario YAML (default: %(default)s)"
     )
-    parser.add_argument(
-        "--planner",
-        default=None,
-        help="direct | learned | expert (default: learned with the shipped model where it fits the scenario)",
-    )
-    parser.add_argument(
-        "--checkpoint", default=None, help="model for the learned planner (default: the shipped one)"
-    )
-    parser.add_argument(
-        "--corridor",
-        default=None,
-        metavar="CLEARANCE_M|off",
-        help="learned/direct: keep each plan inside the drone's scan corridor with this clearance"
-        f" (agent/corridor.py; default {DEFAULT_CORRIDOR_RADII:g} drone radii for the learned planner:"
-        " 0.3 m on the kinematic scenes, 0.2 m on the Crazyflie ones; off for direct)",
-    )
-    parser.add_argument(
-        "--corridor-share",
-        type=float,
-        default=DEFAULT_CORRIDOR_SHARE,
-        help="with the corridor: the fraction of each return's distance a drone may claim (0.5: buffered"
-        " Voronoi cells, so drones flying at each other keep apart; 1: up to the clearance; default"
-        " %(default)s)",
-    )
-    parser.add_argument(
-        "--goal-source",
-        choices=GOAL_SOURCES,
-        default=None,
-        help="direct: aim straight at the goal (default) or along the scan guide (agent/scan_guide.py;"
-        " with --corridor 0.3 the straight line goes round trunks); learned: the checkpoint's unless given",
-    )
-    parser.add_argument(
-        "--guide-every",
-        type=int,
-        default=None,
-        metavar="K",
-        help="direct/learned with a scan guide: each agent searches the guide's route on one tick in K"
-        " (staggered by drone id), keeping the last target in between; saves CPU (default:"
-        f" {REAL_TIME_GUIDE_EVERY} for the learned planner in real time, else 1: every tick)",
-    )
-    parser.add_argument(
-        "--gnn-layers",
-        choices=GNN_LAYERS,
-        default=None,
-        help="learned: the GNN layers in torch or numpy (agent/policy/numpy_layers.py: the same numbers"
-        f" within 1e-5, less CPU; default: {REAL_TIME_GNN_LAYERS} in real time, else torch)",
-    )
+    add_planner_args(parser)  # agent/planners/settings.py: resolved in main(), passed to every agent
     parser.add_argument(
         "--agent-nice",
         type=int,
@@ -373,20 +295,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="real time: each agent plans only while holding one of N slots shared by the machine's"
         " agents (auto: one per core), so that plans run to completion instead of sharing the cores"
         f" (agent/plan_slots.py; default: {REAL_TIME_PLAN_SLOTS} in real time, off in sim time)",
-    )
-    parser.add_argument(
-        "--qp",
-        choices=QP_SOLVERS,
-        default=None,
-        help="direct/learned: the projection's QP solver, ProxQP or DAQP (agent/projection_daqp.py: the"
-        f" same problem at a fraction of the CPU; default: {REAL_TIME_QP} for the learned planner in real"
-        " time, else proxqp)",
-    )
-    parser.add_argument(
-        "--budget-s",
-        type=float,
-        default=None,
-        help="expert: time budget per replan in seconds (default unlimited; the paper's baseline: 0.35)",
     )
     parser.add_argument(
         "--layer-routes",
@@ -562,30 +470,6 @@ class Progress:
         return f"  pace {(t1 - t0) / (w1 - w0):4.2f}x" if w1 - w0 >= 1.0 else ""
 
 
-def limits_mismatch(checkpoint: Path, scenario: object) -> str | None:
-    """None when `checkpoint` was trained for the scenario's drone (limits, horizon, range); else the
-    differences, in words (the learned planner's own check)."""
-    from agent.policy.checkpoint import drone_mismatch, load_checkpoint  # torch, only when a model is there
-
-    off = drone_mismatch(load_checkpoint(checkpoint).config, DroneConfig.from_scenario(scenario))
-    return "; ".join(off) if off else None
-
-
-def shipped_model_for(scenario: object) -> tuple[Path | None, str | None]:
-    """(the first shipped model trained for the scenario's drone, None), or (None, why there is none)."""
-    present = [path for path in SHIPPED_MODELS if path.is_file()]
-    if not present:
-        absent = ", ".join(str(path.relative_to(ROOT)) for path in SHIPPED_MODELS)
-        return None, f"no trained model ships yet ({absent}: absent)"
-    reasons = []
-    for path in present:
-        off = limits_mismatch(path, scenario)
-        if off is None:
-            return path, None
-        reasons.append(f"{path.relative_to(ROOT)} was trained for other limits: {off}")
-    return None, "; ".join(reasons)
-
-
 def run_dir_for(out: str, scenario_name: str) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     base = Path(out) / f"{stamp}-{scenario_name}"
@@ -639,12 +523,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.agent_nice is not None and not 0 <= args.agent_nice <= 19:
         print(f"swarm: --agent-nice must be 0-19 (a lower priority), got {args.agent_nice}", file=sys.stderr)
         return 2
-    if args.guide_every is not None and args.guide_every < 1:
-        print(
-            f"swarm: --guide-every must be >= 1 (ticks per route search), got {args.guide_every}",
-            file=sys.stderr,
-        )
-        return 2
     for flag, ids in (
         *((label, (spec.agent,)) for spec, label, _ in run_faults.kills),
         *((label, (spec.agent,)) for spec, label, _ in run_faults.stops),
@@ -653,51 +531,15 @@ def main(argv: list[str] | None = None) -> int:
         if max(ids) >= n:
             print(f"swarm: {flag} names agent {max(ids)}: there are only agents 0..{n - 1}", file=sys.stderr)
             return 2
-    if args.planner is not None and args.planner not in PLANNERS:
-        print(
-            f"swarm: unknown planner {args.planner!r}; valid planners: {', '.join(sorted(PLANNERS))}",
-            file=sys.stderr,
-        )
-        return 2
-    shipped, no_shipped = shipped_model_for(scenario)
-    if args.planner is None:
-        args.planner = "learned" if shipped is not None else "direct"
-        if args.planner == "direct":
-            print(f"swarm: not flying the learned planner by default: {no_shipped}")
-    if args.planner == "learned" and not args.checkpoint:
-        if shipped is None:
-            print(f"swarm: --planner learned needs --checkpoint PATH: {no_shipped}", file=sys.stderr)
-            return 2
-        args.checkpoint = str(shipped)
-    args.guide_every = guide_rate(args.guide_every, args.planner, args.sim_time)
-    args.qp = qp_solver(args.qp, args.planner, args.sim_time)
-    args.gnn_layers = gnn_layers(args.gnn_layers, args.planner, args.sim_time)
     args.agent_nice = agent_priority(args.agent_nice, args.sim_time)
     try:
         args.plan_slots = plan_slot_setting(args.plan_slots, args.sim_time)
-        args.corridor = corridor_clearance(args.corridor, args.planner, scenario.limits.radius)
-        if args.corridor is not None:
-            CorridorConfig(args.corridor, share=args.corridor_share)  # refuse a bad share here
+        drone = DroneConfig.from_scenario(scenario)
+        planner = settings_from_args(args, drone, args.sim_time, say=lambda note: print(f"swarm: {note}"))
     except ValueError as err:
         print(f"swarm: {err}", file=sys.stderr)
         return 2
-    if args.planner == "learned":
-        corridor = "off" if args.corridor is None else f"{args.corridor} m, share {args.corridor_share}"
-        model = Path(args.checkpoint).resolve()
-        shown = model.relative_to(ROOT) if model.is_relative_to(ROOT) else model
-        guide = "" if args.guide_every == 1 else f", scan guide's route every {args.guide_every} ticks"
-        print(
-            f"swarm: planner 'learned', model {shown}, scan corridor {corridor}{guide}, QP {args.qp},"
-            f" GNN layers {args.gnn_layers}"
-        )
-    if args.planner == "direct" and args.goal_source in ("scan_guide", "scan_memory"):
-        corridor = "off" if args.corridor is None else f"{args.corridor} m, share {args.corridor_share}"
-        print(
-            f"swarm: planner 'direct' along the scan guide ({args.goal_source}; geometric, not the paper's),"
-            f" scan corridor {corridor}"
-        )
-    elif args.planner == "direct":
-        print("swarm: planner 'direct' (runtime test planner: flies straight at the goal, avoids nothing)")
+    print(f"swarm: {planner.describe()}")
 
     if args.viz is not None and importlib.util.find_spec("rerun") is None:
         print("swarm: --viz needs the optional viewer: pip install -e .[viz] (rerun-sdk)", file=sys.stderr)
@@ -744,7 +586,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"swarm: faults: {faults.describe()}")
             for line in fault_source_lines(run_faults, args.scenario):
                 print(line)
-            host_files = write_host_files(run_dir, router, security, args, scenario, expanded, faults)
+            host_files = write_host_files(
+                run_dir, router, security, args, scenario, expanded, faults, planner
+            )
             if run_faults.kill_random is not None:
                 spec, label, _ = run_faults.kill_random
                 drawn = ", ".join(
@@ -753,26 +597,23 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"swarm: {label} {spec.fraction:g}: agents {drawn} (seed {faults.seed})")
             launcher_opts = session_options(router.endpoint, security, LAUNCHER_USER)
             # Subscribed before any other process starts, so the recording misses nothing.
-            recorder = (
-                Recorder(launcher_opts, run_dir / RECORDING_NAME, run_metadata(args, scenario, expanded))
-                if args.record
-                else None
-            )
+            metadata = run_metadata(args, scenario, expanded, planner.planner)
+            recorder = Recorder(launcher_opts, run_dir / RECORDING_NAME, metadata) if args.record else None
             # The viewer subscribes like any monitor, before the world starts, so it misses nothing.
             viewer = start_viewer(args.viz, monitor_config, run_dir, args.scenario)
-            common = ["--scenario", str(args.scenario)]
             world_argv = [
                 sys.executable,
                 "-m",
                 "world",
-                *common,
+                "--scenario",
+                str(args.scenario),
                 *session_options(router.endpoint, security, WORLD_USER, faults).to_argv(),
                 "--n",
                 str(n),
                 "--seed",
                 str(expanded.seed),
                 "--planner",
-                args.planner,
+                planner.planner,
                 "--result",
                 str(run_dir / "world_result.json"),
             ]
@@ -789,29 +630,16 @@ def main(argv: list[str] | None = None) -> int:
                 # must not start without them before that.
                 world_argv += ["--startup-timeout", str(args.remote_timeout + 60.0)]
             env = child_environment()
-            if use_fork_server(args):
+            if use_fork_server(args, planner.planner):
                 # Importing (torch: seconds) overlaps with the world's start-up.
-                group.start_fork_server(planner=args.planner, grace_s=args.grace, env=env)
+                group.start_fork_server(planner=planner.planner, grace_s=args.grace, env=env)
             world = group.spawn("world", world_argv, env)
             for i in range(n):
                 if i in remote_ids:
                     continue  # its host's launcher starts it (launch/host.py)
-                agent_argv = [
-                    "--id",
-                    str(i),
-                    *common,
-                    *session_options(router.endpoint, security, agent_user(i), faults).to_argv(),
-                    "--planner",
-                    args.planner,
-                    "--stats-out",
-                    str(run_dir / "agents" / f"{i}.json"),
-                    "--plan-slot-dir",
-                    str(run_dir / PLAN_SLOT_DIR),
-                ]
-                if args.checkpoint:
-                    agent_argv += ["--checkpoint", args.checkpoint]
-                agent_argv += agent_flags(args)
-                group.spawn_agent(f"agent-{i}", agent_argv, env)
+                session = session_options(router.endpoint, security, agent_user(i), faults).to_argv()
+                argv = agent_argv(i, args.scenario, session, run_dir, planner, process_flags(args))
+                group.spawn_agent(f"agent-{i}", argv, env)
             try:
                 with Bus(launcher_opts, name="launcher") as bus:
                     if args.remote and not wait_for_remote(bus, world, args, host_files, interrupted):
@@ -840,7 +668,7 @@ def main(argv: list[str] | None = None) -> int:
         faults=faults,
         outcome=outcome,
         run_faults=run_faults,
-        partial=lambda: partial_result(scenario, expanded, args, outcome),
+        partial=lambda: partial_result(scenario, expanded, args, outcome, planner.planner),
         hosts=hosts_entry(args, n, host_files),
     )
 
@@ -921,23 +749,10 @@ def announce_stop(bus: Bus, t: float, tick: int, agent: int, duration_s: float, 
     )
 
 
-def agent_flags(args: argparse.Namespace) -> list[str]:
-    """The planner flags every agent of the run gets (beside its id, scenario, session, planner, stats
-    file and checkpoint), here and in the host files of remote hosts."""
+def process_flags(args: argparse.Namespace) -> list[str]:
+    """The process flags every agent of the run gets (beside its id, scenario, session, stats file and
+    planner settings: launch/processes.py agent_argv), here and in the host files of remote hosts."""
     flags: list[str] = []
-    if args.budget_s is not None:
-        flags += ["--budget-s", str(args.budget_s)]
-    if args.corridor is not None:
-        flags += ["--corridor", str(args.corridor)]
-        flags += ["--corridor-share", str(args.corridor_share)]
-    if args.goal_source is not None:
-        flags += ["--goal-source", args.goal_source]
-    if args.guide_every not in (None, 1):
-        flags += ["--guide-every", str(args.guide_every)]
-    if args.qp not in (None, "proxqp"):
-        flags += ["--qp", args.qp]
-    if args.gnn_layers not in (None, "torch"):
-        flags += ["--gnn-layers", args.gnn_layers]
     if args.agent_nice:
         flags += ["--nice", str(args.agent_nice)]
     if args.plan_slots != "off":
@@ -961,9 +776,11 @@ def write_host_files(
     scenario: Any,
     expanded: Any,
     faults: FaultConfig,
+    planner: PlannerSettings,
 ) -> dict[str, Path]:
     """RUN/hosts/<name>.json per remote host (0600): all that host needs (comms/security.py
-    HostCredentials), and the command to run there, printed."""
+    HostCredentials: the run's planner settings as agent flags among it), and the command to run
+    there, printed."""
     files: dict[str, Path] = {}
     if not args.remote:
         return files
@@ -973,9 +790,9 @@ def write_host_files(
         "scenario_yaml": Path(args.scenario).read_text(),
         "seed": expanded.seed,
         "n_agents": expanded.n_agents,
-        "planner": args.planner,
-        "checkpoint": args.checkpoint,
-        "agent_flags": agent_flags(args),
+        "planner": planner.planner,
+        "planner_argv": planner.to_argv(),
+        "agent_flags": process_flags(args),
         "fault_argv": faults.to_argv(),
         "sim_time": bool(args.sim_time),
     }
@@ -1087,13 +904,13 @@ def scenario_file_label(path: str) -> str:
     return str(resolved.relative_to(ROOT)) if resolved.is_relative_to(ROOT) else str(path)
 
 
-def run_metadata(args: argparse.Namespace, scenario: object, expanded: object) -> dict:
+def run_metadata(args: argparse.Namespace, scenario: object, expanded: object, planner: str) -> dict:
     """What a recording says about its run (its `run` metadata record): enough for launch/plot.py."""
     return {
         "scenario": scenario.name,  # type: ignore[attr-defined]
         "seed": expanded.seed,  # type: ignore[attr-defined]
         "n_agents": expanded.n_agents,  # type: ignore[attr-defined]
-        "planner": args.planner,
+        "planner": planner,
         "mode": "sim_time" if args.sim_time else "real_time",
         "radius": float(scenario.limits.radius),  # type: ignore[attr-defined]
         "sensing_range": float(scenario.sensing.range),  # type: ignore[attr-defined]
@@ -1123,24 +940,6 @@ def close_recorder(recorder: Recorder, wait: bool) -> dict:
     }
 
 
-def default_corridor_m(drone_radius: float) -> float:
-    """The learned planner's default corridor clearance for drones of this radius (m)."""
-    return round(DEFAULT_CORRIDOR_RADII * drone_radius, 6)
-
-
-def _learned_real_time(value: Any, planner: str, sim_time: bool, real_time: Any, otherwise: Any) -> Any:
-    """A flag as given, or its default: `real_time` for the learned planner in real time, else
-    `otherwise` (the reference setting sim time and the model cards use)."""
-    if value is not None:
-        return value
-    return real_time if planner == "learned" and not sim_time else otherwise
-
-
-def guide_rate(value: int | None, planner: str, sim_time: bool) -> int:
-    """--guide-every as given, or REAL_TIME_GUIDE_EVERY for the learned planner in real time, else 1."""
-    return _learned_real_time(value, planner, sim_time, REAL_TIME_GUIDE_EVERY, 1)
-
-
 def agent_priority(value: int | None, sim_time: bool) -> int:
     """--agent-nice as given, or its default: REAL_TIME_AGENT_NICE in real time, 0 in sim time (the
     world waits for every answer there, so nothing is gained by ranking the processes)."""
@@ -1161,39 +960,11 @@ def plan_slot_setting(value: str | None, sim_time: bool) -> str:
     return value
 
 
-def gnn_layers(value: str | None, planner: str, sim_time: bool) -> str:
-    """--gnn-layers as given, or REAL_TIME_GNN_LAYERS for the learned planner in real time, else torch."""
-    return _learned_real_time(value, planner, sim_time, REAL_TIME_GNN_LAYERS, "torch")
-
-
-def qp_solver(value: str | None, planner: str, sim_time: bool) -> str:
-    """--qp as given, or REAL_TIME_QP for the learned planner in real time, else ProxQP."""
-    return _learned_real_time(value, planner, sim_time, REAL_TIME_QP, "proxqp")
-
-
-def corridor_clearance(value: str | None, planner: str, drone_radius: float) -> float | None:
-    """--corridor as given (metres or 'off') or the planner's default for drones of `drone_radius`;
-    None means off."""
-    if value is None:
-        return default_corridor_m(drone_radius) if planner == "learned" else None
-    if value.strip().lower() == "off":
-        return None
-    try:
-        clearance = float(value)
-    except ValueError:
-        raise ValueError(f"--corridor takes metres or 'off', got {value!r}") from None
-    if not clearance > 0:
-        raise ValueError(f"--corridor must be positive metres (or 'off'), got {value!r}")
-    if planner not in ("learned", "direct"):
-        raise ValueError(f"--corridor applies to the learned and direct planners, not {planner!r}")
-    return clearance
-
-
-def use_fork_server(args: argparse.Namespace) -> bool:
+def use_fork_server(args: argparse.Namespace, planner: str) -> bool:
     """Agents fork from launch/zygote.py unless --no-fork-server: they share its imports' pages.
     Measured, 16 agents in sim time on a 2-core box: learned 192 -> 45 MiB PSS per agent (50 with
     the zygote's share) and 23 -> 3 s to tick 0; direct 56 -> 20 MiB and 5 -> 1 s."""
-    return not args.no_fork_server and args.planner in FORKABLE_PLANNERS
+    return not args.no_fork_server and planner in FORKABLE_PLANNERS
 
 
 @dataclass
@@ -1383,7 +1154,9 @@ def _wait_for_agents_to_exit(group: ProcessGroup, resume_due: Any) -> dict[str, 
     return {name.removeprefix("agent-"): v for name, v in exits.items()}
 
 
-def partial_result(scenario: Any, expanded: Any, args: argparse.Namespace, outcome: Outcome) -> dict:
+def partial_result(
+    scenario: Any, expanded: Any, args: argparse.Namespace, outcome: Outcome, planner: str
+) -> dict:
     """The result of a run whose world was killed (--kill-world): what the launcher saw of
     swarm/world/** until then (the last poses' statuses, the events), in the result file's shape."""
     n = expanded.n_agents
@@ -1417,7 +1190,7 @@ def partial_result(scenario: Any, expanded: Any, args: argparse.Namespace, outco
         "schema_version": RESULT_SCHEMA_VERSION,
         "scenario": scenario.name,
         "seed": expanded.seed,
-        "planner": args.planner,
+        "planner": planner,
         "dynamics": scenario.dynamics,
         "n_agents": n,
         "success": False,

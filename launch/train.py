@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from agent.corridor import CorridorConfig
+from agent.planners import DroneConfig
+from agent.planners.settings import DEFAULT_CORRIDOR_RADII, DEFAULT_CORRIDOR_SHARE, PlannerSettings, resolve
 from agent.policy.checkpoint import load_checkpoint, save_checkpoint
 from agent.policy.config import POINT_ENCODERS, Q_BASES, PolicyConfig, default_config
 from agent.policy.dataset import DatasetError, MissionData, load_mission
@@ -36,6 +37,7 @@ from agent.policy.training import (
 from agent.scan_guide import GOAL_SOURCES
 from comms.ranges import parse_ranges
 from launch.evaluation.missions import evaluate
+from world.scenarios import load_scenario
 from world.sim import attitude_from_acceleration
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -127,28 +129,32 @@ def scenario_for(data_meta: dict[str, Any]) -> Path:
     return ROOT / "scenarios" / f"{data_meta['scenario']}.yaml"
 
 
+def eval_settings(scenario: Path, path: Path, corridor: str | None, share: float | None) -> PlannerSettings:
+    """The closed-loop check's planner: the learned one on the model saved at `path`, with the
+    --eval-corridor flags as given, else as `evaluate.py --planner learned` flies it in `scenario`
+    (agent/planners/settings.py: its default scan corridor)."""
+    drone = DroneConfig.from_scenario(load_scenario(scenario))
+    return resolve(
+        drone, sim_time=True, planner="learned", checkpoint=str(path), corridor=corridor, corridor_share=share
+    )
+
+
 def closed_loop_check(
     model: PolicyNet,
     scenario: Path,
     seeds: list[int],
     workers: int,
-    path: Path,
-    corridor: CorridorConfig | None = None,
+    settings: PlannerSettings,
 ) -> dict[str, Any]:
-    """Fly the model as it is now on `seeds` in process (launch/evaluate.py) and summarise; with a
-    corridor, as the shipped planner flies it (agent/corridor.py)."""
+    """Save the model as it is now where `settings` (eval_settings) names its checkpoint, fly it on
+    `seeds` in process (launch/evaluate.py) and summarise."""
+    corridor = settings.corridor
     threads = torch.get_num_threads()  # the learned planner pins torch to one thread
-    save_checkpoint(path, model, meta={"purpose": "closed-loop check during training"})
+    save_checkpoint(
+        Path(str(settings.checkpoint)), model, meta={"purpose": "closed-loop check during training"}
+    )
     try:
-        report = evaluate(
-            str(scenario),
-            seeds,
-            planner="learned",
-            checkpoint=str(path),
-            workers=workers,
-            quiet=True,
-            corridor=corridor,
-        )
+        report = evaluate(str(scenario), seeds, settings, workers=workers, quiet=True)
     finally:
         torch.set_num_threads(threads)
     s = report["summary"]
@@ -301,16 +307,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--eval-workers", type=int, default=2, help="processes for the closed-loop check")
     parser.add_argument(
         "--eval-corridor",
-        type=float,
         default=None,
-        metavar="CLEARANCE_M",
-        help="fly the closed-loop checks inside the scan corridor (the shipped planner's safety layer)",
+        metavar="CLEARANCE_M|off",
+        help="the closed-loop checks' scan corridor (the shipped planner's safety layer, agent/corridor.py;"
+        f" default, as evaluate.py flies the learned planner: {DEFAULT_CORRIDOR_RADII:g} drone radii)",
     )
     parser.add_argument(
         "--eval-corridor-share",
         type=float,
-        default=1.0,
-        help="with --eval-corridor: the fraction of each return's distance a drone may claim",
+        default=None,
+        help="with the corridor: the fraction of each return's distance a drone may claim (default"
+        f" {DEFAULT_CORRIDOR_SHARE:g})",
     )
     parser.add_argument("--fresh", action="store_true", help="ignore <out>.resume.pt and start over")
     parser.add_argument(
@@ -445,14 +452,17 @@ def main(argv: list[str] | None = None) -> int:
     if eval_seeds:
         scenario = scenario_for(meta)
         eval_path = args.out.with_suffix(".eval.pt")
-        corridor = (
-            None
-            if args.eval_corridor is None
-            else CorridorConfig(clearance_m=args.eval_corridor, share=args.eval_corridor_share)
-        )
+        try:
+            checked = eval_settings(scenario, eval_path, args.eval_corridor, args.eval_corridor_share)
+        except ValueError as err:
+            print(
+                f"train: the closed-loop checks (--eval-corridor, --eval-corridor-share): {err}",
+                file=sys.stderr,
+            )
+            return 2
 
         def closed_loop(epoch: int) -> dict[str, Any]:
-            return closed_loop_check(model, scenario, eval_seeds, args.eval_workers, eval_path, corridor)
+            return closed_loop_check(model, scenario, eval_seeds, args.eval_workers, checked)
 
     final = train(
         model,

@@ -1,6 +1,6 @@
 """Missions flown in process (world/inprocess.py: the sim-time runtime's tick order, no Zenoh, fast) over
-seeds: the planner each drone flies, one mission's report line, and `evaluate`, the sweep behind
-launch/evaluate.py, training's checks and the study."""
+seeds: one mission's report line, and `evaluate`, the sweep behind launch/evaluate.py and training's
+checks (each drone's planner is its PlannerSettings' build, in sim time)."""
 
 from __future__ import annotations
 
@@ -14,13 +14,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from agent.corridor import CorridorConfig
-from agent.expert.config import ExpertConfig
-from agent.planners import make_planner
-from agent.planners.base import DroneConfig, Inference, Plan, ScanInput
-from agent.planners.expert import ExpertPlanner
-from agent.projection import Projector
-from agent.trajectory import control_points_from_q
+from agent.planners.base import DroneConfig
+from agent.planners.settings import PlannerSettings
 from launch.evaluation.progress import progress_bar, progress_line
 from world.inprocess import run_inprocess
 from world.scenarios import Scenario, expand, load_scenario
@@ -49,78 +44,6 @@ def seed_summary(result: dict[str, Any]) -> dict[str, Any]:
         "t_end": result["t_end"],
         "wall_s": result["measurements"]["wall_s"],
     }
-
-
-class ExpertThroughProjection:
-    """The ladder's first rung: the expert's label (its q from the current state, what the network
-    is trained to output) sent down the learned planner's output path, the eq. (1) projection with
-    the limits only. If this does not fly, no imitation of the labels can."""
-
-    name = "expert-projected"
-    uses_layers = False
-    privileged = True
-
-    def __init__(self, expert: ExpertPlanner) -> None:
-        self.expert = expert
-        self.config = expert.config
-        self.projector = Projector(expert.config.spline, expert.config.limits, warm_start=False)
-
-    @property
-    def reads_scan(self) -> bool:
-        return self.expert.reads_scan
-
-    def observe_obstacles(self, msg: Any) -> None:
-        self.expert.observe_obstacles(msg)
-
-    def observe_trajectory(self, sender: int, msg: Any) -> None:
-        self.expert.observe_trajectory(sender, msg)
-
-    def infer(self, scan: ScanInput, neighbours: Any) -> Inference:
-        return self.expert.infer(scan, neighbours)
-
-    def project(self, scan: ScanInput, inference: Inference) -> Plan:
-        label = self.expert.project(scan, inference)
-        projection = self.projector.project(label.q, scan.velocity, scan.acceleration)
-        self.expert.adopt(scan, control_points_from_q(projection.q) + scan.position[None, :])
-        return Plan(projection.q, projection.status, label.timings)
-
-
-def planner_for(
-    planner: str,
-    config: DroneConfig,
-    budget_s: float | None,
-    expert_config: ExpertConfig | None,
-    checkpoint: str | None,
-    constraint_row: bool,
-    corridor: CorridorConfig | None,
-    goal_source: str | None,
-    agent_id: int,
-    guide_every: int = 1,
-    qp: str = "proxqp",
-    gnn_layers: str = "torch",
-    narrow_passages: bool = False,
-) -> Any:
-    """The planner `planner` names for drone `agent_id`, as the evaluation flies it (cold QP solves, as
-    the sim-time runtime: runs repeat per seed). guide_every after agent_id: the study binds the
-    arguments before it positionally."""
-    if planner == "expert":
-        return ExpertPlanner(config, agent_id, budget_s=budget_s, expert_config=expert_config)
-    if planner == ExpertThroughProjection.name:
-        return ExpertThroughProjection(ExpertPlanner(config, agent_id, expert_config=expert_config))
-    return make_planner(
-        planner,
-        config,
-        checkpoint=checkpoint,
-        warm_start=False,
-        agent_id=agent_id,
-        constraint_row=constraint_row,
-        corridor=corridor,
-        goal_source=goal_source,
-        guide_every=guide_every,  # the phase staggers by agent_id (make_planner)
-        qp=qp,
-        gnn_layers=gnn_layers,
-        narrow_passages=narrow_passages,
-    )
 
 
 def collision_kinds(collided_with: list[str], obstacles: list[Any]) -> dict[str, int]:
@@ -163,60 +86,30 @@ def print_seed(row: dict[str, Any], bar: tqdm) -> None:
 def evaluate(
     scenario_path: str,
     seeds: list[int],
+    settings: PlannerSettings,
     n_agents: int | None = None,
-    budget_s: float | None = None,
     timeout_s: float | None = None,
     out_dir: Path | None = None,
-    expert_config: ExpertConfig | None = None,
     quiet: bool = False,
-    planner: str = "expert",
-    checkpoint: str | None = None,
     workers: int = 1,
-    constraint_row: bool = True,
-    corridor: CorridorConfig | None = None,
-    goal_source: str | None = None,
     density: float | None = None,
-    guide_every: int = 1,
-    qp: str = "proxqp",
-    gnn_layers: str = "torch",
-    narrow_passages: bool = False,
 ) -> dict[str, Any]:
-    """Run every seed; returns {'scenario', 'planner', 'budget_s', 'seeds': [...], 'summary': {...}}.
-    `density`: the world generator's obstacle density instead of the file's; `guide_every`: direct and
-    learned search the scan guide's route on one tick in K (make_planner); `qp`: direct's and learned's
-    projection solver ("proxqp" or "daqp", agent/projection_daqp.py); `gnn_layers`: learned's GNN layers
-    ("torch" or "numpy", agent/policy/numpy_layers.py); `narrow_passages`: direct's and learned's guide
-    falls back on the corridor's bare clearance where no route keeps its standoff (make_planner).
-    Raises ValueError / FileNotFoundError before any flight for an unknown planner, a missing or
-    mismatched checkpoint, a density the scenario's generator has no such setting for, or a guide_every
-    below 1."""
-    if int(guide_every) < 1:
-        raise ValueError(f"--guide-every must be >= 1 (ticks per route search), got {guide_every}")
+    """Fly every seed with `settings`' planner (agent/planners/settings.py resolves them, in sim time:
+    cold QP solves, so runs repeat per seed); returns {'scenario', 'planner', 'budget_s', 'seeds':
+    [...], 'summary': {...}} and the settings that shape the flight. `density`: the world generator's
+    obstacle density instead of the file's. Raises ValueError / FileNotFoundError before any flight for
+    a missing or mismatched checkpoint, or a density the scenario's generator has no such setting for."""
     scenario = load_scenario(scenario_path)
     if timeout_s is not None:
         scenario = dataclasses.replace(scenario, timeout_s=float(timeout_s))
     if density is not None:
         scenario = with_density(scenario, density)
     config = DroneConfig.from_scenario(scenario)
-    make = functools.partial(
-        planner_for,
-        planner,
-        config,
-        budget_s,
-        expert_config,
-        checkpoint,
-        constraint_row,
-        corridor,
-        goal_source,
-        guide_every=int(guide_every),
-        qp=qp,
-        gnn_layers=gnn_layers,
-        narrow_passages=narrow_passages,
-    )
+    make = functools.partial(settings.build, config, sim_time=True)  # make(agent_id), per drone
     make(0)  # fail here, not mid-sweep; run_inprocess calls make(agent_id) per drone
     jobs = [(scenario, n_agents, seed, make, out_dir) for seed in seeds]
     rows = []
-    with progress_bar(len(jobs), f"{scenario.name} {planner}", "seed", quiet) as bar:
+    with progress_bar(len(jobs), f"{scenario.name} {settings.planner}", "seed", quiet) as bar:
         if workers > 1 and len(seeds) > 1:
             # Spawned, not forked: a fork of a process whose torch has started its thread pools can hang.
             with multiprocessing.get_context("spawn").Pool(min(workers, len(seeds))) as pool:
@@ -248,16 +141,16 @@ def evaluate(
     }
     return {
         "scenario": scenario.name,
-        "planner": planner,
-        "corridor": None if corridor is None else dataclasses.asdict(corridor),
-        "goal_source": goal_source,
-        "guide_every": int(guide_every),
-        "qp": qp,
-        "gnn_layers": gnn_layers,
-        "narrow_passages": bool(narrow_passages),
+        "planner": settings.planner,
+        "corridor": None if settings.corridor is None else dataclasses.asdict(settings.corridor),
+        "goal_source": settings.goal_source,
+        "guide_every": settings.guide_every,
+        "qp": settings.qp,
+        "gnn_layers": settings.gnn_layers,
+        "narrow_passages": settings.narrow_passages,
         "density": None if density is None else float(density),
         "n_agents": n_agents,
-        "budget_s": budget_s,
+        "budget_s": settings.budget_s,
         "seeds": rows,
         "summary": summary,
     }

@@ -34,7 +34,7 @@ class MissionError(RuntimeError):
 @dataclass(frozen=True)
 class Job:
     """One mission and what flies it: `make(agent_id)` builds a planner in process; `swarm_flags` are
-    the same planner's launch/swarm.py flags (for --distributed)."""
+    the same planner's launch/swarm.py flags, every setting written out (for --distributed)."""
 
     mission: Any  # study.py Mission
     make: Callable[[int], Any]

@@ -1,6 +1,7 @@
 """The paper's success-rate and travel-time study (Sec. EXPERIMENTS, Fig. "success rate"): planners flown
 over the number of drones at 10 % density and over the obstacle density at 8 drones, in forest and
-corridor scenes, in process (world/inprocess.py through launch/evaluate.py's planner factory).
+corridor scenes, in process (world/inprocess.py; each row's planner resolved as `swarm.py --sim-time`
+resolves it, agent/planners/settings.py).
 
 `python launch/evaluate.py --protocol paper|quick --planners ... --out DIR` dispatches here. DIR gets
 `missions.csv` (one row per mission, appended as each mission ends, so a rerun skips what is done),
@@ -26,13 +27,13 @@ from typing import Any
 
 import numpy as np
 
-from agent.corridor import CorridorConfig, corridor_from_args
-from agent.expert.config import ExpertConfig
 from agent.planners import PLANNERS
 from agent.planners.base import DroneConfig
+from agent.planners.settings import IN_PROCESS_PLANNERS, PlannerSettings, resolve
+from agent.planners.shipped import MODEL_PLANNERS, STUDY_MODELS
 from agent.policy.ablations import ABLATIONS
 from agent.policy.files import project_path
-from launch.evaluation.missions import ExpertThroughProjection, collision_kinds, planner_for, with_density
+from launch.evaluation.missions import collision_kinds, with_density
 from launch.evaluation.progress import progress_bar, progress_line
 from launch.evaluation.runners import Job, MissionError, run_distributed, run_pool, run_ray
 from world.scenarios import ExpandedScenario, Scenario, ScenarioError, load_scenario
@@ -44,22 +45,10 @@ EXPERT_BUDGET_S = 0.35  # the paper's MADER budget per optimisation
 # Study seeds start here, clear of the seeds the data and model-selection recipes fly (0-19, 100-123,
 # 200-203, 300-311), so a learned row is not scored on its own training worlds.
 SEED_BASE = 1000
-
-# The learned network and the paper's ablations (agent/policy/ablations.py): each is its own trained
-# checkpoint, flown by the learned planner; an ablation's checkpoint must carry its switch.
-MODEL_PLANNERS = ("learned", *ABLATIONS)
-# The models that ship (models/README.md), flown when no --checkpoint names another. The shipped recipe
-# trains the max-pool encoder, so its own model is also the `no_dmon` row.
-SHIPPED_MODELS = {
-    name: ROOT
-    / "models"
-    / ("forest-d10-n8.pt" if name in ("learned", "no_dmon") else f"forest-d10-n8-{name}.pt")
-    for name in MODEL_PLANNERS
-}
-# Planners flown as they are, by their evaluate.py name.
-PLAIN_PLANNERS = tuple(
-    sorted(name for name in [*PLANNERS, ExpertThroughProjection.name] if name != "learned")
-)
+# The model planners (MODEL_PLANNERS: the learned network and the paper's ablations) fly their shipped
+# models (agent/planners/shipped.py STUDY_MODELS) unless --checkpoint names others; the plain planners
+# fly as they are, by their evaluate.py name.
+PLAIN_PLANNERS = tuple(sorted(name for name in [*PLANNERS, *IN_PROCESS_PLANNERS] if name != "learned"))
 LABELS = {  # the paper's names in the legends
     "learned": "ours",
     **{name: ablation.label for name, ablation in ABLATIONS.items()},
@@ -213,8 +202,8 @@ def planner_specs(
     for name in names:
         if name in MODEL_PLANNERS:
             path = checkpoints.get(name)
-            if path is None and SHIPPED_MODELS[name].is_file():
-                path = str(SHIPPED_MODELS[name])
+            if path is None and STUDY_MODELS[name].is_file():
+                path = str(STUDY_MODELS[name])
             if path is None:
                 raise StudyError(
                     f"planner {name!r} needs its trained model: pass --checkpoint {name}=PATH, or train"
@@ -235,62 +224,55 @@ def planner_specs(
 
 @dataclass(frozen=True)
 class FlightOptions:
-    """What every mission of a study shares, besides its planner."""
+    """The planner flags of a study's command line (agent/planners/settings.py add_planner_args; None:
+    not given), for every mission besides its planner: the corridor, goal source and narrow passages
+    apply to every direct and learned row, the constraint row to the learned ones, the guidance to the
+    expert's."""
 
-    expert_config: ExpertConfig = dataclasses.field(default_factory=ExpertConfig)
-    corridor: CorridorConfig | None = None
+    corridor: str | float | None = None  # metres or "off"
+    corridor_share: float | None = None
     goal_source: str | None = None
     constraint_row: bool = True
-    narrow_passages: bool = False  # direct and learned: make_planner's option of that name
+    narrow_passages: bool = False
+    guidance: str | None = None
+
+
+def planner_settings(spec: PlannerSpec, scenario: Scenario, options: FlightOptions) -> PlannerSettings:
+    """What one row flies in one scenario: its planner, model and budget with the study's flags where
+    they apply, every other setting by the rules of `swarm.py --sim-time` (the in-process missions are
+    sim time). ValueError naming the flag for a setting that cannot fly."""
+    guided = spec.runtime in ("direct", "learned")
+    expert = spec.runtime in ("expert", *IN_PROCESS_PLANNERS)
+    return resolve(
+        DroneConfig.from_scenario(scenario),
+        sim_time=True,
+        planner=spec.runtime,
+        checkpoint=spec.checkpoint,
+        budget_s=spec.budget_s,
+        corridor=options.corridor if guided else None,
+        corridor_share=options.corridor_share if guided else None,
+        goal_source=options.goal_source if guided else None,
+        narrow_passages=options.narrow_passages and guided,
+        constraint_row=options.constraint_row or spec.runtime != "learned",
+        guidance=options.guidance if expert else None,
+    )
 
 
 def _factory(spec: PlannerSpec, scenario: Scenario, options: FlightOptions) -> Callable[[int], Any]:
     """make(agent_id) for one planner in one scenario (picklable: the pool sends it to workers)."""
-    return functools.partial(
-        planner_for,
-        spec.runtime,
-        DroneConfig.from_scenario(scenario),
-        spec.budget_s,
-        options.expert_config,
-        spec.checkpoint,
-        options.constraint_row,
-        options.corridor,
-        options.goal_source,
-        narrow_passages=options.narrow_passages,
-    )
+    drone = DroneConfig.from_scenario(scenario)
+    return functools.partial(planner_settings(spec, scenario, options).build, drone, sim_time=True)
 
 
-def swarm_flags(spec: PlannerSpec, options: FlightOptions) -> tuple[str, ...]:
-    """The launch/swarm.py flags that fly `spec` as the in-process study does (for --distributed);
-    a setting the runtime has no flag for is refused rather than silently dropped."""
-    if spec.runtime not in ("learned", "expert", "direct"):
+def swarm_flags(spec: PlannerSpec, scenario: Scenario, options: FlightOptions) -> tuple[str, ...]:
+    """The launch/swarm.py flags that fly `spec` as the in-process study does (for --distributed):
+    every setting written out (PlannerSettings.to_argv); a planner no agent process flies is refused."""
+    try:
+        return tuple(planner_settings(spec, scenario, options).to_argv())
+    except ValueError as err:
         raise StudyError(
-            f"planner {spec.name!r} has no runtime agent; --distributed flies learned, expert, direct"
-        )
-    flags = ["--planner", spec.runtime]
-    if options.narrow_passages and spec.runtime != "expert":
-        raise StudyError("--distributed cannot fly --narrow-passages (the agent process has no such flag)")
-    if spec.runtime == "expert":
-        if options.expert_config.guidance_scope != ExpertConfig().guidance_scope:
-            raise StudyError("--distributed flies the expert with its default guidance only")
-        flags += ["--budget-s", f"{spec.budget_s:g}"] if spec.budget_s is not None else []
-        return tuple(flags)
-    if spec.runtime == "learned":
-        if not options.constraint_row:
-            raise StudyError("--distributed cannot fly --no-constraint-row (the runtime has no such flag)")
-        flags += ["--checkpoint", str(spec.checkpoint)]
-    if options.corridor is None:
-        flags += ["--corridor", "off"]
-    else:
-        flags += [
-            "--corridor",
-            f"{options.corridor.clearance_m:g}",
-            "--corridor-share",
-            f"{options.corridor.share:g}",
-        ]
-    if options.goal_source is not None:
-        flags += ["--goal-source", options.goal_source]
-    return tuple(flags)
+            f"planner {spec.name!r}: --distributed flies learned, expert, direct: {err}"
+        ) from None
 
 
 def check_planner(spec: PlannerSpec, scenario: Scenario, options: FlightOptions) -> None:
@@ -307,19 +289,20 @@ def check_planner(spec: PlannerSpec, scenario: Scenario, options: FlightOptions)
 
 def settings(spec: PlannerSpec, scenario: Scenario, options: FlightOptions) -> dict[str, Any]:
     """What changes a mission's outcome besides its world: a rerun into the same --out must match."""
+    flown = planner_settings(spec, scenario, options)
     out: dict[str, Any] = {"timeout_s": scenario.timeout_s}
     if spec.runtime == "expert":
-        out.update(budget_s=spec.budget_s, guidance=options.expert_config.guidance_scope)
+        out.update(budget_s=flown.budget_s, guidance=flown.guidance)
     if spec.runtime in ("direct", "learned"):
-        if options.corridor is not None:
-            out["corridor"] = dataclasses.asdict(options.corridor)
-        if options.goal_source is not None:
-            out["goal_source"] = options.goal_source
-        if options.narrow_passages:
+        if flown.corridor is not None:
+            out["corridor"] = dataclasses.asdict(flown.corridor)
+        if flown.goal_source is not None:
+            out["goal_source"] = flown.goal_source
+        if flown.narrow_passages:
             out["narrow_passages"] = True
     if spec.runtime == "learned":
-        out["checkpoint"] = project_path(spec.checkpoint)  # the CSV names no path of this machine
-        if not options.constraint_row:
+        out["checkpoint"] = project_path(flown.checkpoint)  # the CSV names no path of this machine
+        if not flown.constraint_row:
             out["constraint_row"] = False
     return out
 
@@ -812,7 +795,7 @@ def run_study(
         if cache not in factories:
             factories[cache] = (
                 _factory(spec, mission.scenario, options),
-                swarm_flags(spec, options) if distributed else (),
+                swarm_flags(spec, mission.scenario, options) if distributed else (),
             )
         make, flags = factories[cache]
         jobs.append(Job(mission, make, flags, mission_row, describe(mission.key)))
@@ -905,11 +888,12 @@ def main_from_args(args: argparse.Namespace) -> int:
             expert_budget_s=args.budget_s,
             timeout_s=args.timeout,
             options=FlightOptions(
-                expert_config=ExpertConfig(guidance_scope=args.guidance),
-                corridor=corridor_from_args(args),
+                corridor=args.corridor,
+                corridor_share=args.corridor_share,
                 goal_source=args.goal_source,
                 constraint_row=not args.no_constraint_row,
                 narrow_passages=args.narrow_passages,
+                guidance=args.guidance,
             ),
             workers=args.workers if args.workers is not None else (os.cpu_count() or 1),
             ray_address=args.ray,

@@ -9,9 +9,10 @@ from pathlib import Path
 
 import pytest
 
+from agent import __main__ as agent_main
 from agent.corridor import CorridorConfig
 from agent.planners import DroneConfig
-from agent.planners.settings import PlannerSettings, resolve, settings_from_argv
+from agent.planners.settings import PlannerSettings, resolve, settings_from_args, settings_from_argv
 from world.scenarios import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -141,10 +142,12 @@ ROUND_TRIPS = [
 
 
 @pytest.mark.parametrize("settings", ROUND_TRIPS, ids=lambda s: " ".join(s.to_argv()))
-@pytest.mark.parametrize("sim_time", [False, True], ids=["real time", "sim time"])
-def test_the_agent_flags_give_the_settings_back_exactly(settings, sim_time):
-    for scene in (KINEMATIC, CRAZYFLIE):
-        assert settings_from_argv(settings.to_argv(), drone(scene), sim_time) == settings
+@pytest.mark.parametrize("clock", [[], ["--sim-time"]], ids=["real time", "sim time"])
+def test_the_agent_flags_give_the_settings_back_exactly(settings, clock):
+    argv = ["--id", "3", "--scenario", str(CRAZYFLIE), *settings.to_argv(), *clock]
+    args = agent_main.parse_args(argv)
+    assert agent_main.planner_settings(args, load_scenario(CRAZYFLIE)) == settings
+    assert settings_from_argv(settings.to_argv(), drone(KINEMATIC), sim_time=not clock) == settings
 
 
 @shipped
@@ -185,3 +188,47 @@ def test_the_launchers_line():
     )
     assert "avoids nothing" in PlannerSettings("direct").describe()
     assert "budget per replan 0.35 s" in PlannerSettings("expert", budget_s=0.35).describe()
+
+
+SAME_FLAGS = [
+    [],
+    ["--planner", "learned", "--corridor", "off", "--guide-every", "2"],
+    ["--planner", "direct", "--goal-source", "scan_memory", "--corridor", "0.3", "--corridor-share", "0.5"],
+    ["--planner", "direct", "--corridor", "0.3", "--narrow-passages", "--qp", "daqp"],
+    ["--planner", "expert", "--budget-s", "0.35", "--guidance", "sensed"],
+]
+
+
+@shipped
+@pytest.mark.parametrize("flags", SAME_FLAGS, ids=lambda f: " ".join(f) or "no flags")
+def test_swarm_and_evaluate_resolve_the_same_settings_in_sim_time(flags, monkeypatch, tmp_path, capsys):
+    """What each front end's main() resolves from the same command line (stopped before anything
+    flies): swarm.py --sim-time and evaluate.py, which flies in process in sim time."""
+    from launch import evaluate, swarm
+
+    resolved: dict[str, PlannerSettings] = {}
+
+    class Stop(Exception):
+        pass
+
+    def recorder(name, module):
+        def record(*args, **kwargs):
+            resolved[name] = settings_from_args(*args, **kwargs)
+            return resolved[name]
+
+        monkeypatch.setattr(module, "settings_from_args", record)
+
+    def stop(*args, **kwargs):
+        raise Stop
+
+    recorder("swarm", swarm)
+    recorder("evaluate", evaluate)
+    monkeypatch.setattr(swarm, "run_dir_for", stop)  # after the planner: no router, no process
+    monkeypatch.setattr(evaluate, "evaluate", stop)
+    scene = ["--scenario", str(KINEMATIC)]
+    with pytest.raises(Stop):
+        swarm.main([*scene, "--sim-time", "--out", str(tmp_path), *flags])
+    with pytest.raises(Stop):
+        evaluate.main([*scene, "--seeds", "0", *flags])
+    assert resolved["swarm"] == resolved["evaluate"]
+    assert f"swarm: {resolved['swarm'].describe()}" in capsys.readouterr().out

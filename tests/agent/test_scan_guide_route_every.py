@@ -10,12 +10,12 @@ import pytest
 
 import agent.scan_guide as sg
 from agent.planners import DroneConfig, make_planner
+from agent.planners.settings import PlannerSettings
 from agent.policy.config import PolicyConfig
 from agent.policy.model import PolicyNet
 from agent.policy.runtime import LearnedPolicy
 from agent.projection import Limits
 from agent.scan_guide import MEMORY_CALLS, ScanGuide, ScanGuideConfig, guide_for
-from launch.evaluation.missions import planner_for
 
 R = 4.0
 GOAL = np.array([14.0, 0.0, 0.0])
@@ -161,11 +161,14 @@ def test_planners_stagger_the_phase_by_agent_id():
     direct = make_planner("direct", CONFIG, goal_source="scan_guide", guide_every=3, agent_id=7)
     assert (direct.guide.config.route_every, direct.guide.config.route_phase) == (3, 1)
     assert make_planner("direct", CONFIG, goal_source="scan_guide").guide.config.route_every == 1
-    # The in-process harness: evaluate's factory as the study binds it (positionally, then
-    # make(agent_id)) and as evaluate binds guide_every.
-    bound = functools.partial(planner_for, "direct", CONFIG, None, None, None, True, None, "scan_guide")
+    # The in-process harness: a planner's settings bound as evaluate and the study bind them
+    # (make(agent_id)).
+    bound = functools.partial(
+        PlannerSettings("direct", goal_source="scan_guide").build, CONFIG, sim_time=True
+    )
     assert bound(5).guide.config.route_every == 1
-    staggered = functools.partial(bound, guide_every=4)
+    every_4 = PlannerSettings("direct", goal_source="scan_guide", guide_every=4)
+    staggered = functools.partial(every_4.build, CONFIG, sim_time=True)
     assert [staggered(i).guide.config.route_phase for i in range(5)] == [0, 1, 2, 3, 0]
 
 

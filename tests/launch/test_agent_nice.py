@@ -74,7 +74,7 @@ def test_swarm_passes_the_real_time_defaults_to_every_agent(argv, agent_flag, ex
     args = swarm.parse_args(argv)
     args.agent_nice = swarm.agent_priority(args.agent_nice, sim_time=False)
     args.plan_slots = swarm.plan_slot_setting(args.plan_slots, sim_time=False)
-    flags = swarm.agent_flags(args)
+    flags = swarm.process_flags(args)
     if expected is None:
         assert agent_flag not in flags
     else:

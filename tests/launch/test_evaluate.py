@@ -7,16 +7,23 @@ from pathlib import Path
 
 import pytest
 
-from agent.corridor import CorridorConfig
+from agent.planners import DroneConfig
+from agent.planners.settings import PlannerSettings, resolve
 from launch.collect import DEFAULT_SCENARIO
 from launch.evaluation.missions import collision_kinds, evaluate, with_density
 from world.scenarios import expand, load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
+DRONE = DroneConfig.from_scenario(load_scenario(DEFAULT_SCENARIO))
+
+
+def sim_time(planner: str, **given) -> PlannerSettings:
+    """The settings evaluate.py resolves for these flags (in process is sim time)."""
+    return resolve(DRONE, sim_time=True, planner=planner, **given)
 
 
 def test_the_expert_through_the_projection_flies_and_reports_as_itself():
-    report = evaluate(str(DEFAULT_SCENARIO), [1], timeout_s=1.0, planner="expert-projected", quiet=True)
+    report = evaluate(str(DEFAULT_SCENARIO), [1], sim_time("expert-projected"), timeout_s=1.0, quiet=True)
     row = report["seeds"][0]
     assert report["planner"] == "expert-projected" and row["collisions"] == 0
     assert sum(row["plan_statuses"].values()) == 8 * 15  # 8 drones, 15 ticks, one plan each
@@ -31,18 +38,17 @@ def test_collisions_are_told_apart_by_what_was_hit():
 
 
 def test_the_corridor_is_reported_with_the_planner():
-    report = evaluate(
-        str(DEFAULT_SCENARIO), [1], timeout_s=0.5, planner="direct", quiet=True, corridor=CorridorConfig(0.4)
-    )
+    flown = sim_time("direct", corridor="0.4", corridor_share=1.0)
+    report = evaluate(str(DEFAULT_SCENARIO), [1], flown, timeout_s=0.5, quiet=True)
     assert report["corridor"] == {"clearance_m": 0.4, "max_planes": 24, "share": 1.0}
     assert set(report["summary"]["collision_kinds"]) == {"static", "dynamic", "agent"}
 
 
 @pytest.mark.slow
 def test_parallel_seeds_give_the_rows_of_one_process():
-    kwargs = dict(timeout_s=0.5, planner="direct", quiet=True)
-    serial = evaluate(str(DEFAULT_SCENARIO), [1, 2], **kwargs)
-    parallel = evaluate(str(DEFAULT_SCENARIO), [1, 2], workers=2, **kwargs)
+    kwargs = dict(timeout_s=0.5, quiet=True)
+    serial = evaluate(str(DEFAULT_SCENARIO), [1, 2], sim_time("direct"), **kwargs)
+    parallel = evaluate(str(DEFAULT_SCENARIO), [1, 2], sim_time("direct"), workers=2, **kwargs)
     drop = ("wall_s", "replan_ms_p50", "replan_ms_p99")
     assert [{k: v for k, v in r.items() if k not in drop} for r in serial["seeds"]] == [
         {k: v for k, v in r.items() if k not in drop} for r in parallel["seeds"]
@@ -61,7 +67,8 @@ def test_a_failure_is_drawn_with_its_saliency(tmp_path, capsys):
     checkpoint = tmp_path / "untrained.pt"
     save_checkpoint(checkpoint, PolicyNet(default_config()))  # flies into the first trunk in its way
     out = tmp_path / "failure.png"
-    assert main(["--checkpoint", str(checkpoint), "--seed", "1", "--out", str(out)]) == 0
+    # Without the default scan corridor, so that it does hit the trunk.
+    assert main(["--checkpoint", str(checkpoint), "--seed", "1", "--corridor", "off", "--out", str(out)]) == 0
     assert out.stat().st_size > 10_000
     assert "of the saliency" in capsys.readouterr().out
 
@@ -74,7 +81,7 @@ def test_a_density_override_changes_the_forest_and_is_reported():
         < len(expand(base, seed=3).obstacles)
         < len(expand(dense, seed=3).obstacles)
     )
-    report = evaluate(str(DEFAULT_SCENARIO), [1], timeout_s=0.3, planner="direct", quiet=True, density=0.02)
+    report = evaluate(str(DEFAULT_SCENARIO), [1], sim_time("direct"), timeout_s=0.3, quiet=True, density=0.02)
     assert report["density"] == 0.02
     with pytest.raises(ValueError, match="fraction"):
         with_density(base, 1.5)

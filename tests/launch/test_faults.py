@@ -378,10 +378,10 @@ def test_killing_the_world_mid_run_every_agent_exits_within_the_bound(tmp_path: 
 def test_agents_give_up_on_lost_neighbours_before_the_world_gives_up_on_them(capsys):
     """Sim time with a short --tick-deadline: the agents' neighbour wait is half of it (a lost layer
     message would otherwise cost the agent every tick); the default deadline leaves the wait alone."""
-    flags = swarm.agent_flags(swarm.parse_args(["--sim-time", "--tick-deadline", "1.0"]))
+    flags = swarm.process_flags(swarm.parse_args(["--sim-time", "--tick-deadline", "1.0"]))
     assert flags[flags.index("--neighbour-wait-s") + 1] == "0.5"
-    assert "--neighbour-wait-s" not in swarm.agent_flags(swarm.parse_args(["--sim-time"]))
-    assert "--neighbour-wait-s" not in swarm.agent_flags(swarm.parse_args(["--tick-deadline", "1.0"]))
+    assert "--neighbour-wait-s" not in swarm.process_flags(swarm.parse_args(["--sim-time"]))
+    assert "--neighbour-wait-s" not in swarm.process_flags(swarm.parse_args(["--tick-deadline", "1.0"]))
     assert (
         agent_main(
             ["--id", "0", "--scenario", str(ROOT / "scenarios" / "default.yaml"), "--neighbour-wait-s", "0"]
@@ -406,7 +406,7 @@ def test_the_partial_result_counts_what_the_world_said_before_it_died(tmp_path: 
     poses = {"statuses": ["reached", "flying", "collided", "collided"][: expanded.n_agents]}
     outcome = swarm.Outcome(world_events=events, last_clock={"t": 1.3, "tick": 20}, last_poses=poses)
     args = swarm.parse_args(["--scenario", EMPTY_CROSSING, "--sim-time", "--planner", "direct"])
-    result = swarm.partial_result(scenario, expanded, args, outcome)
+    result = swarm.partial_result(scenario, expanded, args, outcome, "direct")
     agents = result["agents"]
     assert [a["margin_breaches"] for a in agents] == [0, 2, 0, 0][: expanded.n_agents]
     assert agents[0]["reached"] and agents[0]["travel_time_s"] == 1.2

@@ -10,20 +10,38 @@ from pathlib import Path
 import pytest
 
 from agent.__main__ import parse_args as agent_args
+from agent.__main__ import planner_settings as agent_settings
+from agent.planners import DroneConfig
+from agent.planners import settings as planner_settings
+from agent.planners.settings import REAL_TIME_GNN_LAYERS, REAL_TIME_QP, resolve
 from agent.projection_daqp import DAQPProjector
 from launch import evaluate, swarm
 from launch.evaluation import missions
 from tests.launch.test_swarm import CROSSING, processes_mentioning, run_swarm
+from world.scenarios import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT = str(ROOT / "scenarios" / "default.yaml")
+DRONE = DroneConfig.from_scenario(load_scenario(DEFAULT))
+LEARNED = ["--planner", "learned", "--checkpoint", "m.pt"]
+
+
+def swarm_settings(argv: list[str], sim_time: bool):
+    """What swarm.py resolves for these flags (main's own call, no process started)."""
+    return planner_settings.settings_from_args(swarm.parse_args(argv), DRONE, sim_time)
+
+
+def agent_resolves(flags: list[str], *clock: str):
+    """What an agent process started with these planner flags flies."""
+    args = agent_args(["--id", "0", "--scenario", DEFAULT, *flags, *clock])
+    return agent_settings(args, load_scenario(DEFAULT))
 
 
 def test_unknown_solvers_are_refused_before_anything_starts(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_:
         agent_args(["--id", "0", "--scenario", DEFAULT, "--qp", "osqp"])
     assert exit_.value.code == 2 and "invalid choice: 'osqp'" in capsys.readouterr().err
-    assert agent_args(["--id", "0", "--scenario", DEFAULT]).qp == "proxqp"
+    assert agent_resolves(["--planner", "direct"]).qp == "proxqp"
     out = tmp_path / "runs"
     with pytest.raises(SystemExit):
         swarm.main(["--out", str(out), "--quiet", "--qp", "osqp"])
@@ -37,32 +55,29 @@ def test_unknown_solvers_are_refused_before_anything_starts(tmp_path, capsys):
 
 
 def test_daqp_is_the_learned_planners_default_in_real_time_only():
-    assert swarm.qp_solver(None, "learned", sim_time=False) == swarm.REAL_TIME_QP == "daqp"
-    assert swarm.qp_solver(None, "learned", sim_time=True) == "proxqp"
-    assert swarm.qp_solver(None, "direct", sim_time=False) == "proxqp"
-    assert swarm.qp_solver("proxqp", "learned", sim_time=False) == "proxqp"  # a given solver is kept
-    args = swarm.parse_args([])
-    args.qp = swarm.qp_solver(args.qp, "learned", sim_time=False)
-    flags = swarm.agent_flags(args)
+    assert swarm_settings(LEARNED, sim_time=False).qp == REAL_TIME_QP == "daqp"
+    assert swarm_settings(LEARNED, sim_time=True).qp == "proxqp"
+    assert swarm_settings(["--planner", "direct"], sim_time=False).qp == "proxqp"
+    assert swarm_settings([*LEARNED, "--qp", "proxqp"], sim_time=False).qp == "proxqp"  # given: kept
+    flags = swarm_settings(LEARNED, sim_time=False).to_argv()
     assert flags[flags.index("--qp") + 1] == "daqp"
-    assert agent_args(["--id", "0", "--scenario", DEFAULT, *flags]).qp == "daqp"
-    # ProxQP adds nothing: agents' command lines (and remote host files) are as before.
-    args.qp = "proxqp"
-    assert "--qp" not in swarm.agent_flags(args)
+    assert agent_resolves(flags, "--sim-time").qp == "daqp"
+    # ProxQP is written out too: the agent, in real time, keeps it.
+    flags = swarm_settings(LEARNED, sim_time=True).to_argv()
+    assert flags[flags.index("--qp") + 1] == "proxqp" and agent_resolves(flags).qp == "proxqp"
 
 
 def test_numpy_gnn_layers_are_the_learned_planners_default_in_real_time_only(capsys):
-    assert swarm.gnn_layers(None, "learned", sim_time=False) == swarm.REAL_TIME_GNN_LAYERS == "numpy"
-    assert swarm.gnn_layers(None, "learned", sim_time=True) == "torch"
-    assert swarm.gnn_layers("torch", "learned", sim_time=False) == "torch"
-    args = swarm.parse_args([])
-    args.gnn_layers = swarm.gnn_layers(args.gnn_layers, "learned", sim_time=False)
-    flags = swarm.agent_flags(args)
+    assert swarm_settings(LEARNED, sim_time=False).gnn_layers == REAL_TIME_GNN_LAYERS == "numpy"
+    assert swarm_settings(LEARNED, sim_time=True).gnn_layers == "torch"
+    assert swarm_settings([*LEARNED, "--gnn-layers", "torch"], sim_time=False).gnn_layers == "torch"
+    flags = swarm_settings(LEARNED, sim_time=False).to_argv()
     assert flags[flags.index("--gnn-layers") + 1] == "numpy"
-    assert agent_args(["--id", "0", "--scenario", DEFAULT, *flags]).gnn_layers == "numpy"
-    args.gnn_layers = "torch"
-    assert "--gnn-layers" not in swarm.agent_flags(args)
-    assert agent_args(["--id", "0", "--scenario", DEFAULT]).gnn_layers == "torch"
+    assert agent_resolves(flags, "--sim-time").gnn_layers == "numpy"
+    flags = swarm_settings(LEARNED, sim_time=True).to_argv()
+    assert flags[flags.index("--gnn-layers") + 1] == "torch" and agent_resolves(flags).gnn_layers == "torch"
+    assert agent_resolves(LEARNED, "--sim-time").gnn_layers == "torch"
+    assert agent_resolves(LEARNED).gnn_layers == "numpy"  # by hand in real time: real time's default
     with pytest.raises(SystemExit):
         agent_args(["--id", "0", "--scenario", DEFAULT, "--gnn-layers", "jax"])
     with pytest.raises(SystemExit) as exit_:
@@ -72,15 +87,16 @@ def test_numpy_gnn_layers_are_the_learned_planners_default_in_real_time_only(cap
 
 def test_evaluate_builds_every_drones_projection_with_the_solver(monkeypatch):
     built = []
-    real = missions.make_planner
+    real = planner_settings.make_planner
 
     def recorded(*args, **kwargs):
         planner = real(*args, **kwargs)
         built.append(type(planner.projector))
         return planner
 
-    monkeypatch.setattr(missions, "make_planner", recorded)
-    report = missions.evaluate(DEFAULT, [1], timeout_s=0.3, planner="direct", qp="daqp", quiet=True)
+    monkeypatch.setattr(planner_settings, "make_planner", recorded)
+    daqp = resolve(DRONE, True, planner="direct", qp="daqp")
+    report = missions.evaluate(DEFAULT, [1], daqp, timeout_s=0.3, quiet=True)
     assert report["qp"] == "daqp"
     assert len(built) >= 3 and set(built) == {DAQPProjector}
 

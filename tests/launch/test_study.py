@@ -10,7 +10,7 @@ import types
 
 import pytest
 
-from agent.corridor import CorridorConfig
+from agent.planners.shipped import STUDY_MODELS
 from launch.collect import DEFAULT_SCENARIO
 from launch.evaluate import main as evaluate_main
 from launch.evaluation import runners as mission_runners
@@ -93,17 +93,17 @@ def test_a_model_planner_defaults_to_its_shipped_model(tmp_path, monkeypatch):
     shipped, other = tmp_path / "m-no_gnn.pt", tmp_path / "other.pt"
     shipped.write_bytes(b"")
     other.write_bytes(b"")
-    monkeypatch.setitem(study.SHIPPED_MODELS, "no_gnn", shipped)
+    monkeypatch.setitem(STUDY_MODELS, "no_gnn", shipped)
     (spec,) = planner_specs(["no_gnn"], {})
     assert spec.checkpoint == str(shipped) and spec.runtime == "learned"
     (spec,) = planner_specs(["no_gnn"], {"no_gnn": str(other)})  # --checkpoint wins
     assert spec.checkpoint == str(other)
-    assert study.SHIPPED_MODELS["learned"] == study.ROOT / "models" / "forest-d10-n8.pt"
+    assert STUDY_MODELS["learned"] == study.ROOT / "models" / "forest-d10-n8.pt"
 
 
 def test_a_model_planner_without_its_model_is_an_error_naming_it(tmp_path, capsys, monkeypatch):
     for name in study.MODEL_PLANNERS:  # as on a clone where none ships
-        monkeypatch.setitem(study.SHIPPED_MODELS, name, tmp_path / f"absent-{name}.pt")
+        monkeypatch.setitem(STUDY_MODELS, name, tmp_path / f"absent-{name}.pt")
     message = r"'no_gnn' needs its trained model.*--checkpoint no_gnn=PATH.*--ablation no_gnn"
     with pytest.raises(StudyError, match=message):
         planner_specs(["expert", "no_gnn"], {})
@@ -277,7 +277,34 @@ def test_narrow_passages_is_a_setting_of_the_guided_planners_only():
     assert "narrow_passages" not in study.settings(expert, scene, on)
     planner = study._factory(direct, scene, on)(0)
     assert planner.guide is None  # direct aims straight unless a goal source says otherwise
-    corridor = CorridorConfig(clearance_m=0.3, share=0.5)
-    guided_options = dataclasses.replace(on, goal_source="scan_memory", corridor=corridor)
+    guided_options = dataclasses.replace(on, goal_source="scan_memory", corridor=0.3, corridor_share=0.5)
     guided = study._factory(direct, scene, guided_options)(0)
     assert guided.guide.config.narrow_clearances_m == (0.3,)
+
+
+def test_each_row_resolves_its_defaults_as_sim_time_swarm_runs_do():
+    """A learned row flies its model inside the default corridor unless the study's flags say
+    otherwise; the flags apply to every direct and learned row, never to the expert's."""
+    scene = load_scenario(DEFAULT_SCENARIO)
+    learned = study.PlannerSpec("learned", "learned", checkpoint="m.pt")
+    direct = study.PlannerSpec("direct", "direct")
+    expert = study.PlannerSpec("expert", "expert", budget_s=0.35)
+    plain = study.planner_settings(learned, scene, FlightOptions())
+    assert (plain.corridor.clearance_m, plain.corridor.share) == (0.3, 0.5)
+    assert (plain.guide_every, plain.qp, plain.gnn_layers) == (1, "proxqp", "torch")  # sim time's
+    assert study.settings(learned, scene, FlightOptions())["corridor"]["clearance_m"] == 0.3
+    assert study.planner_settings(direct, scene, FlightOptions()).corridor is None
+    given = FlightOptions(corridor="0.4", corridor_share=1.0, goal_source="scan_guide", guidance="sensed")
+    for spec in (learned, direct):
+        flown = study.planner_settings(spec, scene, given)
+        assert (flown.corridor.clearance_m, flown.corridor.share, flown.goal_source) == (
+            0.4,
+            1.0,
+            "scan_guide",
+        )
+    flown = study.planner_settings(expert, scene, given)
+    assert (flown.corridor, flown.goal_source, flown.guidance, flown.budget_s) == (None, None, "sensed", 0.35)
+    off = study.planner_settings(learned, scene, FlightOptions(corridor="off"))
+    assert off.corridor is None and "corridor" not in study.settings(
+        learned, scene, FlightOptions(corridor="off")
+    )

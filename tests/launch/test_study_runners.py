@@ -5,15 +5,21 @@ from __future__ import annotations
 
 import pytest
 
+from agent.planners import DroneConfig
+from agent.planners.settings import settings_from_args
+from launch import swarm
+from launch.collect import DEFAULT_SCENARIO
 from launch.evaluation.study import (
     FlightOptions,
     PlannerSpec,
     Protocol,
     StudyError,
+    planner_settings,
     read_rows,
     run_study,
     swarm_flags,
 )
+from world.scenarios import load_scenario
 
 # Two drones, one mission a scene (forest and corridor), 3 s of sim time: `direct` flies straight at its
 # goal, so the outcome is decided by the world alone and every runner must agree on it.
@@ -49,16 +55,22 @@ def test_distributed_missions_give_the_in_process_rows(in_process, tmp_path):
     assert len(runs) == 2  # each mission a real run folder, kept beside the study
 
 
-def test_distributed_refuses_what_the_runtime_cannot_fly():
+def test_distributed_flies_every_setting_the_runtime_can_and_refuses_the_rest():
+    """swarm.py gets each row's settings written out; swarm.py, and each agent after it, resolves them
+    back to what the in-process row flies."""
+    scene = load_scenario(DEFAULT_SCENARIO)
+    drone = DroneConfig.from_scenario(scene)
     learned = PlannerSpec("learned", "learned", checkpoint="m.pt")
-    with pytest.raises(StudyError, match="no-constraint-row"):
-        swarm_flags(learned, FlightOptions(constraint_row=False))
-    with pytest.raises(StudyError, match="no runtime agent"):
-        swarm_flags(PlannerSpec("expert-projected", "expert-projected"), FlightOptions())
-    assert swarm_flags(learned, FlightOptions()) == (
-        "--planner", "learned", "--checkpoint", "m.pt", "--corridor", "off",
+    with pytest.raises(StudyError, match="flies in process only"):
+        swarm_flags(PlannerSpec("expert-projected", "expert-projected"), scene, FlightOptions())
+    assert swarm_flags(learned, scene, FlightOptions()) == (
+        "--planner", "learned", "--checkpoint", "m.pt", "--corridor", "0.3", "--corridor-share", "0.5",
+        "--guide-every", "1", "--qp", "proxqp", "--gnn-layers", "torch",
     )  # fmt: skip
-    expert = swarm_flags(PlannerSpec("expert", "expert", budget_s=0.35), FlightOptions())
-    assert expert == ("--planner", "expert", "--budget-s", "0.35")
-    with pytest.raises(StudyError, match="narrow-passages"):
-        swarm_flags(learned, FlightOptions(narrow_passages=True))
+    expert = swarm_flags(PlannerSpec("expert", "expert", budget_s=0.35), scene, FlightOptions())
+    assert expert[:4] == ("--planner", "expert", "--budget-s", "0.35")
+    options = FlightOptions(corridor="off", constraint_row=False, narrow_passages=True, guidance="sensed")
+    for spec in (learned, PlannerSpec("direct", "direct"), PlannerSpec("expert", "expert", budget_s=0.35)):
+        flags = swarm_flags(spec, scene, options)
+        parsed = settings_from_args(swarm.parse_args(list(flags)), drone, sim_time=True)
+        assert parsed == planner_settings(spec, scene, options)

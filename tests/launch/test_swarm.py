@@ -323,7 +323,7 @@ def test_monitor_attaches_to_a_running_swarm(tmp_path, crossing):
 
 def test_planner_choices_are_checked_before_any_process_starts(tmp_path, crossing):
     proc, _ = run_swarm(tmp_path, "--scenario", str(crossing), "--planner", "magic", timeout=60)
-    assert proc.returncode == 2 and "valid planners: direct, expert, learned" in proc.stderr
+    assert proc.returncode == 2 and "argument --planner: invalid choice: 'magic'" in proc.stderr
     # A drone no shipped model was trained for (the Crazyflie scene at twice its speed limit): there
     # the learned planner needs a checkpoint.
     text = (ROOT / "scenarios" / "forest-d10-n8-crazyflie.yaml").read_text()

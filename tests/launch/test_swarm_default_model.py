@@ -1,5 +1,6 @@
-"""swarm.py's default planner: the shipped model where it was trained for the scenario's drone, the
-`direct` test planner elsewhere, and always saying which."""
+"""swarm.py's default planner (agent/planners/settings.py, agent/planners/shipped.py): the shipped model
+where it was trained for the scenario's drone, the `direct` test planner elsewhere, and always saying
+which."""
 
 from __future__ import annotations
 
@@ -10,10 +11,12 @@ from pathlib import Path
 
 import pytest
 
+from agent.planners import DroneConfig
+from agent.planners import shipped as shipped_models
+from agent.planners.settings import resolve
 from agent.policy.checkpoint import save_checkpoint
 from agent.policy.config import crazyflie_config, default_config
 from agent.policy.model import PolicyNet
-from launch import swarm
 from world.scenarios import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -24,45 +27,61 @@ SMALL = {"n_points": 64, "pointnet_widths": (8, 16, 32), "tnet_widths": (8, 16)}
 
 @pytest.fixture()
 def shipped(tmp_path, monkeypatch):
-    """Two shipped-model paths under a temporary root, the kinematic one first (as swarm.py lists them)."""
+    """Two shipped-model paths under a temporary root, the kinematic one first (as
+    agent/planners/shipped.py lists them)."""
     paths = (tmp_path / "models" / "kinematic.pt", tmp_path / "models" / "crazyflie.pt")
-    monkeypatch.setattr(swarm, "SHIPPED_MODELS", paths)
-    monkeypatch.setattr(swarm, "ROOT", tmp_path)
+    monkeypatch.setattr(shipped_models, "SHIPPED_MODELS", paths)
+    monkeypatch.setattr(shipped_models, "ROOT", tmp_path)
     return paths
 
 
+def drone(name: str) -> DroneConfig:
+    return DroneConfig.from_scenario(load_scenario(ROOT / "scenarios" / name))
+
+
 def test_no_shipped_model_means_the_direct_default(shipped):
-    path, reason = swarm.shipped_model_for(load_scenario(ROOT / "scenarios" / "default.yaml"))
+    path, reason = shipped_models.shipped_model_for(drone("default.yaml"))
     assert path is None and "no trained model ships yet" in reason
+    notes = []
+    settings = resolve(drone("default.yaml"), sim_time=True, say=notes.append)
+    assert settings.planner == "direct" and settings.corridor is None
+    assert notes == [f"not flying the learned planner by default: {reason}"]
+    with pytest.raises(ValueError, match="--planner learned needs --checkpoint PATH: no trained model ships"):
+        resolve(drone("default.yaml"), sim_time=True, planner="learned")
 
 
 def test_each_scene_gets_the_shipped_model_of_its_limits(shipped):
     kinematic, crazyflie = shipped
-    default = load_scenario(ROOT / "scenarios" / "default.yaml")
-    cf_scene = load_scenario(ROOT / "scenarios" / "forest-d10-n8-crazyflie.yaml")
+    default, cf_scene = drone("default.yaml"), drone("forest-d10-n8-crazyflie.yaml")
     save_checkpoint(kinematic, PolicyNet(default_config().replace(**SMALL)))
-    assert swarm.shipped_model_for(default) == (kinematic, None)
-    path, reason = swarm.shipped_model_for(cf_scene)  # only the kinematic model ships so far
+    assert shipped_models.shipped_model_for(default) == (kinematic, None)
+    path, reason = shipped_models.shipped_model_for(cf_scene)  # only the kinematic model ships so far
     assert path is None and "models/kinematic.pt" in reason and "v_max" in reason and "horizon" in reason
     save_checkpoint(crazyflie, PolicyNet(crazyflie_config().replace(**SMALL)))
-    assert swarm.shipped_model_for(cf_scene) == (crazyflie, None)
-    assert swarm.shipped_model_for(default) == (kinematic, None)
+    assert shipped_models.shipped_model_for(cf_scene) == (crazyflie, None)
+    assert shipped_models.shipped_model_for(default) == (kinematic, None)
+    chosen = resolve(cf_scene, sim_time=False)
+    assert (chosen.planner, chosen.checkpoint) == ("learned", str(crazyflie))
 
 
 def test_the_corridor_defaults_on_for_the_learned_planner_only_sized_to_the_drone():
-    kinematic = load_scenario(ROOT / "scenarios" / "default.yaml").limits.radius
-    crazyflie = load_scenario(ROOT / "scenarios" / "forest-d10-n8-crazyflie.yaml").limits.radius
+    kinematic, crazyflie = drone("default.yaml"), drone("forest-d10-n8-crazyflie.yaml")
+
+    def clearance(flown: DroneConfig, planner: str, corridor: str | None = None) -> float | None:
+        settings = resolve(flown, sim_time=True, planner=planner, checkpoint="m.pt", corridor=corridor)
+        return None if settings.corridor is None else settings.corridor.clearance_m
+
     # The corridors the kinematic and the Crazyflie models were measured in.
-    assert swarm.corridor_clearance(None, "learned", kinematic) == 0.3
-    assert swarm.corridor_clearance(None, "learned", crazyflie) == 0.2
-    assert swarm.corridor_clearance(None, "direct", kinematic) is None
-    assert swarm.corridor_clearance("off", "learned", kinematic) is None
-    assert swarm.corridor_clearance("0.4", "direct", kinematic) == 0.4
+    assert clearance(kinematic, "learned") == 0.3
+    assert clearance(crazyflie, "learned") == 0.2
+    assert clearance(kinematic, "direct") is None
+    assert clearance(kinematic, "learned", "off") is None
+    assert clearance(kinematic, "direct", "0.4") == 0.4
     for bad, match in (("-1", "positive"), ("wide", "metres or 'off'")):
         with pytest.raises(ValueError, match=match):
-            swarm.corridor_clearance(bad, "learned", kinematic)
+            clearance(kinematic, "learned", bad)
     with pytest.raises(ValueError, match="not 'expert'"):
-        swarm.corridor_clearance("0.3", "expert", kinematic)
+        clearance(kinematic, "expert", "0.3")
 
 
 def fly_two_drones_for_a_second(tmp_path: Path, *extra: str) -> subprocess.CompletedProcess:

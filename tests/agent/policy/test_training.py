@@ -11,6 +11,7 @@ import torch
 
 from agent.planners import make_planner
 from agent.planners.base import DroneConfig
+from agent.planners.settings import PlannerSettings
 from agent.policy.checkpoint import load_checkpoint, load_policy
 from agent.policy.config import default_config
 from agent.policy.dataset import load_mission
@@ -106,12 +107,13 @@ def test_train_script_writes_a_checkpoint_the_planner_accepts(data_dir, tmp_path
     )
     assert planner.name == "learned"
     # ... and the in-process sweep flies it (one short mission).
-    report = evaluate(
-        str(DEFAULT_SCENARIO), [1], timeout_s=0.5, planner="learned", checkpoint=str(out), quiet=True
-    )
+    flown = PlannerSettings("learned", checkpoint=str(out))
+    report = evaluate(str(DEFAULT_SCENARIO), [1], flown, timeout_s=0.5, quiet=True)
     assert report["planner"] == "learned" and report["seeds"][0]["plan_statuses"]
     with pytest.raises(FileNotFoundError):
-        evaluate(str(DEFAULT_SCENARIO), [1], planner="learned", checkpoint=str(tmp_path / "absent.pt"))
+        evaluate(
+            str(DEFAULT_SCENARIO), [1], PlannerSettings("learned", checkpoint=str(tmp_path / "absent.pt"))
+        )
 
 
 @pytest.mark.parametrize("switch, field", [("--no-gnn", "gnn"), ("--no-constraint", "use_constraint")])
@@ -134,7 +136,7 @@ def test_the_ablation_switches_train_the_paper_s_ablations(data_dir, tmp_path, s
     assert getattr(config, field) is False
     assert getattr(config, "use_constraint" if field == "gnn" else "gnn") is True
     report = evaluate(
-        str(DEFAULT_SCENARIO), [1], timeout_s=0.3, planner="learned", checkpoint=str(out), quiet=True
+        str(DEFAULT_SCENARIO), [1], PlannerSettings("learned", checkpoint=str(out)), timeout_s=0.3, quiet=True
     )
     assert report["seeds"][0]["plan_statuses"]
 
