@@ -145,23 +145,7 @@ def load_run(run: str | Path, radius: float | None = None, allow_truncated: bool
 
 def geometry(data: RunData) -> ObstacleGeometry:
     """The world's distance functions for the recorded obstacles (sizes as the obstacles message)."""
-    shapes, sizes, axes = data.obstacle_shapes, data.obstacle_sizes, data.obstacle_axes
-
-    def idx(shape: ObstacleShape) -> np.ndarray:
-        return np.flatnonzero(shapes == int(shape)).astype(np.int64)
-
-    s, c, b = idx(ObstacleShape.SPHERE), idx(ObstacleShape.CYLINDER), idx(ObstacleShape.BOX)
-    return ObstacleGeometry(
-        n=len(shapes),
-        sphere_idx=s,
-        sphere_radius=sizes[s, 0],
-        cylinder_idx=c,
-        cylinder_axis=axes[c].reshape(-1, 3),
-        cylinder_radius=sizes[c, 0],
-        cylinder_half_length=sizes[c, 1],
-        box_idx=b,
-        box_half_size=sizes[b].reshape(-1, 3),
-    )
+    return ObstacleGeometry.from_message(data.obstacle_shapes, data.obstacle_sizes, data.obstacle_axes)
 
 
 def present_mask(statuses: np.ndarray) -> np.ndarray:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from comms.messages import ObstacleShape
 from world.scenarios import Obstacle
 
 
@@ -47,6 +48,30 @@ class ObstacleGeometry:
             cylinder_half_length=np.array([obstacles[k].half_length for k in c], dtype=float),
             box_idx=b,
             box_half_size=np.array([obstacles[k].half_size for k in b], dtype=float).reshape(-1, 3),
+        )
+
+    @classmethod
+    def from_message(cls, shapes: np.ndarray, sizes: np.ndarray, axes: np.ndarray) -> ObstacleGeometry:
+        """From an obstacles message's columns (comms/messages.py): ObstacleShape codes (K,), sizes
+        (K, 3) as the message packs them (radius; radius and half length; half sizes) and axes (K, 3)."""
+        shapes = np.asarray(shapes, dtype=np.int64).reshape(-1)
+        sizes = np.asarray(sizes, dtype=np.float64).reshape(-1, 3)
+        axes = np.asarray(axes, dtype=np.float64).reshape(-1, 3)
+
+        def idx(shape: ObstacleShape) -> np.ndarray:
+            return np.flatnonzero(shapes == int(shape)).astype(np.int64)
+
+        s, c, b = idx(ObstacleShape.SPHERE), idx(ObstacleShape.CYLINDER), idx(ObstacleShape.BOX)
+        return cls(
+            n=len(shapes),
+            sphere_idx=s,
+            sphere_radius=sizes[s, 0],
+            cylinder_idx=c,
+            cylinder_axis=axes[c],
+            cylinder_radius=sizes[c, 0],
+            cylinder_half_length=sizes[c, 1],
+            box_idx=b,
+            box_half_size=sizes[b],
         )
 
     def distances(self, points: np.ndarray, centers: np.ndarray) -> np.ndarray:

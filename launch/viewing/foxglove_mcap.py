@@ -340,25 +340,7 @@ def obstacle_geometry(msg: Mapping[str, Any]) -> Any:
     """The world's distance functions (world/collisions.py) for an obstacles message's shapes."""
     from world.collisions import ObstacleGeometry
 
-    shapes = np.asarray(msg["shapes"], dtype=np.int64).reshape(-1)
-    sizes = np.asarray(msg["sizes"], dtype=np.float64).reshape(-1, 3)
-    axes = np.asarray(msg["axes"], dtype=np.float64).reshape(-1, 3)
-
-    def idx(shape: ObstacleShape) -> np.ndarray:
-        return np.flatnonzero(shapes == int(shape)).astype(np.int64)
-
-    s, c, b = idx(ObstacleShape.SPHERE), idx(ObstacleShape.CYLINDER), idx(ObstacleShape.BOX)
-    return ObstacleGeometry(
-        n=len(shapes),
-        sphere_idx=s,
-        sphere_radius=sizes[s, 0],
-        cylinder_idx=c,
-        cylinder_axis=axes[c].reshape(-1, 3),
-        cylinder_radius=sizes[c, 0],
-        cylinder_half_length=sizes[c, 1],
-        box_idx=b,
-        box_half_size=sizes[b].reshape(-1, 3),
-    )
+    return ObstacleGeometry.from_message(msg["shapes"], msg["sizes"], msg["axes"])
 
 
 def pose_metrics(
