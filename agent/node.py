@@ -136,7 +136,7 @@ class NodeConfig:
     stale_after_s: float = 2.0
     stats_path: Path | None = None
     # The world's token gone and no scan for this long: the world is gone (module doc). Well inside the
-    # launcher's bound on exits after a world kill (launch/swarm.py WORLD_LOSS_EXIT_BOUND_S, 2 s).
+    # launcher's bound on exits after a world kill (launch/run/supervise.py WORLD_LOSS_EXIT_BOUND_S, 2 s).
     world_gone_confirm_s: float = 0.5
     # Layer messages from the drones near this one only (comms/layer_routes.py), routed by the world's
     # poses; None subscribes to every drone's layers (one wildcard: the scheme before issue 10).

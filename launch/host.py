@@ -49,7 +49,7 @@ HOST_RESULT_NAME = "host_result.json"
 # Wall seconds to wait for the run's world to appear (the run's launcher starts it with its own agents).
 WORLD_WAIT_S = 120.0
 # After the world's presence went: how long the agents get to exit by themselves (they do within 2 s:
-# launch/swarm.py WORLD_LOSS_EXIT_BOUND_S) before the launcher stops them.
+# launch/run/supervise.py WORLD_LOSS_EXIT_BOUND_S) before the launcher stops them.
 AGENT_EXIT_WAIT_S = 10.0
 # The world publishes its result and then withdraws its token; they may reach this launcher's threads in
 # either order: how long a vanished world gets for its result to turn up before it counts as lost.

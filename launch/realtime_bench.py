@@ -36,7 +36,7 @@ import numpy as np
 from agent.planners.settings import REFERENCE_GNN_LAYERS, REFERENCE_GUIDE_EVERY, REFERENCE_QP
 from comms.recording import read_recording
 from launch.fault_bench import run_swarm
-from launch.swarm import stage_cpu_means
+from launch.run.summary import stage_cpu_means
 
 # Per comparison: the flags of the run without the option, and of the run with it.
 COMPARISONS = {

@@ -7,7 +7,7 @@ import numpy as np
 
 from agent.node import AgentStats
 from agent.planners.base import Plan, PlanStatus
-from launch.swarm import stage_cpu_means
+from launch.run.summary import stage_cpu_means
 
 
 def test_stage_cpu_is_a_mean_per_plan_of_the_cpu_entries_only():

@@ -205,6 +205,8 @@ def test_swarm_and_evaluate_resolve_the_same_settings_in_sim_time(flags, monkeyp
     """What each front end's main() resolves from the same command line (stopped before anything
     flies): swarm.py --sim-time and evaluate.py, which flies in process in sim time."""
     from launch import evaluate, swarm
+    from launch.run import config as run_config
+    from launch.run import run as run_module
 
     resolved: dict[str, PlannerSettings] = {}
 
@@ -221,9 +223,9 @@ def test_swarm_and_evaluate_resolve_the_same_settings_in_sim_time(flags, monkeyp
     def stop(*args, **kwargs):
         raise Stop
 
-    recorder("swarm", swarm)
+    recorder("swarm", run_config)  # swarm.py's flags are resolved by launch/run/config.py
     recorder("evaluate", evaluate)
-    monkeypatch.setattr(swarm, "run_dir_for", stop)  # after the planner: no router, no process
+    monkeypatch.setattr(run_module, "run_dir_for", stop)  # after the planner: no router, no process
     monkeypatch.setattr(evaluate, "evaluate", stop)
     scene = ["--scenario", str(KINEMATIC)]
     with pytest.raises(Stop):

@@ -13,6 +13,7 @@ from agent.__main__ import autogroup_nice
 from agent.__main__ import main as agent_main
 from agent.__main__ import parse_args as agent_args
 from launch import swarm
+from launch.run import config as run_config
 
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT = str(ROOT / "scenarios" / "default.yaml")
@@ -56,9 +57,9 @@ def test_lower_priority_lowers_the_process_and_its_session_group():
 
 
 def test_agents_rank_below_the_world_in_real_time_only():
-    assert swarm.agent_priority(None, sim_time=False) == swarm.REAL_TIME_AGENT_NICE == 10
-    assert swarm.agent_priority(None, sim_time=True) == 0
-    assert swarm.agent_priority(4, sim_time=True) == 4  # a given value is kept
+    assert run_config.agent_priority(None, sim_time=False) == run_config.REAL_TIME_AGENT_NICE == 10
+    assert run_config.agent_priority(None, sim_time=True) == 0
+    assert run_config.agent_priority(4, sim_time=True) == 4  # a given value is kept
 
 
 @pytest.mark.parametrize(
@@ -71,10 +72,8 @@ def test_agents_rank_below_the_world_in_real_time_only():
     ],
 )
 def test_swarm_passes_the_real_time_defaults_to_every_agent(argv, agent_flag, expected):
-    args = swarm.parse_args(argv)
-    args.agent_nice = swarm.agent_priority(args.agent_nice, sim_time=False)
-    args.plan_slots = swarm.plan_slot_setting(args.plan_slots, sim_time=False)
-    flags = swarm.process_flags(args)
+    config = run_config.config_from_args(swarm.parse_args(["--planner", "direct", *argv]))
+    flags = run_config.process_flags(config)
     if expected is None:
         assert agent_flag not in flags
     else:
@@ -97,12 +96,12 @@ def test_autogroup_nice_reads_the_group_or_says_none(tmp_path, monkeypatch, cont
 
 
 def test_plan_slots_default_to_the_machine_in_real_time_and_off_in_sim_time():
-    assert swarm.plan_slot_setting(None, sim_time=False) == swarm.REAL_TIME_PLAN_SLOTS == "auto"
-    assert swarm.plan_slot_setting(None, sim_time=True) == "off"
-    assert swarm.plan_slot_setting(" 3 ", sim_time=False) == "3"
-    assert swarm.plan_slot_setting("OFF", sim_time=True) == "off"
+    assert run_config.plan_slot_setting(None, sim_time=False) == run_config.REAL_TIME_PLAN_SLOTS == "auto"
+    assert run_config.plan_slot_setting(None, sim_time=True) == "off"
+    assert run_config.plan_slot_setting(" 3 ", sim_time=False) == "3"
+    assert run_config.plan_slot_setting("OFF", sim_time=True) == "off"
     for bad in ("0", "-1", "two"):
         with pytest.raises(ValueError, match="--plan-slots takes"):
-            swarm.plan_slot_setting(bad, sim_time=False)
+            run_config.plan_slot_setting(bad, sim_time=False)
     with pytest.raises(ValueError, match="real time only"):
-        swarm.plan_slot_setting("2", sim_time=True)
+        run_config.plan_slot_setting("2", sim_time=True)

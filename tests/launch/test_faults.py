@@ -3,16 +3,19 @@ random kills, a SIGSTOPped agent, the world's death; and the flags' validation (
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import pytest
 
 from agent.__main__ import main as agent_main
+from comms.faults import KillRandomSpec, faults_from_args
 from launch import swarm
 from launch.fault_bench import lanes_scenario as lanes
-from launch.swarm import KillRandomSpec
+from launch.run import results
+from launch.run.config import config_from_args, process_flags
+from launch.run.faults import RunFaults, fault_source_lines, resolve_faults
+from launch.run.supervise import WORLD_LOSS_EXIT_BOUND_S, Outcome, _schedule
 from tests.launch.test_swarm import ROOT, processes_mentioning, run_swarm
 from world.scenarios import expand, load_scenario
 
@@ -45,11 +48,11 @@ def with_faults(tmp_path: Path, name: str, block: str = FILE_FAULTS) -> str:
     return str(path)
 
 
-def resolved(argv: list[str]) -> swarm.RunFaults:
+def resolved(argv: list[str]) -> RunFaults:
     """What swarm.main makes of the scenario's faults: block and the flags (no process started)."""
     args = swarm.parse_args(argv)
     scenario = load_scenario(args.scenario)
-    return swarm.resolve_faults(args, scenario, expand(scenario))
+    return resolve_faults(args, scenario, expand(scenario))
 
 
 # --- specs and validation (no processes) ----------------------------------------------------------
@@ -106,11 +109,11 @@ def test_partitions_and_faults_make_one_timeline() -> None:
     from comms.faults import FaultConfig, Partition
 
     config = FaultConfig(partitions=(Partition.parse("0-1@1:2"), Partition.parse("3@9:1")), tick_hz=15.0)
-    listed = swarm.partition_faults(config, t_end=4.0)  # the second never began
+    listed = results.partition_faults(config, t_end=4.0)  # the second never began
     assert [(f["kind"], f["t"], f["tick"]) for f in listed] == [("partition", 1.0, 15), ("heal", 3.0, 45)]
     kill = {"kind": "kill", "t": 2.0, "tick": 30, "agent": 2}
     world = [{"kind": "killed", "t": 2.0, "tick": 31, "agent": 2}, {"kind": "reached", "t": 0.5, "agent": 0}]
-    line = swarm.timeline(world, [*listed, kill])
+    line = results.timeline(world, [*listed, kill])
     assert [(e["source"], e["kind"]) for e in line] == [
         ("world", "reached"),
         ("faults", "partition"),
@@ -156,7 +159,7 @@ def test_a_files_faults_are_the_faults_its_flags_would_give(tmp_path: Path) -> N
     assert [(k.agent, label) for k, label, _ in off.kills] == [
         (0, "--kill")
     ] and off.ignored.kill_world == 9.0
-    assert "not injected: delay_ms 50" in swarm.fault_source_lines(off, "f.yaml")[-1]
+    assert "not injected: delay_ms 50" in fault_source_lines(off, "f.yaml")[-1]
 
 
 def test_flags_override_the_files_settings_and_add_to_its_lists(tmp_path: Path) -> None:
@@ -186,7 +189,7 @@ def test_flags_override_the_files_settings_and_add_to_its_lists(tmp_path: Path) 
     assert run.partitions == [("faults.partitions", "scenario"), ("--partition", "flag")]
     assert [sorted(p.agents) for p in run.network.partitions] == [[0, 1], [2]]
     # Where each came from, in the output beside `swarm: faults: ...` ...
-    from_file, from_flags = swarm.fault_source_lines(run, path)
+    from_file, from_flags = fault_source_lines(run, path)
     assert from_file == (
         f"swarm: faults from the scenario file ({path}): delay_ms 50 (overridden by --delay-ms),"
         " jitter_ms 10, loss 0.1 (overridden by --gilbert-elliott),"
@@ -198,14 +201,13 @@ def test_flags_override_the_files_settings_and_add_to_its_lists(tmp_path: Path) 
         " --partition 2@0.0:1.0, --kill 1@1.5"
     )
     # ... and in what the run injects: each fault's label and origin (result.json `detail`, `origin`).
-    args = argparse.Namespace(run_faults=run)
-    assert [(a.kind, a.agent, a.detail, a.origin) for a in swarm._schedule(args)] == [
+    assert [(a.kind, a.agent, a.detail, a.origin) for a in _schedule(run)] == [
         ("stop", 2, "faults.stop", "scenario"),
         ("kill", 1, "--kill", "flag"),
         ("kill", 3, "faults.kill", "scenario"),
         ("kill_world", None, "faults.kill_world", "scenario"),
     ]
-    listed = swarm.partition_faults(run.network, t_end=5.0, sources=run.partitions)
+    listed = results.partition_faults(run.network, t_end=5.0, sources=run.partitions)
     assert [(f["kind"], f["t"], f["detail"], f["origin"]) for f in listed] == [
         ("partition", 1.0, "faults.partitions 0-1@1.0:1.0", "scenario"),
         ("heal", 2.0, "faults.partitions 0-1@1.0:1.0", "scenario"),
@@ -218,7 +220,7 @@ def test_a_flag_of_the_loss_model_needs_its_own_mates_not_the_files(tmp_path: Pa
     # The file's loss 0.1 is replaced as a whole: --loss-burst alone is the flags' mistake, named so.
     path = with_faults(tmp_path, "burst", "faults: {loss: 0.1}\n")
     with pytest.raises(ValueError, match="--loss-burst needs --loss"):
-        swarm.faults_from_args(swarm.parse_args(["--scenario", path, "--loss-burst", "4"]))
+        faults_from_args(swarm.parse_args(["--scenario", path, "--loss-burst", "4"]))
     kept = resolved(["--scenario", path, "--delay-ms", "5"]).network.per_class["scan"]
     assert (kept.loss, kept.delay_ms) == (0.1, 5.0)  # no loss flag: the file's loss model stays
 
@@ -362,7 +364,7 @@ def test_killing_the_world_mid_run_every_agent_exits_within_the_bound(tmp_path: 
     assert fault["kind"] == "kill_world" and fault["t"] >= 1.5
     exits = fault["agents_exit_s"]
     assert set(exits) == {"0", "1", "2", "3"}
-    assert all(v is not None and v <= swarm.WORLD_LOSS_EXIT_BOUND_S for v in exits.values()), exits
+    assert all(v is not None and v <= WORLD_LOSS_EXIT_BOUND_S for v in exits.values()), exits
     for name, p in result["processes"].items():
         if name.startswith("agent-"):
             assert p["exit_code"] == 0 and not p["killed_on_purpose"]  # by themselves, cleanly
@@ -378,10 +380,14 @@ def test_killing_the_world_mid_run_every_agent_exits_within_the_bound(tmp_path: 
 def test_agents_give_up_on_lost_neighbours_before_the_world_gives_up_on_them(capsys):
     """Sim time with a short --tick-deadline: the agents' neighbour wait is half of it (a lost layer
     message would otherwise cost the agent every tick); the default deadline leaves the wait alone."""
-    flags = swarm.process_flags(swarm.parse_args(["--sim-time", "--tick-deadline", "1.0"]))
-    assert flags[flags.index("--neighbour-wait-s") + 1] == "0.5"
-    assert "--neighbour-wait-s" not in swarm.process_flags(swarm.parse_args(["--sim-time"]))
-    assert "--neighbour-wait-s" not in swarm.process_flags(swarm.parse_args(["--tick-deadline", "1.0"]))
+
+    def flags(*argv: str) -> list[str]:
+        return process_flags(config_from_args(swarm.parse_args(["--planner", "direct", *argv])))
+
+    sim_time = flags("--sim-time", "--tick-deadline", "1.0")
+    assert sim_time[sim_time.index("--neighbour-wait-s") + 1] == "0.5"
+    assert "--neighbour-wait-s" not in flags("--sim-time")
+    assert "--neighbour-wait-s" not in flags("--tick-deadline", "1.0")
     assert (
         agent_main(
             ["--id", "0", "--scenario", str(ROOT / "scenarios" / "default.yaml"), "--neighbour-wait-s", "0"]
@@ -404,9 +410,11 @@ def test_the_partial_result_counts_what_the_world_said_before_it_died(tmp_path: 
         {"kind": "reached", "agent": 0, "t": 1.2, "partner": "", "detail": ""},
     ]
     poses = {"statuses": ["reached", "flying", "collided", "collided"][: expanded.n_agents]}
-    outcome = swarm.Outcome(world_events=events, last_clock={"t": 1.3, "tick": 20}, last_poses=poses)
-    args = swarm.parse_args(["--scenario", EMPTY_CROSSING, "--sim-time", "--planner", "direct"])
-    result = swarm.partial_result(scenario, expanded, args, outcome, "direct")
+    outcome = Outcome(world_events=events, last_clock={"t": 1.3, "tick": 20}, last_poses=poses)
+    config = config_from_args(
+        swarm.parse_args(["--scenario", EMPTY_CROSSING, "--sim-time", "--planner", "direct"])
+    )
+    result = results.partial_result(config, outcome)
     agents = result["agents"]
     assert [a["margin_breaches"] for a in agents] == [0, 2, 0, 0][: expanded.n_agents]
     assert agents[0]["reached"] and agents[0]["travel_time_s"] == 1.2

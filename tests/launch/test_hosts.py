@@ -30,7 +30,7 @@ from comms.security import (
     host_user,
 )
 from comms.session import Router, ZenohOptions
-from launch.swarm import RemoteSpec, remote_hosts
+from launch.run.remote import RemoteSpec, remote_hosts
 from tests.launch.test_swarm import planner_args, processes_mentioning
 
 ROOT = Path(__file__).resolve().parents[2]

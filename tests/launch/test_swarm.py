@@ -390,7 +390,7 @@ def test_sim_time_run_with_loss_and_delay_records_its_faults(tmp_path):
 
 
 def test_the_summary_says_when_agents_fall_behind_real_time():
-    from launch.swarm import headroom_line
+    from launch.run.summary import headroom_line
 
     result = {
         "measurements": {
@@ -411,7 +411,7 @@ def test_the_summary_says_when_agents_fall_behind_real_time():
 
 
 def test_the_summary_says_how_old_the_flown_trajectories_were():
-    from launch.swarm import age_line
+    from launch.run.summary import age_line
 
     line = age_line({"mean": 0.75, "counts": {"0": 2, "1": 1, "3": 1}})
     assert "took 4 trajectories" in line and "0.75 ticks older" in line and "75% at most one tick old" in line
