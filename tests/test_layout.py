@@ -171,3 +171,36 @@ def test_no_module_edits_the_import_path(path: Path) -> None:
         and node.value.id == "sys"
     ]
     assert not edits, f"{path.relative_to(ROOT)} touches sys.path (lines {edits})"
+
+
+# --- front ends stay thin ------------------------------------------------------------------------
+
+# Every launch/*.py is a command line over the libraries (launch/run/ for a swarm run): at most this
+# many lines. A front end that grows past it moves its machinery into a module of its own.
+FRONT_END_MAX_LINES = 600
+# The front ends still over the ceiling, each held at its size when the ceiling came in: they may only
+# shrink, and leave this list once under FRONT_END_MAX_LINES.
+FRONT_ENDS_TO_SHRINK = {
+    "launch/viz.py": 870,  # the 3D view (rerun-sdk): its scene building is still inline
+}
+
+
+def front_ends() -> list[Path]:
+    return sorted((ROOT / "launch").glob("*.py"))
+
+
+@pytest.mark.parametrize("path", front_ends(), ids=lambda p: str(p.relative_to(ROOT)))
+def test_front_ends_stay_under_their_line_ceiling(path: Path) -> None:
+    name = str(path.relative_to(ROOT))
+    lines = len(path.read_text().splitlines())
+    ceiling = FRONT_ENDS_TO_SHRINK.get(name, FRONT_END_MAX_LINES)
+    assert lines <= ceiling, f"{name} has {lines} lines, over its ceiling of {ceiling}: move code to a module"
+    if name in FRONT_ENDS_TO_SHRINK:
+        assert lines > FRONT_END_MAX_LINES, (
+            f"{name} is down to {lines} lines: drop it from FRONT_ENDS_TO_SHRINK"
+        )
+
+
+def test_the_shrink_list_names_front_ends_that_exist() -> None:
+    gone = sorted(set(FRONT_ENDS_TO_SHRINK) - {str(p.relative_to(ROOT)) for p in front_ends()})
+    assert not gone, f"FRONT_ENDS_TO_SHRINK names files that are gone: {gone}"
