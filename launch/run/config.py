@@ -14,7 +14,7 @@ from agent.node import NodeConfig
 from agent.plan_slots import parse_plan_slots
 from agent.planners import DroneConfig
 from agent.planners.settings import PlannerSettings, settings_from_args
-from comms.faults import FaultConfig, faults_from_args
+from comms.faults import FaultConfig, FaultPlan, faults_from_args
 from comms.session import LOOPBACK_ANY_PORT
 from launch.processes import FORKABLE_PLANNERS
 from launch.run.faults import RunFaults, resolve_faults
@@ -147,7 +147,9 @@ def config_from_args(args: argparse.Namespace, say: Callable[[str], object] | No
     try:
         # The flags alone first: their own mistakes are named by flag, as without a faults: block.
         faults_from_args(args, default_seed=expanded.seed, default_tick_hz=scenario.sensing.rate_hz)
-        run_faults = resolve_faults(args, scenario, expanded)
+        # The flags given on the command line (swarm.py parse_args: fault_flags_given) override the file.
+        flags = FaultPlan.from_args(args, args.fault_flags_given)
+        run_faults = resolve_faults(scenario, expanded, flags, args.no_scenario_faults, args.fault_tick_hz)
         remote = remote_hosts(args.remote_agents, n)
     except ValueError as err:
         raise ConfigError(str(err)) from None

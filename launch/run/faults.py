@@ -3,7 +3,6 @@ merged by the precedence rule (comms/faults.py merge_fault_plans), and the outpu
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -56,16 +55,22 @@ def _label(key: str, origin: str) -> str:
     return FAULT_FILE_KEYS[key][1] if origin == ORIGIN_FLAG else f"faults.{key}"
 
 
-def resolve_faults(args: argparse.Namespace, scenario: Any, expanded: Any) -> RunFaults:
-    """The scenario's faults: block and the flags given (args.fault_flags_given, set by swarm.py's
-    parse_args), merged; the random kills drawn for the run's agents. ValueError naming the flag or the
-    block's key that does not fit."""
+def resolve_faults(
+    scenario: Any,
+    expanded: Any,
+    flag_plan: FaultPlan,
+    no_scenario_faults: bool = False,
+    tick_hz: float | None = None,
+) -> RunFaults:
+    """The scenario's faults: block (unless --no-scenario-faults) and the flags' faults (`flag_plan`:
+    those given on the command line), merged; the random kills drawn for the run's agents. `tick_hz`:
+    --fault-tick-hz, else the scenario's. ValueError naming the flag or the block's key that does not
+    fit."""
     block: FaultPlan = scenario.faults or FaultPlan()
-    file_plan = FaultPlan() if args.no_scenario_faults else block
-    flag_plan = FaultPlan.from_args(args, args.fault_flags_given)
+    file_plan = FaultPlan() if no_scenario_faults else block
     plan, origins = merge_fault_plans(file_plan, flag_plan)
     # Partitions are timed by message ticks: the world ticks at the scenario's sensing rate.
-    tick_hz = args.fault_tick_hz if args.fault_tick_hz is not None else scenario.sensing.rate_hz
+    tick_hz = tick_hz if tick_hz is not None else scenario.sensing.rate_hz
     network = plan.network_config(default_seed=expanded.seed, tick_hz=tick_hz)
 
     def sourced(key: str) -> list[tuple[Any, str, str]]:
@@ -97,7 +102,7 @@ def resolve_faults(args: argparse.Namespace, scenario: Any, expanded: Any) -> Ru
         origins=origins,
         file_plan=file_plan,
         flag_plan=flag_plan,
-        ignored=block if args.no_scenario_faults and not block.empty else None,
+        ignored=block if no_scenario_faults and not block.empty else None,
     )
 
 

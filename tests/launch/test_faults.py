@@ -14,7 +14,7 @@ from launch import swarm
 from launch.fault_bench import lanes_scenario as lanes
 from launch.run import results
 from launch.run.config import config_from_args, process_flags
-from launch.run.faults import RunFaults, fault_source_lines, resolve_faults
+from launch.run.faults import RunFaults, fault_source_lines
 from launch.run.supervise import WORLD_LOSS_EXIT_BOUND_S, Outcome, _schedule
 from tests.launch.test_swarm import ROOT, processes_mentioning, run_swarm
 from world.scenarios import expand, load_scenario
@@ -49,10 +49,8 @@ def with_faults(tmp_path: Path, name: str, block: str = FILE_FAULTS) -> str:
 
 
 def resolved(argv: list[str]) -> RunFaults:
-    """What swarm.main makes of the scenario's faults: block and the flags (no process started)."""
-    args = swarm.parse_args(argv)
-    scenario = load_scenario(args.scenario)
-    return resolve_faults(args, scenario, expand(scenario))
+    """What swarm.py makes of the scenario's faults: block and the flags (no process started)."""
+    return config_from_args(swarm.parse_args(["--planner", "direct", *argv])).faults
 
 
 # --- specs and validation (no processes) ----------------------------------------------------------
@@ -399,7 +397,7 @@ def test_agents_give_up_on_lost_neighbours_before_the_world_gives_up_on_them(cap
 
 def test_the_partial_result_counts_what_the_world_said_before_it_died(tmp_path: Path) -> None:
     """A killed world's result is rebuilt from its events: reached, collisions, kills and breaches."""
-    from world.scenarios import expand, load_scenario
+    from world.scenarios import load_scenario
 
     scenario = load_scenario(EMPTY_CROSSING)
     expanded = expand(scenario)
