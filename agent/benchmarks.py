@@ -14,7 +14,7 @@ import osqp
 from scipy import sparse
 
 from agent.projection import Limits, Projector, qp_constraints
-from agent.trajectory import BSpline, control_points_from_q, q_from_control_points
+from comms.trajectory import BSpline, control_points_from_q, q_from_control_points
 
 REPLAN_DT = 1.0 / 15.0
 

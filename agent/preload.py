@@ -17,7 +17,7 @@ PRELOAD_COMMON = (
     "agent.planners",
     "agent.planners.direct",
     "agent.projection",
-    "agent.trajectory",
+    "comms.trajectory",
     "world.scenarios",
     "comms.bus",
     "comms.codec",

@@ -17,8 +17,8 @@ import numpy as np
 import proxsuite
 
 from agent.corridor import Corridor
-from agent.trajectory import N_AXES, Q_SIZE, BSpline, per_axis_rows
 from comms.messages import PlanStatus
+from comms.trajectory import N_AXES, Q_SIZE, BSpline, per_axis_rows
 
 log = logging.getLogger(__name__)
 

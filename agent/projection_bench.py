@@ -42,14 +42,14 @@ from agent.projection import (
     qp_constraints,
 )
 from agent.projection_daqp import DAQPProjector
-from agent.trajectory import (
+from comms.messages import PlanStatus
+from comms.trajectory import (
     N_AXES,
     Q_SIZE,
     BSpline,
     control_points_from_q,
     q_from_control_points,
 )
-from comms.messages import PlanStatus
 
 log = logging.getLogger(__name__)
 

@@ -31,8 +31,8 @@ from agent.projection import (
     Projection,
     Projector,
 )
-from agent.trajectory import Q_SIZE, BSpline
 from comms.messages import PlanStatus
+from comms.trajectory import Q_SIZE, BSpline
 
 # DAQP's exit flags (daqp's documentation, "Exit flags"): 1 optimal, 2 optimal with soft constraints
 # relaxed (none here); negative: primal infeasible (-1), cycling (-2), unbounded (-3), iteration

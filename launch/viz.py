@@ -25,7 +25,7 @@ What it draws (entity paths in the recording; timelines `tick` and `sim_time`):
   `TRAIL_CHUNK_TICKS` ticks (so the recording grows linearly, and scrubbing back hides the future);
 - `world/drones/<id>/scan`: the drone's LiDAR returns (the scan message's offsets plus its position);
 - `world/drones/<id>/plan`: its committed trajectory (the traj message's B-spline, sampled with
-  agent/trajectory.py); `world/goals/<id>`: its goal;
+  comms/trajectory.py); `world/goals/<id>`: its goal;
 - `world/obstacles/{static,moving}/{spheres,boxes,cylinders}`: from the world's `obstacles` message
   (static ones logged once, moving ones every tick);
 - `world/comms`: the communication graph: an edge between two flying drones within R of each other
@@ -144,7 +144,7 @@ def saliency_colors(saliency: np.ndarray) -> np.ndarray:
 
 def sample_trajectory(msg: Mapping[str, Any], samples: int = TRAJ_SAMPLES) -> np.ndarray:
     """(samples, 3) positions along a traj message's clamped cubic B-spline, from t0 to t0 + duration."""
-    from agent.trajectory import BSpline  # numpy + scipy: cheap, and the one evaluation the world uses
+    from comms.trajectory import BSpline  # numpy + scipy: cheap, and the one evaluation the world uses
 
     cp = np.asarray(msg["control_points"], dtype=np.float64)
     spline = BSpline(horizon=float(msg["duration"]), n_control=cp.shape[0])

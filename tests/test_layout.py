@@ -64,14 +64,6 @@ def test_only_comms_imports_zenoh(path: Path) -> None:
 PROJECT = ("agent", "world", "comms", "launch")
 # The packages by floor, lowest first: a package imports only from its own floor or below.
 FLOORS = {"comms": 0, "world": 1, "agent": 2, "launch": 3}
-# The arrows that still run up a floor (world/ using the agent's trajectory type and, for the in-process
-# harness, its planner types): to be moved to a floor both stand on. No new one may appear.
-KNOWN_UPWARD = {
-    ("world/benchmarks.py", "agent.trajectory"),
-    ("world/inprocess.py", "agent.planners.base"),
-    ("world/sim.py", "agent.trajectory"),
-    ("world/tracking.py", "agent.trajectory"),
-}
 
 
 def project_files() -> list[Path]:
@@ -152,10 +144,7 @@ def test_packages_import_only_from_their_floor_or_below() -> None:
             there = m.split(".")[0]
             if there in FLOORS and FLOORS[there] > FLOORS[here]:
                 upward.add((str(path.relative_to(ROOT)), m))
-    new = sorted(upward - KNOWN_UPWARD)
-    assert not new, f"imports that run up a floor ({' < '.join(FLOORS)}): {new}"
-    gone = sorted(KNOWN_UPWARD - upward)
-    assert not gone, f"no longer imported, drop from KNOWN_UPWARD: {gone}"
+    assert not upward, f"imports that run up a floor ({' < '.join(FLOORS)}): {sorted(upward)}"
 
 
 @pytest.mark.parametrize("path", project_files(), ids=lambda p: str(p.relative_to(ROOT)))

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.trajectory import BSpline
+from comms.trajectory import BSpline
 from world.scenarios import expand, load_scenario
 from world.sim import World
 
@@ -26,7 +26,7 @@ def _world(n_agents: int, scenario: str | Path = DEFAULT_SCENARIO, seed: int = 0
 def straight_line_control_points(position: np.ndarray, velocity: np.ndarray, horizon: float) -> np.ndarray:
     """Control points (10, 3) of the constant-velocity trajectory p(t) = position + velocity t: a
     B-spline reproduces a straight line when its control points sit at the Greville abscissae."""
-    from agent.trajectory import BSpline
+    from comms.trajectory import BSpline
 
     knots = BSpline(horizon).knots
     greville = np.array([knots[i + 1 : i + 4].mean() for i in range(len(knots) - 4)])
@@ -36,7 +36,7 @@ def straight_line_control_points(position: np.ndarray, velocity: np.ndarray, hor
 def commit_straight(world: World, i: int, speed: float, horizon: float) -> None:
     """Commit a straight line at `speed` towards agent i's goal that stops on the goal: the
     constant-velocity control points, clipped at the goal (the B-spline then eases into it)."""
-    from agent.trajectory import BSpline
+    from comms.trajectory import BSpline
 
     s = world.state(i)
     delta = s.goal - s.position

@@ -37,8 +37,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from agent.trajectory import N_CONTROL_POINTS, BSpline
 from comms.messages import AgentStatus, EventKind, MotionColumn, MotionKind, ObstacleShape
+from comms.trajectory import N_CONTROL_POINTS, BSpline
 from world import geometry
 from world.collisions import ObstacleGeometry, check_contacts
 from world.controller import LeeController, Reference

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from agent.trajectory import N_CONTROL_POINTS, BSpline
+from comms.trajectory import N_CONTROL_POINTS, BSpline
 from world.controller import LeeController, Reference
 from world.model import build_model
 from world.scenarios import expand, parse_scenario

@@ -5,7 +5,7 @@ grown by a ball: hull(points) + ball(radius). Obstacles (shape cores from the pr
 message, moving ones swept over the interval), and other drones' committed trajectories (the MINVO
 vertices of the part flown during the interval) take that one form; the drone's own segment is the
 hull of its 4 MINVO position vertices. A plane n.x <= b with n unit separates the two with the margin
-when every own vertex satisfies it and b = min_j n.p_j - radius. MINVO maps come from agent/trajectory.py.
+when every own vertex satisfies it and b = min_j n.p_j - radius. MINVO maps come from comms/trajectory.py.
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linprog
 
-from agent.trajectory import BSpline, minvo_basis, monomials
 from comms.messages import MotionColumn, MotionKind, ObstacleShape
+from comms.trajectory import BSpline, minvo_basis, monomials
 from world.geometry import trefoil_offset
 
 _TINY = 1e-12

@@ -14,7 +14,7 @@ import proxsuite
 from agent.expert.config import ExpertConfig
 from agent.expert.search import jerk_hessian, pinned_points
 from agent.projection import Limits, initial_condition_constraints, limit_rows
-from agent.trajectory import N_AXES, BSpline, control_points_from_q, per_axis_rows, q_from_control_points
+from comms.trajectory import N_AXES, BSpline, control_points_from_q, per_axis_rows, q_from_control_points
 
 _INF = 1e20
 

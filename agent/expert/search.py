@@ -14,7 +14,7 @@ import numpy as np
 from agent.expert.config import ExpertConfig
 from agent.expert.hulls import HullSet, axis_planes
 from agent.projection import Limits
-from agent.trajectory import N_AXES, BSpline
+from comms.trajectory import N_AXES, BSpline
 
 _TINY = 1e-12
 

@@ -14,8 +14,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from agent.projection import Limits
-from agent.trajectory import BSpline, control_points_from_q
 from comms.messages import WIRE_QUANTUM_M, PlanStatus
+from comms.trajectory import BSpline, control_points_from_q
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ import numpy as np
 from agent.planners.base import Inference, Plan, ScanInput
 from agent.planners.expert import ExpertPlanner
 from agent.planners.learned import LearnedPlanner
-from agent.trajectory import control_points_from_q
+from comms.trajectory import control_points_from_q
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from agent.corridor import CorridorConfig, narrow_ladder, route_corridor, stando
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput, local_goal
 from agent.projection_daqp import make_projector
 from agent.scan_guide import ScanGuideConfig, guide_for
-from agent.trajectory import N_CONTROL_POINTS, q_from_control_points
+from comms.trajectory import N_CONTROL_POINTS, q_from_control_points
 
 
 class DirectPlanner:

@@ -24,8 +24,8 @@ from agent.expert.search import pinned_points
 from agent.planners.base import DroneConfig, Inference, Plan, ScanInput
 from agent.projection import Projector
 from agent.scan_guide import guide_for
-from agent.trajectory import N_CONTROL_POINTS, BSpline, control_points_from_q, q_from_control_points
 from comms.messages import PlanStatus
+from comms.trajectory import N_CONTROL_POINTS, BSpline, control_points_from_q, q_from_control_points
 
 
 @dataclass(frozen=True)

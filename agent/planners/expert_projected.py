@@ -8,7 +8,7 @@ from typing import Any
 from agent.planners.base import Inference, Plan, ScanInput
 from agent.planners.expert import ExpertPlanner
 from agent.projection import Projector
-from agent.trajectory import control_points_from_q
+from comms.trajectory import control_points_from_q
 
 
 class ExpertThroughProjection:

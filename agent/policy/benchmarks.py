@@ -149,7 +149,7 @@ def bench_policy(
     """
     from agent.projection import Limits  # numpy/proxsuite/daqp; kept out of import time
     from agent.projection_daqp import make_projector
-    from agent.trajectory import BSpline
+    from comms.trajectory import BSpline
 
     cfg = (config or default_config()).replace(n_points=n_points)
     torch.manual_seed(seed)

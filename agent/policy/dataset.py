@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from agent.policy.files import write_atomically
-from agent.trajectory import Q_SIZE
+from comms.trajectory import Q_SIZE
 
 FORMAT_VERSION = 1
 

@@ -20,7 +20,7 @@ from agent.policy.features import Observation
 from agent.policy.magat import MAGATLayer, MLPLayer
 from agent.policy.pointnet import PointNet, masked_max, segment_max
 from agent.policy.pointnet2 import PointNet2
-from agent.trajectory import BSpline
+from comms.trajectory import BSpline
 
 
 class BatchOutput(NamedTuple):

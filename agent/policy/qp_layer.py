@@ -24,7 +24,7 @@ import torch
 from torch import nn
 
 from agent.projection import Limits, qp_constraints
-from agent.trajectory import BSpline
+from comms.trajectory import BSpline
 
 Q_SIZE = 30
 _INF = 1e20  # ProxQP's "no bound", as in agent/projection.py

@@ -27,7 +27,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from agent.projection import Projector
-from agent.trajectory import BSpline, control_points_from_q, q_from_control_points
+from comms.trajectory import BSpline, control_points_from_q, q_from_control_points
 
 _FACES = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])  # face k leaves out vertex k
 _SELF_SLACK_M = 1e-3

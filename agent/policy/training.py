@@ -39,7 +39,7 @@ from agent.policy.losses import collision_loss, trajectory_loss
 from agent.policy.model import PolicyNet, adjacency_from_positions
 from agent.policy.qp_layer import QPLayer
 from agent.projection import Limits
-from agent.trajectory import Q_SIZE, BSpline
+from comms.trajectory import Q_SIZE, BSpline
 
 # L_q's weight per control point: 0 for the three pinned by the initial state (the projection sets
 # them exactly), then the near-term ones more (the first free point shapes the next 67 ms of flight).

@@ -15,7 +15,7 @@ world's, because a scan's points are world-aligned offsets from the drone; `dron
 - `/drone_<id>/scan` (foxglove.PointCloud, frame drone_<id>): each scan's returns, one per message; an
   empty cloud once the drone stops flying (reached, collided, killed, ...), so its last scan goes too;
 - `/drone_<id>/plan` (foxglove.SceneUpdate): each committed trajectory, its B-spline sampled with
-  agent/trajectory.py, living for its duration; deleted when the drone stops flying;
+  comms/trajectory.py, living for its duration; deleted when the drone stops flying;
 - `/paths` and `/paths/history` (foxglove.SceneUpdate): each drone's flown path up to now: its last
   `PATH_PIECE_TICKS` poses every poses tick, the rest whenever a piece is full (all drones in each
   message: Foxglove restores only a topic's last message when it seeks);
@@ -291,7 +291,7 @@ def ns_of(t: float) -> int:
 
 def sample_trajectory(msg: Mapping[str, Any], samples: int = TRAJ_SAMPLES) -> np.ndarray:
     """(samples, 3) world positions along a traj message's clamped cubic B-spline, t0 to t0 + duration."""
-    from agent.trajectory import BSpline  # numpy + scipy: the evaluation the world itself uses
+    from comms.trajectory import BSpline  # numpy + scipy: the evaluation the world itself uses
 
     cp = np.asarray(msg["control_points"], dtype=np.float64)
     duration = float(msg["duration"])

@@ -7,8 +7,8 @@ from scipy.spatial import cKDTree
 
 from agent.corridor import CorridorConfig, scan_corridor
 from agent.projection import Limits, Projector
-from agent.trajectory import BSpline, control_points_from_q, q_from_control_points
 from comms.messages import PlanStatus
+from comms.trajectory import BSpline, control_points_from_q, q_from_control_points
 
 SPLINE = BSpline(1.0)
 LIMITS = Limits(v_max=[3.5, 3.5, 3.5], a_max=[20.0, 20.0, 9.6])

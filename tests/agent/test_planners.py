@@ -5,8 +5,8 @@ import pytest
 
 from agent.planners import DroneConfig, ScanInput, local_goal, make_planner
 from agent.projection import Limits
-from agent.trajectory import control_points_from_q
 from comms.messages import PlanStatus
+from comms.trajectory import control_points_from_q
 
 CONFIG = DroneConfig(limits=Limits([3.5] * 3, [20.0, 20.0, 9.6]), horizon=1.0, sensing_range=4.0, radius=0.15)
 

@@ -8,8 +8,8 @@ from scipy import sparse
 
 from agent.projection import Limits, qp_constraints
 from agent.projection_daqp import QP_SOLVERS, make_projector
-from agent.trajectory import BSpline, control_points_from_q
 from comms.messages import PlanStatus
+from comms.trajectory import BSpline, control_points_from_q
 
 SPLINE = BSpline(1.0)
 LIMITS = Limits(v_max=[3.5, 3.5, 3.5], a_max=[20.0, 20.0, 9.6])

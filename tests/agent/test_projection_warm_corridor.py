@@ -13,8 +13,8 @@ import agent.projection as projection
 from agent.corridor import Corridor, CorridorConfig, scan_corridor
 from agent.projection import FEASIBILITY_SLACK, Limits, Projector
 from agent.projection_bench import LegacyProjector, synthetic_calls
-from agent.trajectory import BSpline, control_points_from_q, q_from_control_points
 from comms.messages import PlanStatus
+from comms.trajectory import BSpline, control_points_from_q, q_from_control_points
 
 SPLINE = BSpline(1.0)
 LIMITS = Limits(v_max=[3.5, 3.5, 3.5], a_max=[20.0, 20.0, 9.6])

@@ -11,7 +11,7 @@ import pytest
 
 from agent.policy.dataset import load_mission
 from agent.policy.safe_set import SafeSetLabeller, cloud_without_self, joint_cloud
-from agent.trajectory import BSpline, control_points_from_q
+from comms.trajectory import BSpline, control_points_from_q
 from launch.collect import main
 
 ROOT = Path(__file__).resolve().parents[2]

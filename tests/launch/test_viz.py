@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.trajectory import BSpline
 from comms import codec, keys
 from comms.messages import MotionKind, ObstacleShape
 from comms.recording import RecordingWriter
+from comms.trajectory import BSpline
 from launch import replay, viz
 
 ROOT = Path(__file__).resolve().parents[2]

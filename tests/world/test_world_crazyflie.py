@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agent.trajectory import BSpline
+from comms.trajectory import BSpline
 from world.controller import LeeController, LeeGains, MotorLimits
 from world.scenarios import expand, parse_scenario
 from world.sim import World

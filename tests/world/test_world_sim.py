@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from world_test_helpers import SCENARIO_DIR, make_world
 
-from agent.trajectory import BSpline
 from comms.messages import AgentStatus, EventKind, MotionColumn, MotionKind, ObstacleShape
+from comms.trajectory import BSpline
 from world import geometry
 from world.benchmarks import commit_straight, straight_line_control_points
 from world.scenarios import expand, load_scenario

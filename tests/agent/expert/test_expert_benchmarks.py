@@ -6,8 +6,8 @@ import pytest
 from expert_test_helpers import DRONE
 
 from agent.expert.benchmarks import bench_expert
+from agent.inprocess import run_inprocess
 from agent.planners.expert import ExpertPlanner
-from world.inprocess import run_inprocess
 from world.scenarios import expand, load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[3] / "scenarios"

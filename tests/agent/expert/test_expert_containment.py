@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from agent.trajectory import BSpline, minvo_basis
+from comms.trajectory import BSpline, minvo_basis
 
 
 def barycentric(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:

@@ -10,8 +10,8 @@ from expert_test_helpers import DRONE, obstacles_msg, scan_at
 from agent.expert.config import ExpertConfig
 from agent.planners.expert import ExpertPlan, ExpertPlanner
 from agent.scan_guide import ScanGuide
-from agent.trajectory import control_points_from_q
 from comms.messages import PlanStatus
+from comms.trajectory import control_points_from_q
 
 
 def traj_msg(cp: np.ndarray, t0: float = 0.0, tick: int = 0) -> dict:

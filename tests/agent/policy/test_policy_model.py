@@ -187,7 +187,7 @@ def test_bad_inputs_are_rejected() -> None:
 
 
 def test_residual_output_is_constant_velocity_flight_plus_the_scaled_branch() -> None:
-    from agent.trajectory import BSpline, control_points_from_q
+    from comms.trajectory import BSpline, control_points_from_q
 
     cfg = BASE.replace(q_residual=True, q_scale=2.0)
     net = _net(cfg)

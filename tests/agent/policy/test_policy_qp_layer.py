@@ -9,7 +9,7 @@ import torch
 
 from agent.policy.qp_layer import QPLayer
 from agent.projection import Limits, Projector
-from agent.trajectory import BSpline
+from comms.trajectory import BSpline
 
 SPLINE = BSpline(1.0)
 LIMITS = Limits(np.array([3.5, 3.5, 3.5]), np.array([20.0, 20.0, 9.6]))

@@ -18,7 +18,7 @@ from agent.policy.safe_set import (
     sample_trajectories,
 )
 from agent.projection import Limits, Projector
-from agent.trajectory import BSpline
+from comms.trajectory import BSpline
 
 SPLINE = BSpline(1.0)
 

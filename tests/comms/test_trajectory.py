@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.interpolate import BSpline as ScipyBSpline
 
-from agent.trajectory import (
+from comms.trajectory import (
     BSpline,
     control_points_from_q,
     minvo_basis,

@@ -1,4 +1,5 @@
-"""Trajectory math shared by the planners and the world's tracker (numpy only).
+"""The trajectory a `traj` message carries, and its math (numpy only): what a drone's planner commits and
+the world's tracker flies, so it stands on the floor both agent/ and world/ stand on.
 
 A trajectory is a clamped uniform cubic B-spline with 10 control points per axis over [0, horizon]
 (7 polynomial segments). Constraints are written on the per-segment MINVO vertices (Tordesillas &
