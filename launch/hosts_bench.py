@@ -181,7 +181,7 @@ def run_learned(out: Path, scenario: Path, checkpoint: Path, split: bool, timeou
         stats.update(
             json.loads(sorted((out / "host").glob("*/host_result.json"))[-1].read_text())["agents_stats"]
         )
-    latency = result["measurements"].get("planning_latency_ms") or {}
+    latency = result["measurements"].get("plan_ms") or {}
     return {
         "split": "8 local + 8 behind a host router" if split else "16 behind one router",
         "answered_min": round(min(fractions), 3),

@@ -73,8 +73,8 @@ def one_run(out: Path, n: int, planner: str, flags: tuple[str, ...], timeout_s: 
         "with": None,  # set by the caller
         "answered_min": min(answers),
         "answered_mean": float(np.mean(answers)),
-        "plan_p50_ms": (m.get("planning_latency_ms") or {}).get("p50"),
-        "plan_p99_ms": (m.get("planning_latency_ms") or {}).get("p99"),
+        "plan_p50_ms": (m.get("plan_ms") or {}).get("p50"),
+        "plan_p99_ms": (m.get("plan_ms") or {}).get("p99"),
         "lidar_p99_ms": (m.get("lidar_round_ms") or {}).get("p99"),
         # How many ticks older than the tick flown the taken trajectories' scans were, on average.
         "commit_age_ticks": (m.get("commit_age_ticks") or {}).get("mean"),

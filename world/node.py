@@ -291,7 +291,7 @@ class WorldNode:
             # "timeline").
             "events": [ev.to_dict() for ev in self.world.events],
             "measurements": {
-                "planning_latency_ms": latency,
+                "plan_ms": latency,
                 "plan_ms_p50_per_agent": {
                     str(i): float(np.median(link.plan_ms)) if link.plan_ms else None
                     for i, link in enumerate(self.links)

@@ -120,8 +120,7 @@ def fly_distributed(job: Job, work: Path) -> Row:
             f" lines: {' | '.join(tail)}"
         )
     result = json.loads(results[-1].read_text())
-    # The runtime reports the agents' planning latency where the in-process harness reports plan_ms.
-    latency = result["measurements"].get("planning_latency_ms") or {"p50": float("nan"), "p99": float("nan")}
-    measurements = {**result["measurements"], "plan_ms": latency}
+    if not result["measurements"].get("plan_ms"):  # no plan was made (every agent lost before its first)
+        result["measurements"]["plan_ms"] = {"p50": float("nan"), "p99": float("nan")}
     expanded = expand(mission.scenario, seed=mission.seed)
-    return job.row_of(mission, expanded, {**result, "measurements": measurements})
+    return job.row_of(mission, expanded, result)

@@ -111,7 +111,7 @@ def print_summary(result: dict, path: Path) -> None:
             ages = result["measurements"].get("commit_age_ticks")
             if ages:
                 print(age_line(ages))
-    latency = result["measurements"].get("planning_latency_ms")
+    latency = result["measurements"].get("plan_ms")
     agent_stats = result["measurements"].get("agents", {}).values()
     if latency:
         # From taking the scan to sending the trajectory; with plan slots the wait for one comes before.

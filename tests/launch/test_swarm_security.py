@@ -112,7 +112,7 @@ def test_an_intruder_with_the_monitor_config_cannot_steer_a_drone(tmp_path, inse
     assert "spoof: sent" in sent, sent
     reached = [a["reached"] for a in result["agents"]]
     # The world keeps each taken plan's plan_ms: the intruder's mark (666) shows whether it got in.
-    intruded = result["measurements"]["planning_latency_ms"]["max"] == 666.0
+    intruded = result["measurements"]["plan_ms"]["max"] == 666.0
     if insecure:
         # The attack works without the ACL (so this test can see it): drone 3 is held where it was.
         assert "--insecure: no authentication and no access control" in text
