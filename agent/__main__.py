@@ -59,7 +59,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         choices=LAYER_ROUTES,
         default="neighbours",
         help="learned: receive the layer messages of the drones near this one only (default), or of all"
-        " (one wildcard, the scheme before issue 10; a benchmark baseline); comms/layer_routes.py",
+        " (one wildcard; a benchmark baseline); comms/layer_routes.py",
     )
     parser.add_argument("--log-level", default="WARNING")
     add_zenoh_args(parser)

@@ -5,7 +5,7 @@ Why: a clamped B-spline lies in the convex hull of its control points, so if eve
 is in a convex set that keeps a clearance c from every scanned point, so is the whole trajectory
 (the pinned first three control points follow from the current state and are left alone; they
 lie within v0*dt of the drone). No learned model is involved: this is the geometric safety layer
-of docs/NOTES.md's issue-9 section, on top of the network's guess and the paper's learned row.
+of docs/decisions.md, on top of the network's guess and the paper's learned row.
 
 Construction (greedy separating planes, as in safe-flight-corridor planners seeded at one point):
 take the scan's points nearest first; each point p not yet excluded adds the half-space

@@ -139,7 +139,7 @@ class NodeConfig:
     # launcher's bound on exits after a world kill (launch/run/supervise.py WORLD_LOSS_EXIT_BOUND_S, 2 s).
     world_gone_confirm_s: float = 0.5
     # Layer messages from the drones near this one only (comms/layer_routes.py), routed by the world's
-    # poses; None subscribes to every drone's layers (one wildcard: the scheme before issue 10).
+    # poses; None subscribes to every drone's layers (one wildcard: the benchmarks' baseline).
     routes: RouteConfig | None = None
     # Real time: plan only while holding one of this many slots shared by the machine's agents, flock'd
     # files in plan_slot_dir (agent/plan_slots.py); 0: no slots.

@@ -2,7 +2,7 @@
 instead of ProxQP: the same problem, rows, acceptance checks, fallbacks and statuses as
 agent/projection.py's Projector, at a fraction of the CPU.
 
-Why a second solver: real time on shared cores (issue 10). The problem is small and dense (30
+Why a second solver: real time on shared cores. The problem is small and dense (30
 variables, 9 equalities, 87 limit rows, 7 rows per corridor plane, the learned row) with an
 identity Hessian, the case active-set methods are made for. Replaying the 960 projections of the
 shipped model's in-process flight (`python launch/bench.py --only shipped`, "projection_replay"):

@@ -1,4 +1,4 @@
-"""Every Zenoh key expression of the swarm, in one place (the wire contract of DESIGN.md).
+"""Every Zenoh key expression of the swarm, in one place (the wire contract: docs/architecture.md).
 
 Agents own `swarm/<id>/...` (id a non-negative int written in decimal), the world owns `swarm/world/...`,
 the launcher `swarm/launch/...`.

@@ -1,7 +1,7 @@
 """Layer routes: an agent subscribes to the GNN-layer keys of the drones near it only.
 
 Why: with one `swarm/*/layer$*` subscription every agent receives every drone's five layer messages per
-tick and throws the far ones away after decoding them (issue 10: ~900 deliveries per agent per second at
+tick and throws the far ones away after decoding them (~900 deliveries per agent per second at
 16 drones). Zenoh routes a put only to the sessions that declared a matching subscription, so a
 subscription per neighbour (`swarm/<j>/layer$*`) filters before the message leaves the publisher's
 router and before Python sees it. The keys stay the design card's `swarm/<id>/layer<k>`.
@@ -32,7 +32,7 @@ from comms.bus import Bus, Subscription
 LayerHandler = Callable[[str, dict], None]
 
 # Layer routing schemes an agent can run: "neighbours" (this module) or "all" (one wildcard: every
-# drone's layers, the scheme before issue 10; kept as the baseline benchmarks compare against).
+# drone's layers; kept as the baseline benchmarks compare against).
 LAYER_ROUTES = ("neighbours", "all")
 
 # How many ticks ahead of need a route is declared: a route is asked for when the poses of tick t arrive

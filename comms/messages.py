@@ -75,7 +75,7 @@ class EventKind(StrEnum):
 
 
 class ClockMode(StrEnum):
-    """How the world's clock advances (DESIGN.md, Time)."""
+    """How the world's clock advances (docs/architecture.md, The tick)."""
 
     REALTIME = "realtime"  # against the wall clock; agents plan when a scan arrives
     SIMTIME = "simtime"  # tick by tick, waiting for each live agent's trajectory

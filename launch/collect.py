@@ -54,7 +54,7 @@ class CollectConfig:
     max_ticks: int | None = None
     force: bool = False
     # The expert's guide: "sensed" (only obstacles within R, so labels depend on what the learner
-    # can sense; issue 9) or "global" (every static obstacle; labels the learner cannot explain).
+    # can sense) or "global" (every static obstacle; labels the learner cannot explain).
     guidance: str = "sensed"
     # DAgger: the learner at this checkpoint flies, the expert labels and takes over when the
     # learner's plan comes within takeover_margin_m of an obstacle (agent/planners/dagger.py).

@@ -6,7 +6,7 @@ The default swarm (real time, the default scene) flown without and with the opti
 recorded run also its size, message count, and whether the recording's counts equal the result file's,
 comms/README.md "Recordings"). `security`: `--insecure` (peers, no access control) against the default
 secured run (clients of the router, ACL). `routes`: `--layer-routes all` (every agent hears every drone's
-layers, the scheme before issue 10) against the default per-neighbour routes (comms/layer_routes.py).
+layers) against the default per-neighbour routes (comms/layer_routes.py).
 `guide`: `--guide-every 1` (the scan guide's route searched every tick) against the default (the learned
 planner's route on one tick in two in real time); `guide4`: the default against `--guide-every 4`.
 `qp`: `--qp proxqp` against the default (the learned planner's projection by DAQP in real time,

@@ -89,7 +89,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         choices=LAYER_ROUTES,
         default="neighbours",
         help="learned: each agent receives the layer messages of the drones near it only (default), or of"
-        " all drones (the scheme before issue 10, for benchmarks); comms/layer_routes.py",
+        " all drones (a baseline for benchmarks); comms/layer_routes.py",
     )
     parser.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
     parser.add_argument("--sim-time", action="store_true", help="lockstep ticks (deterministic per seed)")

@@ -712,7 +712,7 @@ class World:
     # --- results -------------------------------------------------------------------------------
 
     def result(self, extra: dict[str, Any] | None = None) -> dict[str, Any]:
-        """The run's result (DESIGN.md "Results"), JSON-ready. `extra` (planner name, latency
+        """The run's result (docs/architecture.md, "Results"), JSON-ready. `extra` (planner name, latency
         percentiles, message counts, ...) is merged at the top level; it may not override a world key
         except `planner`."""
         agents = []

@@ -36,14 +36,14 @@ CORRIDOR_PLANNERS = ("learned", "direct")  # the planners that fly inside a scan
 # (models/forest-d10-n8-crazyflie.md).
 DEFAULT_CORRIDOR_RADII = 2.0
 # Claiming half of each return's distance: measured on forest-d10-n8's test seeds it cut the learned
-# planner's collisions with moving obstacles (docs/NOTES.md, "Issue 9 (fourth session)").
+# planner's collisions with moving obstacles (docs/decisions.md).
 DEFAULT_CORRIDOR_SHARE = 0.5
 # In real time the learned planner's scan guide searches its route on one tick in 2 (staggered by drone
 # id), keeping its last target in between: measured on forest-d10-n8's test seeds the shipped model flew
-# 17/20 missions either way (docs/NOTES.md, "Eleventh session"). One tick in 4 saves more CPU (8 agents
+# 17/20 missions either way (docs/decisions.md). One tick in 4 saves more CPU (8 agents
 # on a 2-core AMD VM answered 74-85 % of ticks in time against 48-51 %) but flies worse in process:
 # the Crazyflie model 15/20 missions and a collision against 19/20 and none, the kinematic one 49/60
-# against 52/60 ("Thirteenth session"). Sim time keeps every tick (its CPU does not change the outcome).
+# against 52/60 (docs/decisions.md). Sim time keeps every tick (its CPU does not change the outcome).
 REAL_TIME_GUIDE_EVERY = 2
 # In real time the learned planner's projection is solved by DAQP (agent/projection_daqp.py): the same
 # problem, exact where ProxQP stops at its tolerance, 6.8x less CPU per call on a recorded flight.

@@ -472,7 +472,7 @@ def test_only_the_run_launchers_stop_notices_reach_a_host(tmp_path: Path) -> Non
                     "launcher": at(run, LAUNCHER_USER, "launcher"),
                     "world": at(run, WORLD_USER, "world"),
                     "host agent": agent,
-                    # A second session with the host launcher's credentials (a session's own
+                    # Another Zenoh session with the host launcher's credentials (a session's own
                     # subscribers would see its own denied puts: the ACL acts in the routers).
                     "host launcher": at(host, LAUNCHER_USER, "host-b-spoofer"),
                 }

@@ -1,4 +1,4 @@
-"""Hung agents (issue 12): a drone whose trajectory runs out with no newer commit is braked within a_max to
+"""Hung agents: a drone whose trajectory runs out with no newer commit is braked within a_max to
 rest and marked `hung`; a new trajectory taking over marks it `resumed`. Real MuJoCo, the world's own
 classes."""
 

@@ -201,7 +201,7 @@ def test_sensed_guidance_flies_round_a_wall_and_rebuilds_as_it_sees_more():
     from agent.expert.config import ExpertConfig
 
     # The sensed guide's grid reaches sensed_padding_m (2 m) beyond the box of drone and goal: a wall
-    # wider than that would leave it no way round (a known limit, docs/NOTES.md).
+    # wider than that would leave it no way round (a known limit, docs/limitations.md).
     wall = {"shape": "box", "center": [0, 0, 1], "half_size": [0.2, 1.2, 1.2]}
     expanded = scenario([([-6.0, 0.0, 1.0], [6.0, 0.0, 1.0])], [wall])
     made = []
