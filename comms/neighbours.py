@@ -1,6 +1,7 @@
 """Neighbour table: the newest GNN-layer messages heard from each sender, and unit-delay aggregation.
 
-Layer k at tick t aggregates neighbours' layer-k messages from tick t-1 (the paper's eq. (6), read as in docs/decisions.md).
+Layer k at tick t aggregates neighbours' layer-k messages from tick t-1 (the paper's eq. (6), read as
+in docs/decisions.md).
 Pure Python/numpy; the agent node feeds it from Bus callbacks and reads it when it plans.
 """
 

@@ -33,7 +33,8 @@ REAL_TIME_AGENT_NICE = 10
 # In real time every agent plans only while it holds one of the machine's plan slots, one per core
 # (agent/plan_slots.py), so plans run to completion instead of all sharing the cores. 16 learned agents
 # on a 2-core VM, four alternating pairs: the world took trajectories 1.8 ticks old on average against
-# 5.3 without slots; 61/64 drones reached and 1 collision against 47/64 and 14 (docs/decisions.md). In sim time the world waits for every plan: no slots.
+# 5.3 without slots; 61/64 drones reached and 1 collision against 47/64 and 14 (docs/decisions.md).
+# In sim time the world waits for every plan: no slots.
 REAL_TIME_PLAN_SLOTS = "auto"
 
 
