@@ -14,7 +14,7 @@ file (`faults`) and, with the world's own events, in one time-ordered `timeline`
 
 A scenario file may write its faults down: a `faults:` block with the flags' vocabulary (delay_ms,
 jitter_ms, loss, loss_burst, gilbert_elliott, keys, seed, partitions, kill, stop, kill_world, kill_random;
-comms/README.md "Faults", example scenarios/faults-crossing.yaml). Flags given as well take precedence
+docs/faults.md, example scenarios/faults-crossing.yaml). Flags given as well take precedence
 (see the end of --help); the output says where each fault came from, and each entry of the result's
 `faults` says it too (`origin`: scenario or flag).
 
@@ -62,12 +62,22 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="launch/swarm.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--n", type=int, default=None, help="number of drones (default: the scenario's)")
-    parser.add_argument(
-        "--scenario", default=str(DEFAULT_SCENARIO), help="scenario YAML (default: %(default)s)"
+    everyday = parser.add_argument_group("everyday")
+    everyday.add_argument("--n", type=int, default=None, help="number of drones (default: the scenario's)")
+    everyday.add_argument(
+        "--scenario", default=str(DEFAULT_SCENARIO), help="scenario YAML (default: scenarios/default.yaml)"
     )
-    add_planner_args(parser)  # agent/planners/settings.py: resolved by config_from_args, for every agent
-    parser.add_argument(
+    # The planner group (agent/planners/settings.py): resolved by config_from_args, for every agent.
+    add_planner_args(parser)
+    tuning = parser.add_argument_group(
+        "advanced real-time tuning", "defaults measured on shared cores; sim time ignores most of them"
+    )
+    faults = parser.add_argument_group(
+        "process faults (signals from the launcher, at sim times; comms/faults.py for the network ones)"
+    )
+    hosts = parser.add_argument_group("several hosts (docs/hosts.md)")
+    process = parser.add_argument_group("processes and security")
+    tuning.add_argument(
         "--agent-nice",
         type=int,
         default=None,
@@ -76,7 +86,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         " on shared cores does not delay the world's ticks (default: "
         f"{REAL_TIME_AGENT_NICE} in real time, 0 in sim time)",
     )
-    parser.add_argument(
+    tuning.add_argument(
         "--plan-slots",
         default=None,
         metavar="N|auto|off",
@@ -84,16 +94,21 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         " agents (auto: one per core), so that plans run to completion instead of sharing the cores"
         f" (agent/plan_slots.py; default: {REAL_TIME_PLAN_SLOTS} in real time, off in sim time)",
     )
-    parser.add_argument(
+    tuning.add_argument(
         "--layer-routes",
         choices=LAYER_ROUTES,
         default="neighbours",
         help="learned: each agent receives the layer messages of the drones near it only (default), or of"
         " all drones (a baseline for benchmarks); comms/layer_routes.py",
     )
-    parser.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
-    parser.add_argument("--sim-time", action="store_true", help="lockstep ticks (deterministic per seed)")
-    parser.add_argument(
+    everyday.add_argument("--seed", type=int, default=None, help="the run's seed (default: the scenario's)")
+    everyday.add_argument(
+        "--sim-time",
+        action="store_true",
+        help="sim time: lockstep ticks, the world waits for every plan (deterministic per seed);"
+        " default: real time",
+    )
+    tuning.add_argument(
         "--rtf",
         default=None,
         metavar="X|auto",
@@ -101,8 +116,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         " asynchronously and a late plan is still late), or 'auto': the fastest pace at which the"
         " agents answer 99 %% of scans in time, found during the run (world/pacing.py; default: 1)",
     )
-    parser.add_argument("--timeout", type=float, default=None, help="mission timeout in sim seconds")
-    parser.add_argument(
+    everyday.add_argument(
+        "--timeout", type=float, default=None, help="mission timeout in sim seconds (default: the scenario's)"
+    )
+    tuning.add_argument(
         "--tick-deadline",
         type=float,
         default=None,
@@ -110,13 +127,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="sim time: wall seconds the world waits for a tick's trajectories (default the world's, 10);"
         " with --loss every lost scan or traj costs one such wait",
     )
-    parser.add_argument("--out", default=str(ROOT / "runs"), help="runs are written under this folder")
-    parser.add_argument(
+    everyday.add_argument(
+        "--out", default=str(ROOT / "runs"), help="runs are written under this folder (default: runs/)"
+    )
+    hosts.add_argument(
         "--listen",
         default=LOOPBACK_ANY_PORT,
         help="router endpoint (default: %(default)s, a free loopback port)",
     )
-    parser.add_argument(
+    faults.add_argument(
         "--kill",
         type=KillSpec.parse,
         action="append",
@@ -124,7 +143,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         metavar="ID@SECONDS",
         help="SIGKILL that agent at that sim time (repeatable)",
     )
-    parser.add_argument(
+    faults.add_argument(
         "--stop",
         type=StopSpec.parse,
         action="append",
@@ -133,7 +152,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="SIGSTOP that agent at that sim time and SIGCONT it DURATION wall seconds later (repeatable;"
         " a remote agent's host carries it out, told on swarm/launch/stops)",
     )
-    parser.add_argument(
+    faults.add_argument(
         "--kill-world",
         type=sim_seconds,
         default=None,
@@ -141,7 +160,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help=f"SIGKILL the world at that sim time; every agent then exits by itself (within"
         f" {WORLD_LOSS_EXIT_BOUND_S:g} s, measured and recorded) and result.json holds what the launcher saw",
     )
-    parser.add_argument(
+    faults.add_argument(
         "--kill-random",
         type=KillRandomSpec.parse,
         default=None,
@@ -149,7 +168,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="SIGKILL that fraction of the agents (rounded), drawn with the fault seed, each at a seeded"
         f" sim time in [FROM, TO] (default {KILL_RANDOM_WINDOW_S[0]:g}:{KILL_RANDOM_WINDOW_S[1]:g})",
     )
-    parser.add_argument(
+    hosts.add_argument(
         "--remote-agents",
         type=RemoteSpec.parse,
         action="append",
@@ -159,16 +178,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         " file this run writes (RUN/hosts/NAME.json); repeatable, one per host. The router must listen"
         " where that host reaches it (--listen tcp/0.0.0.0:7447)",
     )
-    parser.add_argument(
+    hosts.add_argument(
         "--remote-timeout",
         type=float,
         default=REMOTE_TIMEOUT_S,
         metavar="S",
         help="wall seconds to wait for the remote agents' presence before tick 0 (default %(default)s)",
     )
-    parser.add_argument("--grace", type=float, default=3.0, help="seconds between SIGTERM and SIGKILL")
-    parser.add_argument("--quiet", action="store_true", help="no live progress line")
-    parser.add_argument(
+    process.add_argument(
+        "--grace", type=float, default=3.0, help="seconds between SIGTERM and SIGKILL (default: %(default)s)"
+    )
+    everyday.add_argument("--quiet", action="store_true", help="no live progress line")
+    everyday.add_argument(
         "--viz",
         nargs="?",
         const="",
@@ -177,7 +198,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="open the 3D view (launch/viz.py, the optional rerun-sdk extra: pip install -e .[viz]) on"
         " the run: a native viewer, or with FILE.rrd a Rerun file to open later (headless machines)",
     )
-    parser.add_argument(
+    everyday.add_argument(
         "--record",
         action=argparse.BooleanOptionalAction,
         default=True,
@@ -185,20 +206,20 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         " (comms/recording.py; replay: launch/replay.py, plots: launch/plot.py). On by default: on the"
         " 16-drone real-time run it changed no real-time figure beyond run-to-run noise"
         " (launch/realtime_bench.py); the file is about 0.5 MB a second there, more in a forest"
-        " (comms/README.md). --no-record turns it off",
+        " (docs/recordings.md). --no-record turns it off",
     )
-    parser.add_argument(
+    process.add_argument(
         "--insecure",
         action="store_true",
         help="no credentials and no access control: any process that reaches the router may publish on"
-        " any key (agents are peers that talk directly, as before security). For experiments only",
+        " any key (agents are peers that talk directly). For experiments only",
     )
-    parser.add_argument(
+    process.add_argument(
         "--no-fork-server",
         action="store_true",
         help="start each agent as a fresh interpreter, not forked from launch/zygote.py",
     )
-    parser.add_argument(
+    faults.add_argument(
         "--no-scenario-faults",
         action="store_true",
         help="ignore the scenario file's faults: block (fly the same experiment without its faults, or with"

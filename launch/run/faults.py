@@ -23,7 +23,7 @@ from comms.faults import (
 # The precedence of the flags over a scenario's faults: block (comms/faults.py merge_fault_plans); the end
 # of --help (raw text: the description's formatter keeps line breaks).
 FAULT_PRECEDENCE_HELP = """\
-faults from the scenario file and from flags (the file's faults: block, comms/README.md "Faults"):
+faults from the scenario file and from flags (the file's faults: block, docs/faults.md):
   a flag replaces the file's value of its setting: --delay-ms, --jitter-ms, --fault-keys, --fault-seed,
   --kill-world, --kill-random; any of --loss, --loss-burst, --gilbert-elliott replaces the file's whole
   loss model (loss, loss_burst, gilbert_elliott together); --partition, --kill and --stop add to the
