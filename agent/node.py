@@ -5,7 +5,7 @@ tick) -> swarm/<id>/layer<k> -> planner.project (the QP) -> swarm/<id>/traj. Zen
 store messages (newest scan, neighbour table); planning runs on the main thread, so a slow QP
 never blocks message handling.
 
-Faults (comms/README.md "Faults"): a neighbour leaves this agent's graph when its presence token goes
+Faults (docs/faults.md): a neighbour leaves this agent's graph when its presence token goes
 (SIGKILL: milliseconds; a hung process: about one lease) or when it has been silent for
 `NodeConfig.stale_after_s` (then it is no longer waited for, until it speaks again); every such change
 is logged in the agent's stats (`peer_events`). In sim time no wait for neighbours outlasts its tick:

@@ -1,7 +1,7 @@
 """Measured figures of the comms layer, each beside a baseline measured in the same run.
 
 `bench_codec()`, `bench_zenoh_latency()` and `wire_sizes()` return plain dicts (launch/bench.py collects
-them); `measure_lease()` is the slower liveliness-lease experiment behind comms/README.md:
+them); `measure_lease()` is the slower liveliness-lease experiment behind docs/architecture.md:
 `python -m comms.benchmarks lease --lease-ms 500 1000 2000 --n 18 --hz 50`.
 """
 

@@ -212,8 +212,8 @@ class Recording:
                     continue
 
     def against_result(self, result: dict[str, Any]) -> dict[str, tuple[int, int]]:
-        """{what: (recorded, the result file's count)} for every figure both hold (comms/README.md
-        "Recordings"): the scans, the world's other messages, each agent's traj + layer messages."""
+        """{what: (recorded, the result file's count)} for every figure both hold
+        (docs/recordings.md): the scans, the world's other messages, each agent's traj + layer messages."""
         by_class = self.counts_by_class()
         m = result["measurements"]["messages"]
         out = {

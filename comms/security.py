@@ -15,7 +15,7 @@ Everyone may subscribe (data and liveliness) under `swarm/**` and receive what i
 everything else (other keys, queries, queryables, the admin space) is denied. The router enforces this on
 the links of the sessions connected to it, so every process of a secured run is a Zenoh *client* of the
 router: peers that meet directly bypass the router's ACL (eclipse-zenoh/zenoh#2137), and clients never
-listen, so no one can meet them directly. comms/README.md ("Security") says what this does not cover.
+listen, so no one can meet them directly. docs/architecture.md ("Security") says what this does not cover.
 
 Several hosts (launch/host.py): a run whose agents K.. live on another machine mints, for that host, a
 router user `host-<name>` (in the run router's dictionary, allowed to put and hold tokens on exactly its

@@ -28,7 +28,8 @@ log = logging.getLogger(__name__)
 # Link lease: how long a silent link lives before Zenoh declares the peer gone (and drops its
 # liveliness tokens). A SIGKILLed process closes its sockets, so it vanishes within milliseconds
 # whatever the lease; the lease bounds the case of a hung process or a dead link. 1000 ms was the
-# shortest lease with no false expiries with 20 loaded processes on a 2-core machine (comms/README.md).
+# shortest lease with no false expiries with 20 loaded processes on a 2-core machine
+# (docs/architecture.md, "Presence and the lease").
 DEFAULT_LEASE_MS = 1000
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 MODES = ("peer", "client")
@@ -61,6 +62,7 @@ class ZenohOptions:
     @classmethod
     def from_args(cls, ns: argparse.Namespace) -> ZenohOptions:
         """Build from the namespace of a parser that went through `add_zenoh_args`."""
+
         def as_list(value: Any) -> list[str]:
             # A script with its own single-valued flag of the same name gives a str, not a list.
             return [value] if isinstance(value, str) else list(value or [])

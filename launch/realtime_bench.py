@@ -4,7 +4,7 @@
 The default swarm (real time, the default scene) flown without and with the option, alternating,
 `--trials` times per planner, one swarm at a time. `record`: `--no-record` against `--record` (for a
 recorded run also its size, message count, and whether the recording's counts equal the result file's,
-comms/README.md "Recordings"). `security`: `--insecure` (peers, no access control) against the default
+docs/recordings.md). `security`: `--insecure` (peers, no access control) against the default
 secured run (clients of the router, ACL). `routes`: `--layer-routes all` (every agent hears every drone's
 layers) against the default per-neighbour routes (comms/layer_routes.py).
 `guide`: `--guide-every 1` (the scan guide's route searched every tick) against the default (the learned

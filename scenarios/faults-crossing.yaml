@@ -1,7 +1,7 @@
 # A fault experiment written down once: six drones in lanes 2 m apart (alternating direction, no
 # obstacles: a drone that keeps flying reaches its goal, whatever the planner), flown under a delay,
 # some loss, a partition, one hung agent and one killed agent. launch/swarm.py injects the faults:
-# block (comms/README.md "Faults"); flags given as well take precedence (swarm.py --help, at the end).
+# block (docs/faults.md); flags given as well take precedence (swarm.py --help, at the end).
 #   python launch/swarm.py --scenario scenarios/faults-crossing.yaml --sim-time --tick-deadline 0.2
 # (in sim time a lost scan or trajectory costs the world one tick deadline: 10 s by default).
 version: 1

@@ -54,9 +54,9 @@ GRAVITY = 9.81
 # A body z axis below the horizon: the drone is upside down (thrust pulls it down); no tracking left.
 FLIP_TILT_RAD = math.pi / 2
 # Statuses whose drone is braked past its trajectory's end. Flying: the agent is silent (hung, deadlocked,
-# partitioned). Lost: what a hung agent becomes after one liveliness lease (comms/README.md), so without it
-# a SIGSTOPped agent would still stop dead. Reached and killed drones keep the old hold at rest (the
-# issue asks for them unchanged); a drone already braking keeps braking whatever its status becomes.
+# partitioned). Lost: what a hung agent becomes after one liveliness lease (docs/architecture.md), so
+# without it a SIGSTOPped agent would still stop dead. Reached and killed drones keep the old hold
+# at rest; a drone already braking keeps braking whatever its status becomes.
 _BRAKED = (AgentStatus.FLYING, AgentStatus.LOST)
 
 

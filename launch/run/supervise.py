@@ -19,7 +19,7 @@ from launch.run.faults import RunFaults
 from launch.run.summary import Progress
 
 # After --kill-world: every agent exits by itself within this bound (agent/node.py: its watch of the
-# world's token stops it). Measured on the shared 2-core machine: comms/README.md "Faults".
+# world's token stops it). Measured: docs/faults.md.
 WORLD_LOSS_EXIT_BOUND_S = 2.0
 # How long the launcher waits for them (and so measures) before stopping the stragglers itself.
 WORLD_LOSS_EXIT_WAIT_S = 10.0
