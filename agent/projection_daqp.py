@@ -14,7 +14,7 @@ its inputs (no state between calls, no warm start to misjudge), so the same call
 bits in real time and in sim time. `python -m agent.projection_bench --daqp` compares the two on
 seeded synthetic flights.
 
-ProxQP stays the project's QP of record (the design card names it): it is the default everywhere
+ProxQP stays the project's QP of record: it is the default everywhere
 (sim time, evaluate.py, the expert, training) but for the learned planner in real time (swarm.py
 REAL_TIME_QP) and a run that asks for DAQP (`make_planner(..., qp="daqp")`, `--qp daqp`).
 """

@@ -4,7 +4,7 @@ Why: with one `swarm/*/layer$*` subscription every agent receives every drone's 
 tick and throws the far ones away after decoding them (~900 deliveries per agent per second at
 16 drones). Zenoh routes a put only to the sessions that declared a matching subscription, so a
 subscription per neighbour (`swarm/<j>/layer$*`) filters before the message leaves the publisher's
-router and before Python sees it. The keys stay the design card's `swarm/<id>/layer<k>`.
+router and before Python sees it. The keys stay `swarm/<id>/layer<k>`.
 
 Who is near comes from the world's poses (`swarm/world/poses`, one small message per tick). A drone is
 routed once it is within `reach_m` (the sensing radius R plus a margin that covers the ticks a route
