@@ -89,7 +89,7 @@ class LegacyProjector:
     """Persistent ProxQP problems for eq. (1), solved in order of speed:
 
     1. the full 30-variable problem with the initial conditions as equalities, warm-started: only q*
-       and b change per call, about 60 us on this machine's class when the previous solution is close;
+       and b change per call, about 60 us on a 2-core x86-64 VM when the previous solution is close;
     2. if that fails (it was seen to misreport near-saturated problems as infeasible), the same
        problem with the pinned control points eliminated (the clamped spline's p(0), v(0), a(0)
        depend only on the first three control points of each axis), which separates by axis into

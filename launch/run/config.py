@@ -28,12 +28,14 @@ ROOT = Path(__file__).resolve().parents[2]
 # priority, with each agent a scheduling group of its own (Linux autogroup), 16 learned agents left
 # the world a 1/18 share in their bursts: its LiDAR round p99 was ~100 ms (12 ms beside cheap agents)
 # and 18 % of the ticks were answered in time; at nice 5 33 %, at 10 42 %, at 19 37 % (one run each,
+# 2026-12-17, commit 2c5cf23, a 2-core VM;
 # docs/decisions.md).
 REAL_TIME_AGENT_NICE = 10
 # In real time every agent plans only while it holds one of the machine's plan slots, one per core
 # (agent/plan_slots.py), so plans run to completion instead of all sharing the cores. 16 learned agents
-# on a 2-core VM, four alternating pairs: the world took trajectories 1.8 ticks old on average against
-# 5.3 without slots; 61/64 drones reached and 1 collision against 47/64 and 14 (docs/decisions.md).
+# on a 2-core AMD EPYC VM (2026-12-17, commit e20eaff), four alternating pairs: the world took
+# trajectories 1.8 ticks old on average against 5.3 without slots; 61/64 drones reached and 1 collision
+# against 47/64 and 14 (docs/decisions.md).
 # In sim time the world waits for every plan: no slots.
 REAL_TIME_PLAN_SLOTS = "auto"
 
