@@ -102,3 +102,20 @@ def test_no_links_to_files_not_in_the_repository() -> None:
         if hits:
             found[path] = hits
     assert not found, f"citations of files the repository does not hold: {found}"
+
+
+LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")
+
+
+def test_relative_links_in_the_docs_resolve() -> None:
+    broken = {}
+    for path in tracked_text_files():
+        if not path.endswith(".md"):
+            continue
+        page = ROOT / path
+        for target in LINK.findall(page.read_text()):
+            if "://" in target or target.startswith("mailto:"):
+                continue
+            if not (page.parent / target).exists():
+                broken.setdefault(path, []).append(target)
+    assert not broken, f"links to files that do not exist: {broken}"
