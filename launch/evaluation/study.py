@@ -94,7 +94,7 @@ class Protocol:
 
 PROTOCOLS = {
     "paper": Protocol("paper", (4, 8, 12, 16, 20, 25), (0.05, 0.10, 0.15, 0.20, 0.25), 8, 0.10, 50),
-    # Sized for 2 cores, the six planners, well under 20 minutes (docs/RESULTS.md "Quick"):
+    # Sized for 2 cores, the study's six planners, well under 20 minutes (docs/RESULTS.md "Quick"):
     # one mission a scene and condition, missions cut at 30 s sim (the expert's take 5-10 s).
     "quick": Protocol("quick", (4, 8, 16), (0.05, 0.10, 0.20), 8, 0.10, 2, timeout_s=30.0),
 }
