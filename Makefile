@@ -1,7 +1,9 @@
 # Two commands for a newcomer: `make run` and `make test`. Both set up .venv first.
 PYTHON ?= python3
 VENV   ?= .venv
-# CPU build by default; GPU users: make setup TORCH_SPEC="torch==2.13.0 --index-url <your CUDA index>"
+# torch as pip resolves it: the CPU build where pip is pointed at a CPU wheelhouse; from the public PyPI
+# index on Linux x86-64 that is the CUDA build. CPU-only from PyPI:
+#   make setup TORCH_SPEC="torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu"
 TORCH_SPEC ?= torch==2.13.0
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
