@@ -259,7 +259,7 @@ class ScanGuide:
         min(R, |goal|). The target is the farthest point in sight along the path, often only a metre
         or two away (median 1.22 m on round-0 states), and a plan ramped to it crawls; aimed this
         way the straight line in the corridor went from 7/20 to 12/20 missions on forest-d10-n8's
-        test seeds (docs/NOTES.md, issue 9, fifth session). What every consumer of the guide uses:
+        test seeds. What every consumer of the guide uses:
         `direct`, the network's goal feature and the expert that labels for it."""
         goal = np.asarray(goal_rel, float).reshape(3)
         target = self(points, goal)

@@ -19,11 +19,6 @@ EXCLUDED = (
     "docs/RESULTS.md",  # the study's figures and their write-up, being rewritten
     "models/*.md",  # model cards and models/README.md, being rewritten
     "models/*.recipe.yaml",  # training recipes, being rewritten
-    "agent/policy/*.py",  # the learned policy's sources, their comments being rewritten
-    "agent/policy/README.md",
-    "agent/expert/*.py",  # the expert's sources and README, their comments being rewritten
-    "agent/expert/README.md",
-    "agent/scan_guide.py",
 )
 
 ORDINALS = (

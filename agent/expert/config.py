@@ -47,7 +47,7 @@ class ExpertConfig:
     # "global": the grid holds every static obstacle (the baseline). "sensed": only the static
     # obstacles whose surface lies within R + `sensed_extra_m` of the drone, rebuilt whenever that set
     # changes: the guide then knows no more than the LiDAR could show, so the data set's labels are a
-    # function of what the learner senses (issue 9; it kept the expert at 10/10 on forest-d10-n8).
+    # function of what the learner senses (it kept the expert at 10/10 on forest-d10-n8).
     # "scan": agent/scan_guide.py on the drone's own scan, exactly the learner's goal feature
     # (PolicyConfig.goal_source "scan_guide"); the expert then needs the LiDAR (collect.py scans).
     # "scan_memory": the same with the guide's point memory (goal_source "scan_memory").

@@ -6,8 +6,8 @@ stages are shared), and the study (launch/evaluation/study.py) refuses a checkpo
 whose `check` fails.
 
 The shipped recipe already trains the max-pool encoder (the paper's "w/o DMoN"; DMoN's losses stayed at
-their uninformative start, docs/NOTES.md), so its own model *is* `no_dmon`, and the DMoN contrast runs the
-other way: `with_dmon` is the recipe with the paper's encoder put back.
+their uninformative start, models/forest-d10-n8.md), so its own model *is* `no_dmon`, and the DMoN
+contrast runs the other way: `with_dmon` is the recipe with the paper's encoder put back.
 """
 
 from __future__ import annotations
@@ -56,7 +56,8 @@ ABLATIONS: dict[str, Ablation] = {
             lambda c: c.point_encoder == "pointnet_maxpool",
             "point_encoder='pointnet_maxpool'",
         ),
-        # The assignment weights x30 at init leave DMoN's uniform-assignment saddle (docs/NOTES.md).
+        # The assignment weights x30 at init leave DMoN's uniform-assignment saddle
+        # (models/forest-d10-n8-ablations.md).
         Ablation(
             "with_dmon",
             "ours w/ DMoN",

@@ -86,7 +86,7 @@ def load_checkpoint(path: str | Path, mapped: bool = False) -> Checkpoint:
     model without a copy), for inference only. Why: every process that maps the same file reads the
     same physical pages, so N agents on one machine keep one copy of the 5.5 MB of weights in the
     shared caches instead of N. Measured with 16 drones in one process (`bench.py --only shipped`):
-    the GNN's p50 per plan 1.0 -> 0.7-0.8 ms with one model for all (docs/NOTES.md, twelfth session).
+    the GNN's p50 per plan 1.0 -> 0.7-0.8 ms with one model for all.
     The mapping is private (copy on write): a write to a weight stays in the writing process."""
     path = Path(path)
     if not path.is_file():

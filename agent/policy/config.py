@@ -107,25 +107,25 @@ class PolicyConfig:
     # forest-d10-n8 test missions in the corridor) and training learns the expert's corrections.
     q_base: str = "velocity"
     # With q_base "goal": within this many metres of the goal the branch's authority fades linearly to
-    # zero, so the plan ends on the goal itself (0: no fade). Measured on the sixth session's round-0
+    # zero, so the plan ends on the goal itself (0: no fade). Measured on an earlier round-0
     # model: of four drones examined that timed out, two hovered 0.4-0.7 m from their goal for the
     # last 20 s (the tolerance is 0.3 m) with the residual holding them off it.
     q_goal_fade_m: float = 0.0
     # False: the network does not read the drone's acceleration nor its attitude (a function of the
     # acceleration in the kinematic setting); they are zeroed at its input. In the expert's data they
     # carry the expert's manoeuvre already under way, which lets a cloned policy copy it instead of
-    # reading the scan (docs/NOTES.md, issue 9). The projection still pins the trajectory to them.
+    # reading the scan (models/forest-d10-n8.md). The projection still pins the trajectory to them.
     use_acceleration: bool = True
     gnn: bool = True  # False: "ours w/o GNN", plain MLP layers, nothing is communicated
     use_constraint: bool = True  # False: "ours w/o opt", no collision branch and no g row in the QP
     point_encoder: str = "pointnet_dmon"  # one of POINT_ENCODERS
     # One of GOAL_SOURCES. "scan_guide": the network's goal input is the scan guide's local goal, the
-    # point the data-collection expert's sensed guide also heads for (docs/NOTES.md, issue 9).
+    # point the data-collection expert's sensed guide also heads for (docs/decisions.md).
     goal_source: str = "straight"
     # The scan guide's standoff from every return (ScanGuideConfig.clearance_m) for the goal feature;
     # None: the guide's default, 0.6 m, the standoff of the kinematic drone's corridor (0.3 m at share
     # 0.5). A corridor sized for the Crazyflie (0.2 m, twice its 0.1 m radius, at share 0.5) wants 0.4 m
-    # (measured with `direct`, docs/NOTES.md tenth session; no model trained with it yet).
+    # (measured with `direct`; no model trained with it yet).
     guide_clearance_m: float | None = None
     # The narrower standoffs the guide falls back on in a passage narrower than guide_clearance_m
     # (ScanGuideConfig.narrow_clearances_m); empty: none.

@@ -3,7 +3,7 @@
 Turns a LiDAR scan plus the drone's velocity, desired acceleration, quaternion and goal into the
 fixed-size tensors PolicyNet reads (model.py); the agent node and the training loader both call it.
 
-Frames. The world publishes scan points as *world-frame offsets* from the drone (DESIGN.md, key
+Frames. The world publishes scan points as *world-frame offsets* from the drone (docs/architecture.md, key
 `swarm/<id>/scan`): p_world - r_i, in world axes. The paper's step "transformed into the world frame
 using quat_i" maps body-frame LiDAR returns into world axes, p = Rot(quat_i) p_body; for our scans
 the world's ray caster has already done it, so by default no rotation is applied here (rotating

@@ -46,14 +46,14 @@ def collision_loss(
     agent_mask: torch.Tensor | None = None,
     per_sample: bool = False,
 ) -> torch.Tensor:
-    """eq. (7), read as a sum (DESIGN.md reading notes): for each drone, softplus(g^T q^) over its safe
+    """eq. (7), read as a sum (this project's reading): for each drone, softplus(g^T q^) over its safe
     random trajectories plus softplus(-g^T q^) over its unsafe ones, so that g^T q < 0 exactly on the
     safe set (Definition 1). Summed over drones and samples, averaged over the B graphs.
 
     g (B, N, 30); q_samples (B, N, S, 30) random ego-frame trajectories; safe (B, N, S) bool labels;
     sample_mask (B, N, S) marks real samples when drones have different numbers of them.
     `per_sample`: the mean over every labelled (drone, sample) pair instead of the sum (the sum
-    grows with K and the team size and then outweighs L_q by two orders of magnitude).
+    grows with K and the swarm's size and then outweighs L_q by two orders of magnitude).
     """
     score = (g.unsqueeze(-2) * q_samples).sum(-1)  # g^T q^, (B, N, S)
     loss = F.softplus(torch.where(safe, score, -score))

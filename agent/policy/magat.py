@@ -46,7 +46,7 @@ def attention_weights(
 class MAGATLayer(nn.Module):
     """x' = act( x H_0 + d( sum_j (E o A)_ij e(x_j) ) H_1 ), eq. (6) with K = 1, act = ReLU (eq. 7).
 
-    Readings of eq. (6) made here (also in DESIGN.md's reading notes):
+    Readings of eq. (6) made here:
     - Attention is computed on the encoded features, E_ij from e(x_i) and e(x_j), not on x: e(x_j)
       is the only thing a neighbour sends, so it is all a receiver can score.
     - The k = 0 term is x H_0: it involves no communication, so compressing the drone's own

@@ -3,7 +3,7 @@
 Why: at one drone's sizes (one feature vector, a few neighbours) the GNN is about 60 small products
 and elementwise steps, and torch's per-operation dispatch cost as much as the arithmetic: on the
 shipped model, 0.55 ms for torch's agent_layers against 0.32 ms here, isolated on one core (the
-real-time plan pays it on every scan, issue 10). The weights are views of the model's tensors (no
+real-time plan pays it on every scan). The weights are views of the model's tensors (no
 copy, so memory-mapped weights stay shared between agents); the same float32 arithmetic as the torch
 form up to summation order (within 1e-5 of it, tests/agent/policy/test_policy_numpy_layers.py).
 Training, the batched form and PointNet stay in torch.

@@ -8,7 +8,7 @@ position hull ("outer simplex", a tetrahedron: `BSpline.minvo_position_map`) sta
 margin from every point of the joint point cloud: all drones' scans at that tick, in world frame,
 which include the other drones' hulls. The paper's margin is 2d; its training labels shrink "the
 safety distance from the drone's size at the trajectory's initiation to 0 at its termination".
-Reading (DESIGN.md's notes): the margin falls linearly from `margin_start` (2d) at t0 to
+Reading: the margin falls linearly from `margin_start` (2d) at t0 to
 `margin_end` (0) at t_f, and a segment is held to the margin at its start time, the largest over it.
 
 The drone's own hull is in its neighbours' scans, so points within `radius` (+ 1 mm) of its own

@@ -11,7 +11,7 @@ Readings: the paper splits "the dataset" 0.6 / 0.3 / 0.1 without saying by what;
 validation L_q said little about new missions). Graphs have N = the largest team size; smaller ticks
 (drones that arrived) are padded with absent drones (agent mask False, no edges, no loss).
 
-Beyond the paper (each switchable in TrainConfig, reasons in docs/NOTES.md): L_g is a mean per
+Beyond the paper (each switchable in TrainConfig, reasons in docs/decisions.md): L_g is a mean per
 labelled sample, not a sum; L_q weighs control points (the three pinned ones are exact after the
 projection, so they weigh 0 by default); and each training batch is turned by a random multiple of
 90 degrees about the vertical, an exact symmetry of the kinematic setting (equal x and y limits,
@@ -56,7 +56,7 @@ class TrainConfig:
     betas: tuple[float, float] = (0.9, 0.999)
     batch_graphs: int = 8
     split: tuple[float, float, float] = (0.8, 0.1, 0.1)  # train, validation, test
-    split_by: str = "mission"  # "mission" or "tick" (the first sessions' reading)
+    split_by: str = "mission"  # "mission" or "tick" (an earlier reading)
     collision_weight: float = 1.0
     collision_per_sample: bool = True  # L_g as a mean per labelled sample (False: the paper's sum)
     dmon_weight: float = 1.0
@@ -174,7 +174,7 @@ def graphs_from_missions(missions: Sequence[MissionData], config: PolicyConfig) 
 def end_point_angles(q: np.ndarray, directions: np.ndarray) -> dict[str, float] | None:
     """How far labels turn from what the network is shown: the angle between each label's end control
     point (axis-major q, ego frame) and a direction per sample; median, 90th percentile, share over 20
-    degrees. None without samples (issue 9 asks for this figure before training on a data set)."""
+    degrees. None without samples (a figure worth reading before training on a data set)."""
     q, directions = np.asarray(q, float), np.asarray(directions, float).reshape(-1, 3)
     if not len(q):
         return None
