@@ -2,12 +2,12 @@
 # (resumable: run it again after an interruption). Everything it writes stays under data/ (ignored by
 # git); a model is shipped by copying it to models/forest-d10-n8.pt only once it passes the bar of
 # models/README.md, because swarm.py flies that file by default. Today's result: models/README.md.
-# The seventh session's pipeline: the expert follows the learner's own scan guide (ScanGuide.aim, the
+# The pipeline: the expert follows the learner's own scan guide (ScanGuide.aim, the
 # guide's direction at the full reach) with the guide's point memory (goal source scan_memory: the
 # returns of the last 3 s count too), so its labels agree with the network's goal feature; the
 # network's output is a residual on `direct`'s ramp to that feature; the learner flies inside its scan
-# corridor (0.3 m, share 0.5) in the checks; near its goal the residual fades out. The sixth
-# session's memoryless pipeline (goal_source scan_guide) is in this file's git history.
+# corridor (0.3 m, share 0.5) in the checks; near its goal the residual fades out. An earlier
+# memoryless pipeline (goal_source scan_guide) is in this file's git history.
 name: forest-d10-n8
 scenario: scenarios/forest-d10-n8.yaml
 work: data/recipes/forest-d10-n8-memory
@@ -37,7 +37,7 @@ stages:
       eval_corridor_share: 0.5
       threads: 2
   # Fine-tuning with the residual faded within 1 m of the goal (PolicyConfig.q_goal_fade_m): round 0's
-  # drones hovered just short of their goals (docs/NOTES.md, issue 9, sixth session). A DAgger round
+  # drones hovered just short of their goals (2026-12-16, commit 681bf6c). A DAgger round
   # on round 0 (6 missions cut at 30 s, 3 epochs) was tried there before the fade and did not help.
   - train:
       data: [g0]

@@ -15,11 +15,7 @@ SCANNED = ("*.md", "*.py", "*.yaml", "*.toml", "*.cff")
 
 # Files still being rewritten elsewhere, left out of the scan until they are clean. Each entry is a
 # glob on the path relative to the repository root; remove an entry once its files pass.
-EXCLUDED = (
-    "docs/RESULTS.md",  # the study's figures and their write-up, being rewritten
-    "models/*.md",  # model cards and models/README.md, being rewritten
-    "models/*.recipe.yaml",  # training recipes, being rewritten
-)
+EXCLUDED: tuple[str, ...] = ()  # none: every tracked text file is scanned
 
 ORDINALS = (
     "first|second|third|fourth|fifth|sixth|seventh|eighth|ninth|tenth|eleventh|twelfth|thirteenth"
