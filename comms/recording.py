@@ -63,6 +63,25 @@ class RecordingError(ValueError):
     """A recording is missing, not MCAP, corrupt or truncated; the text names the file and the problem."""
 
 
+# A run's recording, in its run folder (launch/swarm.py writes it unless --no-record).
+RECORDING_NAME = "run.mcap"
+
+
+def find_recording(run: str | Path) -> Path:
+    """RUN/run.mcap for a run folder, else the file itself; RecordingError when there is none."""
+    run = Path(run)
+    if run.is_dir():
+        path = run / RECORDING_NAME
+        if not path.is_file():
+            raise RecordingError(
+                f"{run} holds no {RECORDING_NAME} (launch/swarm.py records a run unless --no-record)"
+            )
+        return path
+    if not run.exists():
+        raise RecordingError(f"{run}: no such run folder or recording")
+    return run
+
+
 def kind_of(key: str) -> str:
     """The message kind recorded for a key (`unknown` for keys outside the contract)."""
     try:

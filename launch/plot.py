@@ -28,10 +28,9 @@ import numpy as np
 
 from comms import keys
 from comms.messages import AgentStatus, ObstacleShape
-from comms.recording import RecordingError, read_recording
+from comms.recording import RecordingError, find_recording, read_recording
 from world.collisions import ObstacleGeometry
 
-RECORDING_NAME = "run.mcap"
 DEFAULT_RADIUS_M = 0.15  # the kinematic drone's d, for recordings without run metadata
 PLOT_KINDS = frozenset({"poses", "obstacles", "event"})
 
@@ -55,22 +54,6 @@ class RunData:
     collisions: list[dict[str, Any]]  # result.json's: agent, t, with ("agent:3" / "obstacle:12"), distance
     # result.json's injected faults (swarm.py --stop, --partition, --kill-world, ...): kind, t, agent, detail
     faults: list[dict[str, Any]] = field(default_factory=list)
-
-
-def find_recording(run: str | Path) -> Path:
-    """RUN/run.mcap, or the file itself; a clear error when there is none."""
-    run = Path(run)
-    if run.is_dir():
-        path = run / RECORDING_NAME
-        if not path.is_file():
-            raise RecordingError(
-                f"{run} holds no {RECORDING_NAME}: per-tick positions come only from a recording"
-                " (launch/swarm.py records unless --no-record)"
-            )
-        return path
-    if not run.exists():
-        raise RecordingError(f"{run}: no such run folder or recording")
-    return run
 
 
 def load_run(run: str | Path, radius: float | None = None, allow_truncated: bool = False) -> RunData:

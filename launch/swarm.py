@@ -46,11 +46,12 @@ from comms.faults import (
     sim_seconds,
 )
 from comms.layer_routes import LAYER_ROUTES
+from comms.recording import RECORDING_NAME
 from comms.session import LOOPBACK_ANY_PORT
 from launch.run.config import REAL_TIME_AGENT_NICE, REAL_TIME_PLAN_SLOTS, ConfigError, config_from_args
 from launch.run.faults import FAULT_PRECEDENCE_HELP
 from launch.run.remote import REMOTE_TIMEOUT_S, RemoteSpec
-from launch.run.run import RECORDING_NAME, run
+from launch.run.run import run
 from launch.run.supervise import WORLD_LOSS_EXIT_BOUND_S
 
 ROOT = Path(__file__).resolve().parents[1]

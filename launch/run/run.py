@@ -17,6 +17,7 @@ from comms import keys
 from comms.bus import Bus
 from comms.faults import FaultConfig
 from comms.recorder import Recorder
+from comms.recording import RECORDING_NAME
 from comms.security import (
     LAUNCHER_USER,
     MONITOR_CONFIG_NAME,
@@ -36,7 +37,6 @@ from launch.run.supervise import Outcome, supervise
 from launch.viz import SUBSCRIBED_LINE
 
 VIEWER_START_S = 30.0  # how long --viz waits for the viewer to subscribe before the world starts
-RECORDING_NAME = "run.mcap"  # in the run folder; format: comms/recording.py
 # Seconds to wait, after the world exits, for its result message to reach the recorder.
 RESULT_WAIT_S = 2.0
 

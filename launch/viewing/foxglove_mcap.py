@@ -55,12 +55,12 @@ from comms.recording import (
     PRESENCE_KIND,
     RecordingError,
     check_recording,
+    find_recording,
     iter_messages,
     key_class,
 )
 
 INSTALL_HINT = "pip install -e .[foxglove]"
-RECORDING_NAME = "run.mcap"
 RESULT_NAME = "result.json"
 
 WORLD_FRAME = "world"
@@ -172,24 +172,6 @@ def drone_frame(agent: int) -> str:
 
 def body_frame(agent: int) -> str:
     return f"drone_{int(agent)}_body"
-
-
-def find_recording(run: str | Path) -> Path:
-    """RUN/run.mcap for a run folder, else the file itself; RecordingError when there is none."""
-    run = Path(run)
-    if run.is_dir():
-        path = run / RECORDING_NAME
-        if not path.is_file():
-            raise RecordingError(
-                f"{run} holds no {RECORDING_NAME} (launch/swarm.py records a run unless --no-record)"
-            )
-        return path
-    if not run.exists():
-        raise RecordingError(f"{run}: no such run folder or recording")
-    return run
-
-
-# --- the report -----------------------------------------------------------------------------------------
 
 
 @dataclass
