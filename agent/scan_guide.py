@@ -318,17 +318,17 @@ class ScanGuide:
         if c.memory_calls <= 0:
             return
         self._tick += 1
+        rel = pts - goal  # the goal's frame
+        all_codes = _pack(np.floor(rel / c.memory_voxel_m).astype(np.int64))
         if c.memory_exact:
-            # One return per voxel (the first of the sorted keys), kept in the goal's frame.
-            all_codes = _pack(np.floor((pts - goal) / c.memory_voxel_m).astype(np.int64))
+            # One return per voxel (the first of the sorted keys).
             order = np.argsort(all_codes, kind="stable")
             sorted_codes = all_codes[order]
             first = np.ones(len(sorted_codes), bool)
             first[1:] = sorted_codes[1:] != sorted_codes[:-1]
-            codes, where = sorted_codes[first], (pts - goal)[order][first]
+            codes, where = sorted_codes[first], rel[order[first]]
         else:
-            codes = _sorted_unique(_pack(np.floor((pts - goal) / c.memory_voxel_m).astype(np.int64)))
-            where = None
+            codes, where = _sorted_unique(all_codes), None
         at = np.searchsorted(self._sorted, codes)
         seen = at < len(self._sorted)
         seen[seen] = self._sorted[at[seen]] == codes[seen]

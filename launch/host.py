@@ -42,6 +42,7 @@ from comms.ranges import format_ranges, parse_ranges
 from comms.security import LAUNCHER_USER, HostCredentials, HostSecurity, SecurityError, agent_user
 from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions
 from launch.processes import FORKABLE_PLANNERS, ProcessGroup, agent_argv, child_environment
+from launch.run.run import run_dir_for
 from world.scenarios import ScenarioError, parse_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -120,12 +121,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def host_run_dir(out: str, name: str) -> Path:
-    base = Path(out) / f"{time.strftime('%Y%m%d-%H%M%S')}-host-{name}"
-    path, k = base, 1
-    while path.exists():
-        path, k = Path(f"{base}-{k}"), k + 1
-    path.mkdir(parents=True)
-    return path
+    """This host's own run folder, named as the launcher names its runs (launch/run/run.py)."""
+    return run_dir_for(out, f"host-{name}")
 
 
 class HostLauncher:
