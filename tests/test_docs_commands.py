@@ -18,6 +18,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md"] + sorted(p for p in (ROOT / "docs").glob("*.md") if p.name != "RESULTS.md")
 SHELL_FENCES = {"", "bash", "sh", "shell", "console"}
 PYTHON = re.compile(r"^(?:\.venv/bin/)?python3?$")
+# A bare lowercase word right after a script names a sub-command (paths and placeholders never match).
+SUBCOMMAND = re.compile(r"[a-z][a-z-]*")
 
 
 def shell_blocks(text: str) -> list[str]:
@@ -69,6 +71,8 @@ def classify(command: str) -> tuple[str, list[str], list[str]] | None:
     if len(words) >= 2 and PYTHON.match(words[0]):
         if words[1].startswith("launch/") and words[1].endswith(".py"):
             target, rest = [words[1]], words[2:]
+            if rest and SUBCOMMAND.fullmatch(rest[0]):  # `launch/bench.py realtime ...`: its own --help
+                target, rest = [*target, rest[0]], rest[1:]
         elif words[1:3] == ["-m", "agent"]:
             target, rest = ["-m", "agent"], words[3:]
         else:

@@ -10,9 +10,9 @@ import pytest
 import agent.projection_daqp as projection_daqp
 from agent.planners import DroneConfig, make_planner
 from agent.projection import Projector
-from agent.projection_bench import synthetic_calls
 from agent.projection_daqp import QP_SOLVERS, DAQPProjector, make_projector
 from comms.messages import PlanStatus
+from launch.benchmarks.projection_replay import synthetic_calls
 from tests.agent.test_projection_warm_corridor import (
     LIMITS,
     SPLINE,
@@ -108,9 +108,9 @@ def test_planners_take_the_solver():
 
 
 def test_recorded_calls_replay_through_both_solvers(flights):
-    """projection_bench's recorder (what `bench.py --only shipped` replays) and its comparison of
+    """projection_replay's recorder (what `bench.py --only shipped` replays) and its comparison of
     ProxQP's projector with DAQP's: every call recorded once, the same statuses, DAQP's rows kept."""
-    from agent.projection_bench import compare, recorded_calls
+    from launch.benchmarks.projection_replay import compare, recorded_calls
 
     with recorded_calls() as calls:
         projector, daqp_projector = Projector(SPLINE, LIMITS), DAQPProjector(SPLINE, LIMITS)

@@ -1,6 +1,6 @@
 """Warm mode's corridor projection (persistent corridor problems, the limits-only solve skipped when
 the corridor binds, warm solutions checked for misplaced multipliers) against the sim-time path,
-and the sim-time path against the code before those changes (agent/projection_bench.py's
+and the sim-time path against the code before those changes (launch/benchmarks/projection_replay.py's
 LegacyProjector, a verbatim copy): the same problems handed to proxsuite, the same results."""
 
 from types import SimpleNamespace
@@ -12,9 +12,9 @@ import pytest
 import agent.projection as projection
 from agent.corridor import Corridor, CorridorConfig, scan_corridor
 from agent.projection import FEASIBILITY_SLACK, Limits, Projector
-from agent.projection_bench import LegacyProjector, synthetic_calls
 from comms.messages import PlanStatus
 from comms.trajectory import BSpline, control_points_from_q, q_from_control_points
+from launch.benchmarks.projection_replay import LegacyProjector, synthetic_calls
 
 SPLINE = BSpline(1.0)
 LIMITS = Limits(v_max=[3.5, 3.5, 3.5], a_max=[20.0, 20.0, 9.6])

@@ -1,5 +1,5 @@
 """The fast scan guide (agent/scan_guide.py) against the algorithm it replaced, kept here as the
-reference (agent/scan_guide_bench.py keeps it, with the seeded scenes): the guide's output feeds a
+reference (launch/benchmarks/scan_guide.py keeps it, with the seeded scenes): the guide's output feeds a
 trained network, so the two must agree bit for bit, not approximately. Random forest-like scenes,
 seeded; closed-loop flights for the memory and the stuck check."""
 
@@ -13,7 +13,7 @@ from scipy.spatial import cKDTree
 
 import agent.scan_guide as sg
 from agent.scan_guide import ScanGuide, ScanGuideConfig, guide_for
-from agent.scan_guide_bench import (
+from launch.benchmarks.scan_guide import (
     R,
     RefScanGuide,
     forest,

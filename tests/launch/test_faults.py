@@ -11,7 +11,7 @@ import pytest
 from agent.__main__ import main as agent_main
 from comms.faults import KillRandomSpec, faults_from_args
 from launch import swarm
-from launch.fault_bench import lanes_scenario as lanes
+from launch.benchmarks.faults import lanes_scenario as lanes
 from launch.run import results
 from launch.run.config import config_from_args, process_flags
 from launch.run.faults import RunFaults, fault_source_lines

@@ -12,7 +12,7 @@ from world_test_helpers import make_world
 
 from comms import codec
 from comms.messages import AgentStatus, EventKind
-from world.benchmarks import straight_line_control_points
+from launch.benchmarks.world import straight_line_control_points
 from world.node import WorldNode, WorldNodeConfig
 from world.scenarios import expand, parse_scenario
 from world.sim import Event, World

@@ -11,8 +11,8 @@ from world_test_helpers import SCENARIO_DIR, make_world
 
 from comms.messages import AgentStatus, EventKind, MotionColumn, MotionKind, ObstacleShape
 from comms.trajectory import BSpline
+from launch.benchmarks.world import commit_straight, straight_line_control_points
 from world import geometry
-from world.benchmarks import commit_straight, straight_line_control_points
 from world.scenarios import expand, load_scenario
 from world.sim import World, attitude_from_acceleration, write_result
 

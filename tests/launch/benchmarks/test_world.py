@@ -1,8 +1,9 @@
-"""The benchmark functions run and report sane numbers (small sizes: this is not the benchmark)."""
+"""The world benchmark functions (launch/benchmarks/world.py) run and report sane numbers (small
+sizes: this is not the benchmark)."""
 
 from __future__ import annotations
 
-from world.benchmarks import bench_lidar, bench_world_step, scan_point_counts
+from launch.benchmarks.world import bench_lidar, bench_world_step, scan_point_counts
 
 
 def test_bench_lidar_reports_every_path():

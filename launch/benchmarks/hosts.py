@@ -1,4 +1,4 @@
-"""`python launch/hosts_bench.py`: what a second router costs (swarms across hosts, launch/host.py).
+"""`python launch/bench.py hosts`: what a second router costs (swarms across hosts, launch/host.py).
 
 Sections (select with --only):
 
@@ -35,7 +35,7 @@ from comms.bus import Bus
 from comms.security import HostSecurity, RunSecurity, agent_user
 from comms.session import Router, ZenohOptions
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 GRID_HEAD = """\
 version: 1
 name: grid-16
@@ -231,7 +231,7 @@ def bench_learned(trials: int, timeout_s: float) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="launch/hosts_bench.py", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="launch/bench.py hosts", description=__doc__.split("\n\n")[0])
     parser.add_argument("--only", choices=("latency", "learned"), default=None)
     parser.add_argument("--trials", type=int, default=3, help="latency: trials per path (alternating)")
     parser.add_argument("--count", type=int, default=1200, help="latency: messages per trial")
@@ -270,7 +270,3 @@ def main(argv: list[str] | None = None) -> int:
                 f"  neighbours {r['mean_neighbours']}  waits timed out {r['neighbour_wait_timeouts']}"
             )
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -2,8 +2,8 @@
 the names, with the seeded scenes that tests/agent/test_scan_guide_speed.py also uses), per call, old
 and new interleaved on the same inputs, and check that they agree bit for bit.
 
-    python -m agent.scan_guide_bench                     # a seeded synthetic flight (scan_memory)
-    python -m agent.scan_guide_bench --calls FILE.pkl    # recorded _guide calls
+    launch/bench.py scan-guide                     # a seeded synthetic flight (scan_memory)
+    launch/bench.py scan-guide --calls FILE.pkl    # recorded _guide calls
 
 FILE.pkl: a pickled list of (points, goal_rel, sensing_range, config, prefer, blocked, output), output
 what _guide returned when recorded (compared too). Prints figures only; a dev tool, not a test."""
@@ -378,7 +378,9 @@ def bench_flight(ref: ModuleType, seed: int, ticks: int) -> list:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="launch/bench.py scan-guide",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--calls", type=Path, help="a pickle of recorded _guide calls")
     parser.add_argument("--seed", type=int, default=0)
@@ -394,7 +396,3 @@ def main(argv: list[str] | None = None) -> None:
     calls = bench_flight(ref, args.seed, args.ticks)
     bench_calls(ref, calls, "the flight's _guide calls")
     bench_calls(ref, ref.random_calls(args.seed, 200), "random seeded calls")
-
-
-if __name__ == "__main__":
-    main()

@@ -1,6 +1,6 @@
 """Benchmark of the expert's replanning latency: 8 drones in the paper's training forest (10% density,
 half dynamic) flown in process for a short while, every replan (infer + check-recheck) timed on one
-thread, with the time spent in each stage. `launch/bench.py` can list it beside the other figures.
+thread, with the time spent in each stage: `launch/bench.py --only expert`.
 """
 
 from __future__ import annotations

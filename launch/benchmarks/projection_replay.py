@@ -1,7 +1,7 @@
 """Benchmark of warm mode's corridor projection against the code before its persistent corridor
 problem: the same calls replayed, interleaved, through both, per projector.
 
-`python -m agent.projection_bench --calls FILE` replays a recording (a pickle with 'calls', a list
+`launch/bench.py projection-replay --calls FILE` replays a recording (a pickle with 'calls', a list
 of (projector_id, q_star, v0, a0, g or None, corridor or None, Projection) in call order, as a
 capture of `Projector.project` writes it); without --calls, seeded synthetic flights through
 random forests. Prints the statuses' agreement, the worst objective ||q - q*||^2 difference, the
@@ -481,7 +481,9 @@ def report(stats: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="launch/bench.py projection-replay", description=__doc__.split("\n\n")[0]
+    )
     parser.add_argument("--calls", type=Path, help="a recording of Projector.project calls (pickle)")
     parser.add_argument(
         "--scenario",
@@ -509,7 +511,3 @@ def main(argv: list[str] | None = None) -> None:
         spline, limits = BSpline(1.0), Limits([3.5] * 3, [20.0, 20.0, 9.6])
     pair = {"old": Projector, "new": DAQPProjector} if args.daqp else {}
     print(report(compare(calls, spline, limits, warm_start=not args.cold, **pair)))
-
-
-if __name__ == "__main__":
-    main()

@@ -1,7 +1,7 @@
-"""Micro-benchmarks of the world core, each returning a JSON-ready dict (the lead's `launch/bench.py`
-collects them): LiDAR rounds (the ray scene against the per-ray Python loop, same run, same poses),
-the world's step rate with 16 kinematic drones flying straight at their goals, and the Crazyflie mode's
-tracking errors and speed against the kinematic mode (`bench_tracking`).
+"""Micro-benchmarks of the world core, each returning a JSON-ready dict (`launch/bench.py --only lidar`,
+`--only world`, `--only tracking`): LiDAR rounds (the ray scene against the per-ray Python loop, same
+run, same poses), the world's step rate with 16 kinematic drones flying straight at their goals, and the
+Crazyflie mode's tracking errors and speed against the kinematic mode (`bench_tracking`).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from comms.trajectory import BSpline
 from world.scenarios import expand, load_scenario
 from world.sim import World
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "scenarios" / "default.yaml"
+DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "default.yaml"
 
 
 def _world(n_agents: int, scenario: str | Path = DEFAULT_SCENARIO, seed: int = 0) -> World:
@@ -276,18 +276,3 @@ def bench_tracking(n_agents: int = 16, ticks: int = 45) -> dict:
         "speed": _speed(n_agents, ticks),
         "anchor": "Crazyswarm (Preiss et al. 2017): under 2 cm mean error on a figure-eight at 0.76 m/s mean",
     }
-
-
-if __name__ == "__main__":  # pragma: no cover - manual use
-    import json
-
-    print(
-        json.dumps(
-            {
-                "lidar": bench_lidar(),
-                "world_step": bench_world_step(),
-                "world_step_with_scans": bench_world_step(with_scans=True),
-            },
-            indent=2,
-        )
-    )

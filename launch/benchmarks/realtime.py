@@ -1,4 +1,4 @@
-"""`python launch/realtime_bench.py --compare record|security|routes|guide|guide4|qp|nice|layers|slots
+"""`python launch/bench.py realtime --compare record|security|routes|guide|guide4|qp|nice|layers|slots
 [--n 16] [--planners direct,learned]`: what an option of the default run costs in real time.
 
 The default swarm (real time, the default scene) flown without and with the option, alternating,
@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -35,7 +34,7 @@ import numpy as np
 
 from agent.planners.settings import REFERENCE_GNN_LAYERS, REFERENCE_GUIDE_EVERY, REFERENCE_QP
 from comms.recording import read_recording
-from launch.fault_bench import run_swarm
+from launch.benchmarks.faults import run_swarm
 from launch.run.summary import stage_cpu_means
 
 # Per comparison: the flags of the run without the option, and of the run with it.
@@ -153,7 +152,7 @@ def _mean(values: list[float]) -> float | None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="launch/realtime_bench.py",
+        prog="launch/bench.py realtime",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -215,7 +214,3 @@ def _line(r: dict[str, Any]) -> str:
             f" result file's: {r['counts_equal']}{mismatches}"
         )
     return text
-
-
-if __name__ == "__main__":
-    sys.exit(main())

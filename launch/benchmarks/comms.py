@@ -1,17 +1,13 @@
 """Measured figures of the comms layer, each beside a baseline measured in the same run.
 
-`bench_codec()`, `bench_zenoh_latency()` and `wire_sizes()` return plain dicts (launch/bench.py collects
-them); `measure_lease()` is the slower liveliness-lease experiment behind docs/architecture.md:
-`python -m comms.benchmarks lease --lease-ms 500 1000 2000 --n 18 --hz 50`.
+`bench_codec()`, `bench_zenoh_latency()` and `wire_sizes()` return plain dicts (`launch/bench.py --only
+codec`, `--only zenoh`); the raw-Zenoh end of the latency figure is comms/latency.py's. The slower
+liveliness-lease experiment is launch/benchmarks/lease.py (`launch/bench.py lease`).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
 import pickle
-import signal
 import socket
 import threading
 import time
@@ -22,8 +18,9 @@ import numpy as np
 
 from comms import codec, keys, probe
 from comms.bus import Bus
+from comms.latency import latencies_from, zenoh_one_way
 from comms.messages import N_CONTROL_POINTS, PlanStatus
-from comms.session import DEFAULT_LEASE_MS, Router, ZenohOptions, open_session
+from comms.session import Router, ZenohOptions
 
 
 def _percentiles_us(samples_s: list[float] | np.ndarray) -> dict[str, float]:
@@ -117,37 +114,6 @@ def wire_sizes() -> dict[str, int]:
     }
 
 
-def _latencies_from(arrivals: list[tuple[int, int, int]], warmup: int) -> list[float]:
-    # (seq, sent_ns, received_ns): drop the first messages, sent while routes were still settling.
-    return [(r - s) * 1e-9 for seq, s, r in arrivals if seq >= warmup]
-
-
-def _zenoh_one_way(opts: ZenohOptions, count: int, hz: float, size: int, warmup: int) -> list[float]:
-    session = open_session(opts, "bench-latency")
-    arrivals: list[tuple[int, int, int]] = []
-    done = threading.Event()
-
-    def on_sample(sample: Any) -> None:
-        now = time.monotonic_ns()
-        seq, sent = probe.STAMP.unpack_from(sample.payload.to_bytes())
-        arrivals.append((seq, sent, now))
-        if seq == count - 1:
-            done.set()
-
-    sub = session.declare_subscriber("bench/stamp", on_sample)
-    proc = None
-    try:
-        proc = probe.spawn("stamp", opts, "--count", str(count), "--hz", str(hz), "--size", str(size))
-        done.wait(count / hz + 5.0)
-        proc.wait(timeout=5.0)
-    finally:
-        if proc is not None:
-            probe.stop(proc)
-        sub.undeclare()
-        session.close()
-    return _latencies_from(arrivals, warmup)
-
-
 def _bus_one_way(opts: ZenohOptions, count: int, hz: float, warmup: int) -> list[float]:
     """Bus to Bus: encode, put, decode, handler; the sender puts its send time in the tick field."""
     arrivals: list[tuple[int, int, int]] = []
@@ -170,7 +136,7 @@ def _bus_one_way(opts: ZenohOptions, count: int, hz: float, warmup: int) -> list
         finally:
             if proc is not None:
                 probe.stop(proc)
-    return _latencies_from(arrivals, warmup)
+    return latencies_from(arrivals, warmup)
 
 
 def _tcp_one_way(count: int, hz: float, size: int, warmup: int) -> list[float]:
@@ -204,7 +170,7 @@ def _tcp_one_way(count: int, hz: float, size: int, warmup: int) -> list[float]:
         if proc is not None:
             probe.stop(proc)
         server.close()
-    return _latencies_from(arrivals, warmup)
+    return latencies_from(arrivals, warmup)
 
 
 def bench_zenoh_latency(count: int = 1200, hz: float = 1000.0, size: int | None = None) -> dict[str, Any]:
@@ -218,117 +184,10 @@ def bench_zenoh_latency(count: int = 1200, hz: float = 1000.0, size: int | None 
     warmup = min(200, count // 5)
     out: dict[str, Any] = {"payload_bytes": size, "rate_hz": hz}
     with Router() as router:
-        out["zenoh_peer"] = _percentiles_us(_zenoh_one_way(router.options(), count, hz, size, warmup))
+        out["zenoh_peer"] = _percentiles_us(zenoh_one_way(router.options(), count, hz, size, warmup))
         out["zenoh_client"] = _percentiles_us(
-            _zenoh_one_way(router.options(mode="client"), count, hz, size, warmup)
+            zenoh_one_way(router.options(mode="client"), count, hz, size, warmup)
         )
         out["bus_peer_layer_msg"] = _percentiles_us(_bus_one_way(router.options(), count, hz, warmup))
     out["baseline_tcp"] = _percentiles_us(_tcp_one_way(count, hz, size, warmup))
     return out
-
-
-# --- liveliness lease ----------------------------------------------------------------------------------
-
-
-def measure_lease(
-    lease_ms: int = DEFAULT_LEASE_MS,
-    n: int = 18,
-    hz: float = 50.0,
-    size: int = 1000,
-    kill_signal: int = signal.SIGKILL,
-    trials: int = 3,
-    soak_s: float = 10.0,
-    mode: str = "peer",
-) -> dict[str, Any]:
-    """How long a signalled peer's token takes to vanish, with `n` loaded peers (each sending `size`
-    bytes at `hz` to all others), and how many tokens vanished without being signalled (false expiries)
-    during `soak_s` of load plus the trials. SIGKILL closes the peer's sockets; SIGSTOP (a hung process)
-    leaves them open, so only the lease can notice it.
-    """
-    left: dict[str, float] = {}
-    joins: dict[str, int] = {}
-    procs = []
-
-    def on_join(key: str) -> None:
-        joins[key] = joins.get(key, 0) + 1
-
-    with Router(lease_ms=lease_ms) as router:
-        opts = router.options(lease_ms=lease_ms, mode=mode)
-        with Bus(opts, "lease-observer") as bus:
-            bus.watch_presence(keys.ALL_PRESENCE, on_join, lambda k: left.setdefault(k, time.monotonic()))
-            try:
-                for i in range(n):
-                    args = ["--id", str(i), "--hz", str(hz), "--size", str(size)]
-                    procs.append(probe.spawn("load", opts, *args))
-                deadline = time.monotonic() + 10.0
-                while len(bus.alive()) < n and time.monotonic() < deadline:
-                    time.sleep(0.05)
-                joined = len(bus.alive())
-                time.sleep(soak_s)
-                detect: list[float | None] = []
-                false: set[str] = set()
-                for k in range(trials):
-                    key = keys.presence(k)
-                    if key in left:  # it had already expired on its own: a false expiry, no trial
-                        false.add(key)
-                        detect.append(None)
-                        continue
-                    t0 = time.monotonic()
-                    os.killpg(procs[k].pid, kill_signal)
-                    while key not in left and time.monotonic() - t0 < 15.0:
-                        time.sleep(0.001)
-                    detect.append(round(left[key] - t0, 3) if key in left else None)
-                    time.sleep(0.3)
-                victims = {keys.presence(k) for k in range(trials)}
-                false |= {k for k in left if k not in victims}
-            finally:
-                for p in procs:
-                    probe.stop(p)
-    return {
-        "lease_ms": lease_ms,
-        "mode": mode,
-        "n": n,
-        "joined": joined,
-        "load": f"{n} peers x {hz:g} Hz x {size} B to all",
-        "signal": signal.Signals(kill_signal).name,
-        "detect_s": detect,
-        "false_expiries": sorted(false),
-        # Tokens seen joining more than once: a falsely expired peer that came back.
-        "rejoined": sorted(k for k, n_joins in joins.items() if n_joins > 1),
-        "soak_s": soak_s,
-    }
-
-
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description="comms benchmarks (JSON on stdout)")
-    sub = parser.add_subparsers(dest="what", required=True)
-    sub.add_parser("codec")
-    sub.add_parser("latency")
-    sub.add_parser("sizes")
-    lease = sub.add_parser("lease")
-    lease.add_argument("--lease-ms", type=int, nargs="+", default=[500, 1000, 2000])
-    lease.add_argument("--n", type=int, default=18)
-    lease.add_argument("--hz", type=float, default=50.0)
-    lease.add_argument("--size", type=int, default=1000)
-    lease.add_argument("--signal", nargs="+", default=["SIGKILL", "SIGSTOP"])
-    lease.add_argument("--trials", type=int, default=3)
-    lease.add_argument("--soak-s", type=float, default=10.0)
-    lease.add_argument("--mode", default="peer", choices=["peer", "client"])
-    ns = parser.parse_args(argv)
-    if ns.what == "codec":
-        print(json.dumps(bench_codec(), indent=2))
-    elif ns.what == "latency":
-        print(json.dumps(bench_zenoh_latency(), indent=2))
-    elif ns.what == "sizes":
-        print(json.dumps(wire_sizes(), indent=2))
-    else:
-        for sig in ns.signal:
-            for lease_ms in ns.lease_ms:
-                r = measure_lease(
-                    lease_ms, ns.n, ns.hz, ns.size, getattr(signal, sig), ns.trials, ns.soak_s, ns.mode
-                )
-                print(json.dumps(r), flush=True)
-
-
-if __name__ == "__main__":
-    main()

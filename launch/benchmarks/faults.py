@@ -1,4 +1,4 @@
-"""`python launch/fault_bench.py`: measured fault figures through launch/swarm.py (real processes).
+"""`python launch/bench.py faults`: measured fault figures through launch/swarm.py (real processes).
 
 Sections (select with --only):
 
@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SWARM = ROOT / "launch" / "swarm.py"
 
 
@@ -185,7 +185,7 @@ def loss_vs_clean(out: Path, seeds: list[int], tick_deadline: float, planner: st
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="launch/fault_bench.py",
+        prog="launch/bench.py faults",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -241,7 +241,3 @@ def main(argv: list[str] | None = None) -> int:
                 f" reached, {s['collided']} collided"
             )
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
