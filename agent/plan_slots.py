@@ -5,7 +5,7 @@ the cores among all the planning threads, so each plan takes about N times its C
 every drone flies a plan made from an old scan. Run to completion, one plan per core, each takes its
 CPU time, and the agent waiting for a slot then plans on the newest scan it holds, not the one it had
 when it started waiting. Measured 2026-12-17 (commit e20eaff) with 16 learned agents on a 2-core AMD
-EPYC VM, four pairs of real time runs (`launch/realtime_bench.py --compare slots`; docs/decisions.md): the
+EPYC VM, four pairs of real time runs (`launch/bench.py realtime --compare slots`; docs/decisions.md): the
 trajectories the world took were 1.8 ticks old on average against 5.3 without slots, and 61/64 drones
 reached with 1 collision against 47/64 with 14. It cannot add CPU: the agents still fall behind there.
 

@@ -11,7 +11,7 @@ within 2e-4 of each other, the worst row violation 7e-12 here against ProxQP's 3
 eps_abs 1e-6 on unit rows). An active-set solution satisfies its rows to rounding; on 1600 calls
 quadprog, a third solver, agreed with DAQP to 1e-15. Also unlike ProxQP, a solve depends only on
 its inputs (no state between calls, no warm start to misjudge), so the same call gives the same
-bits in real time and in sim time. `python -m agent.projection_bench --daqp` compares the two on
+bits in real time and in sim time. `launch/bench.py projection-replay --daqp` compares the two on
 seeded synthetic flights.
 
 ProxQP stays the project's QP of record: it is the default everywhere

@@ -206,7 +206,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help=f"write every swarm/** message of the run into {RECORDING_NAME} in the run folder"
         " (comms/recording.py; replay: launch/replay.py, plots: launch/plot.py). On by default: on the"
         " 16-drone real-time run it changed no real-time figure beyond run-to-run noise"
-        " (launch/realtime_bench.py); the file is about 0.5 MB a second there, more in a forest"
+        " (launch/bench.py realtime); the file is about 0.5 MB a second there, more in a forest"
         " (docs/recordings.md). --no-record turns it off",
     )
     process.add_argument(
