@@ -169,9 +169,7 @@ def test_no_module_edits_the_import_path(path: Path) -> None:
 FRONT_END_MAX_LINES = 600
 # The front ends still over the ceiling, each held at its size when the ceiling came in: they may only
 # shrink, and leave this list once under FRONT_END_MAX_LINES.
-FRONT_ENDS_TO_SHRINK = {
-    "launch/viz.py": 870,  # the 3D view (rerun-sdk): its scene building is still inline
-}
+FRONT_ENDS_TO_SHRINK: dict[str, int] = {}
 
 
 def front_ends() -> list[Path]:
@@ -193,3 +191,30 @@ def test_front_ends_stay_under_their_line_ceiling(path: Path) -> None:
 def test_the_shrink_list_names_front_ends_that_exist() -> None:
     gone = sorted(set(FRONT_ENDS_TO_SHRINK) - {str(p.relative_to(ROOT)) for p in front_ends()})
     assert not gone, f"FRONT_ENDS_TO_SHRINK names files that are gone: {gone}"
+
+
+# --- benchmarks in one home ----------------------------------------------------------------------
+
+# Every benchmark module lives in launch/benchmarks/, run through launch/bench.py (docs/benchmarks.md).
+BENCHMARKS_HOME = ROOT / "launch" / "benchmarks"
+BENCH_ENTRY_POINT = ROOT / "launch" / "bench.py"
+# Benchmark modules still outside the home, each waiting on its folder's rework: they may only leave
+# this list (and must then be gone from their old place).
+BENCHMARKS_TO_MOVE = {
+    "agent/policy/benchmarks.py",  # the policy section's bench_policy / bench_memory
+}
+
+
+def test_benchmark_modules_live_only_under_launch_benchmarks() -> None:
+    stray = {
+        str(p.relative_to(ROOT))
+        for p in project_files()
+        if "bench" in p.name and p != BENCH_ENTRY_POINT and BENCHMARKS_HOME not in p.parents
+    }
+    unexpected = sorted(stray - BENCHMARKS_TO_MOVE)
+    assert not unexpected, f"benchmark modules outside launch/benchmarks/: {unexpected}"
+
+
+def test_the_benchmarks_to_move_list_names_files_still_to_move() -> None:
+    moved = sorted(name for name in BENCHMARKS_TO_MOVE if not (ROOT / name).is_file())
+    assert not moved, f"BENCHMARKS_TO_MOVE names files that are gone: {moved}"
