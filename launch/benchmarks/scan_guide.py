@@ -2,8 +2,8 @@
 the names, with the seeded scenes that tests/agent/test_scan_guide_speed.py also uses), per call, old
 and new interleaved on the same inputs, and check that they agree bit for bit.
 
-    launch/bench.py scan-guide                     # a seeded synthetic flight (scan_memory)
-    launch/bench.py scan-guide --calls FILE.pkl    # recorded _guide calls
+    python launch/bench.py scan-guide                   # a seeded synthetic flight (scan_memory)
+    python launch/bench.py scan-guide --calls FILE.pkl  # recorded _guide calls
 
 FILE.pkl: a pickled list of (points, goal_rel, sensing_range, config, prefer, blocked, output), output
 what _guide returned when recorded (compared too). Prints figures only; a dev tool, not a test."""
