@@ -21,6 +21,9 @@ WORLD_RESULT = f"{PREFIX}/{WORLD}/result"
 # Privileged ground truth (exact obstacle shapes and motion): for the expert planner only.
 WORLD_OBSTACLES = f"{PREFIX}/{WORLD}/obstacles"
 WORLD_PRESENCE = f"{PREFIX}/{WORLD}/alive"
+# The 3D view (launch/viz.py, on a monitor's credentials) holds this token once it has subscribed to the
+# run's keys; `swarm.py --viz` waits for it before the world starts. `viewer` is no agent id either.
+VIEWER_PRESENCE = f"{PREFIX}/viewer/alive"
 
 LAUNCH = "launch"  # the launcher's chunk (fault injection), never an agent id either
 # Launcher -> world: an "event" (kind "killed") sent just before a fault injector kills an agent, so the

@@ -9,7 +9,7 @@ router's `access_control` block:
 | `agent-K` | `swarm/K/traj`, `swarm/K/layer$*` | `swarm/K/alive` |
 | `world` | `swarm/world/**`, `swarm/*/scan` | `swarm/world/**` |
 | `launcher` (launcher and recorder) | `swarm/launch/**` (kill and stop notices) | nothing |
-| `monitor` | nothing | nothing |
+| `monitor` | nothing | `swarm/viewer/alive` (the 3D view's "subscribed", launch/viz.py) |
 
 Everyone may subscribe (data and liveliness) under `swarm/**` and receive what is published there;
 everything else (other keys, queries, queryables, the admin space) is denied. The router enforces this on
@@ -161,6 +161,9 @@ def access_control(n_agents: int, hosts: Mapping[str, Iterable[int]] | None = No
         # Its notices: kills (to the world and the hosts) and stops (to the hosts). No other user's put
         # rule reaches them, so a host's launcher may act on any notice the run's router let through.
         _rule("launcher-publishes", ["ingress"], _WRITE_MESSAGES, [keys.ALL_LAUNCH]),
+        # The 3D view runs on the monitor's credentials and says with this token that it has subscribed
+        # (the launcher waits for it before the world starts): that one token, nothing it could put.
+        _rule("viewer-presence", ["ingress"], ["liveliness_token"], [keys.VIEWER_PRESENCE]),
     ]
     subjects = [
         {"id": WORLD_USER, "usernames": [WORLD_USER]},
@@ -170,7 +173,7 @@ def access_control(n_agents: int, hosts: Mapping[str, Iterable[int]] | None = No
     policies = [
         _policy(WORLD_USER, ["world-publishes"]),
         _policy(LAUNCHER_USER, ["launcher-publishes"]),
-        _policy(MONITOR_USER, []),
+        _policy(MONITOR_USER, ["viewer-presence"]),
     ]
     for k in range(n_agents):
         user = agent_user(k)
