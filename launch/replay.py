@@ -7,9 +7,10 @@ recorded message on its key with its recorded bytes, in order, with the recorded
 (format: comms/recording.py; the player: comms/replay.py).
 
 `--viz [--save out.rrd]` shows the recording in Rerun instead (the optional extra: pip install -e .[viz]):
-its messages go straight into launch/viz.py's viewer code, with no router and no pacing (Rerun's
-timeline plays the run); `--speed`, `--pace` and the Zenoh flags then do not apply. To watch a paced
-replay live, run this without --viz and `python launch/viz.py --connect ENDPOINT` beside it.
+its messages go straight into the viewer code of launch/viz.py (launch/viewing/), with no router and
+no pacing (Rerun's timeline plays the run); `--speed`, `--pace` and the Zenoh flags then do not apply.
+To watch a paced replay live, run this without --viz and `python launch/viz.py --connect ENDPOINT`
+beside it.
 
 `--foxglove OUT.mcap` converts the recording (RECORDING may also be the run folder) into an MCAP file
 with Foxglove's own schemas, on the run's sim clock, and prints what it wrote (the optional extra:
@@ -29,7 +30,9 @@ from comms.exit import run_then_exit
 from comms.recording import RecordingError
 from comms.replay import PACES, Player
 from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions, add_zenoh_args
-from launch.viz import VizUnavailable, add_viewer_args, close_stream, make_viz, view_recording
+from launch.viewing.options import add_viewer_args, make_viz
+from launch.viewing.recorded import recorded_run_info, view_recording
+from launch.viewing.rerun_stream import VizUnavailable, close_stream
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -124,14 +127,9 @@ def to_foxglove(args: argparse.Namespace) -> int:
 
 
 def view(args: argparse.Namespace) -> int:
-    """--viz: the recording into the 3D viewer (launch/viz.py), straight from the file."""
-    from comms.recording import read_recording
-
+    """--viz: the recording into the 3D viewer (launch/viewing/recorded.py), straight from the file."""
     try:
-        info = read_recording(
-            args.recording, kinds=frozenset(), allow_truncated=args.allow_truncated
-        ).run_info()
-        rec, viz = make_viz(args, info)
+        rec, viz = make_viz(args, recorded_run_info(args.recording, args.allow_truncated))
     except (RecordingError, VizUnavailable, ValueError, FileNotFoundError) as e:
         print(f"replay: {e}", file=sys.stderr)
         return 2

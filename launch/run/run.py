@@ -34,7 +34,7 @@ from launch.run.faults import fault_source_lines
 from launch.run.remote import hosts_entry, wait_for_remote, write_host_files
 from launch.run.results import finish, partial_result, run_metadata
 from launch.run.supervise import Outcome, supervise
-from launch.viz import SUBSCRIBED_LINE
+from launch.viewing.live import wait_for_viewer
 
 VIEWER_START_S = 30.0  # how long --viz waits for the viewer to subscribe before the world starts
 # Seconds to wait, after the world exits, for its result message to reach the recorder.
@@ -106,7 +106,7 @@ def run(config: RunConfig) -> int:
             metadata = run_metadata(config)
             recorder = Recorder(launcher_opts, run_dir / RECORDING_NAME, metadata) if config.record else None
             # The viewer subscribes like any monitor, before the world starts, so it misses nothing.
-            viewer = start_viewer(config.viz, monitor_config, run_dir, config.scenario_file)
+            viewer = start_viewer(config.viz, monitor_config, run_dir, config.scenario_file, launcher_opts)
             world_session = session_options(router.endpoint, security, WORLD_USER, faults)
             env = child_environment()
             if config.fork_server:
@@ -214,10 +214,12 @@ def run_dir_for(out: str, scenario_name: str) -> Path:
 
 
 def start_viewer(
-    viz: str | None, monitor_config: Path, run_dir: Path, scenario: str
+    viz: str | None, monitor_config: Path, run_dir: Path, scenario: str, launcher_opts: ZenohOptions
 ) -> subprocess.Popen | None:
     """launch/viz.py on the run with the monitor's subscribe-only credentials (a native viewer, or an
-    .rrd file); its log goes to RUN/logs/viz.log. It ends by itself when the world publishes its result."""
+    .rrd file); its log goes to RUN/logs/viz.log. It ends by itself when the world publishes its result.
+    Waits (on a session of `launcher_opts`) until the viewer holds its presence token, i.e. has
+    subscribed (launch/viewing/live.py), for at most VIEWER_START_S."""
     if viz is None:
         return None
     sink = ["--save", viz] if viz else ["--spawn"]
@@ -227,14 +229,16 @@ def start_viewer(
     log_path = run_dir / "logs" / "viz.log"
     with open(log_path, "ab") as log:
         viewer = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT)
-    deadline = time.monotonic() + VIEWER_START_S
-    while viewer.poll() is None and time.monotonic() < deadline:
-        if SUBSCRIBED_LINE in log_path.read_text(errors="replace"):
-            break
-        time.sleep(0.1)
-    else:
+    with Bus(launcher_opts, name="launcher-viewer-wait") as bus:
+        ready = wait_for_viewer(bus, VIEWER_START_S, running=lambda: viewer.poll() is None)
+    if not ready:
         # It died or is slow to start: the run goes on without waiting (the log says why).
-        print(f"swarm: the 3D view has not subscribed within {VIEWER_START_S:g} s; see {log_path}")
+        why = (
+            f"exited with code {viewer.returncode}"
+            if viewer.poll() is not None
+            else f"holds no presence token ({keys.VIEWER_PRESENCE}) after {VIEWER_START_S:g} s"
+        )
+        print(f"swarm: the 3D view has not subscribed: it {why}; the run goes on; see {log_path}")
     sink_name = f"file {viz}" if viz else "a native viewer"
     print(f"swarm: 3D view: {sink_name} (log {log_path})")
     return viewer

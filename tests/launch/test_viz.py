@@ -19,7 +19,8 @@ from comms import codec, keys
 from comms.messages import MotionKind, ObstacleShape
 from comms.recording import RecordingWriter
 from comms.trajectory import BSpline
-from launch import replay, viz
+from launch import replay
+from launch.viewing import geometry, live, rerun_stream, scene, swarm_viz
 
 ROOT = Path(__file__).resolve().parents[2]
 HAVE_RERUN = importlib.util.find_spec("rerun") is not None
@@ -118,7 +119,8 @@ def run_messages() -> list[tuple[str, str, dict]]:
 @pytest.fixture
 def recording(tmp_path) -> Path:
     path = tmp_path / "run.mcap"
-    meta = {"scenario": "synthetic", "radius": 0.15, "argv": ["--scenario", "scenarios/empty-crossing.yaml"]}
+    # As the launcher writes it: the scenario file (relative to the project) and the drone radius.
+    meta = {"scenario": "synthetic", "radius": 0.15, "scenario_file": "scenarios/empty-crossing.yaml"}
     with RecordingWriter(path, meta) as w:
         for kind, key, msg in run_messages():
             w.add(key, codec.encode(kind, msg))
@@ -130,14 +132,14 @@ def recording(tmp_path) -> Path:
 
 def test_scan_points_are_the_offsets_plus_the_drone_position():
     msg = scan(1, 2)
-    pts = viz.scan_points_world(msg)
+    pts = scene.scan_points_world(msg)
     assert pts.dtype == np.float32 and pts.shape == (50, 3)
     np.testing.assert_allclose(pts, np.asarray(msg["points"]) + msg["position"], atol=1e-5)
 
 
 def test_a_trajectory_is_sampled_on_its_bspline_from_the_first_to_the_last_control_point():
     msg = traj(0, 0)
-    path = viz.sample_trajectory(msg, samples=11)
+    path = scene.sample_trajectory(msg, samples=11)
     cp = np.asarray(msg["control_points"])
     assert path.shape == (11, 3)
     np.testing.assert_allclose(path[0], cp[0], atol=1e-9)  # clamped: it starts and ends on them
@@ -148,12 +150,12 @@ def test_a_trajectory_is_sampled_on_its_bspline_from_the_first_to_the_last_contr
 def test_comm_edges_join_flying_drones_within_r_only():
     p = np.array([[0, 0, 0], [3.9, 0, 0], [0, 4.0, 0], [0, 0, 2], [50, 0, 0]], dtype=float)
     st = ["flying", "flying", "flying", "killed", "flying"]
-    edges = {tuple(e) for e in viz.comm_edges(p, st, radius=4.0)}
+    edges = {tuple(e) for e in scene.comm_edges(p, st, radius=4.0)}
     # 0-1 at 3.9 m, 0-2 at exactly R (inclusive); 1-2 at 5.6 m; 3 is killed; 4 is far off.
     assert edges == {(0, 1), (0, 2)}
-    assert viz.comm_edges(np.zeros((0, 3)), [], 4.0).shape == (0, 2)
+    assert scene.comm_edges(np.zeros((0, 3)), [], 4.0).shape == (0, 2)
     with pytest.raises(ValueError, match="2 positions but 1 statuses"):
-        viz.comm_edges(p[:2], st[:1], 4.0)
+        scene.comm_edges(p[:2], st[:1], 4.0)
 
 
 def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -165,13 +167,13 @@ def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("axis", [[0, 0, 1], [0, 0, -1], [1, 0, 0], [0, 1, 1], [-1, 2, -0.5]])
 def test_cylinder_quaternions_turn_z_onto_the_axis(axis):
     a = np.array(axis, dtype=float) / np.linalg.norm(axis)
-    (q,) = viz.z_to_axis_quaternions(np.array([axis], dtype=float))
+    (q,) = scene.z_to_axis_quaternions(np.array([axis], dtype=float))
     assert np.isclose(np.linalg.norm(q), 1.0)
     np.testing.assert_allclose(_rotate(q, np.array([0.0, 0.0, 1.0])), a, atol=1e-12)
 
 
 def test_obstacles_split_by_shape_and_motion_with_the_messages_size_layout():
-    batches = {(b.shape, b.moving): b for b in viz.obstacle_batches(obstacles(0))}
+    batches = {(b.shape, b.moving): b for b in scene.obstacle_batches(obstacles(0))}
     assert set(batches) == {("cylinders", False), ("spheres", True), ("boxes", False)}
     cyl = batches["cylinders", False]
     np.testing.assert_allclose(cyl.half_sizes, [[0.3, 0.3, 5.0]])  # radius, radius, half length
@@ -182,18 +184,18 @@ def test_obstacles_split_by_shape_and_motion_with_the_messages_size_layout():
 
 def test_a_scene_without_obstacles_gives_no_batches():
     empty = {k: np.zeros((0, 3)) for k in ("centers", "sizes", "axes")}
-    assert viz.obstacle_batches({**empty, "shapes": np.zeros(0), "motion": np.zeros((0, 7))}) == []
+    assert scene.obstacle_batches({**empty, "shapes": np.zeros(0), "motion": np.zeros((0, 7))}) == []
 
 
 def test_saliency_colours_run_from_blue_to_yellow_and_clip():
-    c = viz.saliency_colors(np.array([0.0, 0.5, 1.0, 7.0, np.nan]))
+    c = scene.saliency_colors(np.array([0.0, 0.5, 1.0, 7.0, np.nan]))
     assert c.shape == (5, 4) and c.dtype == np.uint8
     assert c[0].tolist() == [20, 30, 110, 255] and c[2].tolist() == [255, 230, 60, 255]
     assert c[3].tolist() == c[2].tolist() and c[4].tolist() == c[0].tolist()
 
 
 def test_path_trails_come_in_pieces_that_join_up():
-    trails = viz.PathTrails(chunk_ticks=3)
+    trails = scene.PathTrails(chunk_ticks=3)
     got = [trails.add(0, [float(i), 0.0, 0.0]) for i in range(7)]
     assert [k for k, _ in got] == [0, 0, 0, 1, 1, 2, 2]
     assert got[2][1][:, 0].tolist() == [0, 1, 2]
@@ -202,11 +204,28 @@ def test_path_trails_come_in_pieces_that_join_up():
 
 
 def test_run_geometry_reads_r_from_the_recorded_scenario_and_lets_flags_win():
-    d, r, source = viz.run_geometry({"radius": 0.2, "argv": ["--scenario", "scenarios/empty-crossing.yaml"]})
+    d, r, source = geometry.run_geometry({"radius": 0.2, "scenario_file": "scenarios/empty-crossing.yaml"})
     assert d == 0.2 and r == 4.0 and source.startswith("scenario ")
-    assert viz.run_geometry({"sensing_range": 6.0})[1:] == (6.0, "the recording")
-    assert viz.run_geometry({}, comm_radius=2.5, radius=0.1) == (0.1, 2.5, "given")
-    assert viz.run_geometry(None)[1] == 4.0  # nothing known: the default sensing range
+    assert geometry.run_geometry({"sensing_range": 6.0, "radius": 0.2}) == (0.2, 6.0, "the recording")
+    assert geometry.run_geometry({}, comm_radius=2.5, radius=0.1) == (0.1, 2.5, "given")
+    assert geometry.run_geometry(None)[1] == 4.0  # live, nothing known: the default sensing range
+    # The recording's own figures need no scenario file (it may be gone from this checkout).
+    gone = {"sensing_range": 5.0, "radius": 0.1, "scenario_file": "scenarios/no-such.yaml"}
+    assert geometry.run_geometry(gone) == (0.1, 5.0, "the recording")
+
+
+def test_a_recording_without_its_geometry_is_an_error_naming_the_flags(tmp_path):
+    # No run metadata (python -m comms.recorder writes none), or a command line only: no guessing.
+    for info in ({}, {"argv": ["--scenario", "scenarios/empty-crossing.yaml"]}):
+        with pytest.raises(geometry.GeometryError, match="--scenario FILE, or --comm-radius and --radius"):
+            geometry.run_geometry(info)
+    assert geometry.run_geometry({}, scenario="scenarios/empty-crossing.yaml")[2] == "scenario empty-crossing"
+    with pytest.raises(geometry.GeometryError, match=r"no-such\.yaml \(from the recording's run metadata\)"):
+        geometry.run_geometry({"scenario_file": "scenarios/no-such.yaml"})
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("not: [a scenario")
+    with pytest.raises(geometry.GeometryError, match="bad.yaml \\(from --scenario\\) does not load"):
+        geometry.run_geometry({}, scenario=bad)
 
 
 def test_run_geometry_takes_the_scenario_the_recording_names(tmp_path):
@@ -215,20 +234,20 @@ def test_run_geometry_takes_the_scenario_the_recording_names(tmp_path):
     wide = tmp_path / "wide.yaml"
     wide.write_text(text.replace("range: 4.0", "range: 6.5"))
     info = {"scenario_file": str(wide), "argv": ["--scenario", "scenarios/empty-crossing.yaml"]}
-    _, r, source = viz.run_geometry(info)
-    assert r == 6.5 and source.startswith("scenario ")  # the metadata's file, not the command line's
+    _, r, source = geometry.run_geometry(info)
+    assert r == 6.5 and source.startswith("scenario ")  # the metadata's file; a command line is not read
 
 
 def test_event_lines_name_who_said_it():
-    text, level = viz.event_text(keys.WORLD_EVENTS, event(3, "collision", 1, "obstacle:4"))
+    text, level = scene.event_text(keys.WORLD_EVENTS, event(3, "collision", 1, "obstacle:4"))
     assert level == "ERROR" and "drone 1 collision with obstacle:4" in text and "[world]" in text
-    assert "[launcher]" in viz.event_text(keys.LAUNCH_KILLS, event(-1, "killed", 2))[0]
+    assert "[launcher]" in scene.event_text(keys.LAUNCH_KILLS, event(-1, "killed", 2))[0]
 
 
 def test_without_the_extra_the_error_names_it(monkeypatch, recording, tmp_path, capsys):
     monkeypatch.setitem(sys.modules, "rerun", None)  # `import rerun` now fails, as when not installed
-    with pytest.raises(viz.VizUnavailable, match=r"pip install -e \.\[viz\]"):
-        viz.require_rerun()
+    with pytest.raises(rerun_stream.VizUnavailable, match=r"pip install -e \.\[viz\]"):
+        rerun_stream.require_rerun()
     rc = replay.main([str(recording), "--viz", "--save", str(tmp_path / "out.rrd")])
     assert rc == 2 and "pip install -e .[viz]" in capsys.readouterr().err
     assert not (tmp_path / "out.rrd").exists()
@@ -283,12 +302,12 @@ def test_the_live_viewer_draws_what_the_bus_delivers(tmp_path):
     from comms.session import Router
 
     out = tmp_path / "live.rrd"
-    rec = viz.open_stream(save=out)
-    view = viz.SwarmViz(rec, radius=0.15, comm_radius=4.0)
+    rec = rerun_stream.open_stream(save=out)
+    view = swarm_viz.SwarmViz(rec, radius=0.15, comm_radius=4.0)
     with Router() as router:
-        stats: list[viz.LiveStats] = []
+        stats: list[live.LiveStats] = []
         thread = threading.Thread(
-            target=lambda: stats.append(viz.view_live(router.options(), view, duration_s=20, quiet=True))
+            target=lambda: stats.append(live.view_live(router.options(), view, duration_s=20, quiet=True))
         )
         thread.start()
         with Bus(router.options(), name="fake-world") as bus:
@@ -301,7 +320,7 @@ def test_the_live_viewer_draws_what_the_bus_delivers(tmp_path):
             for kind, key, msg in run_messages():
                 bus.publish(kind, key, msg)
             thread.join(timeout=15)
-    viz.close_stream(rec)
+    rerun_stream.close_stream(rec)
     assert not thread.is_alive() and stats[0].got_result  # it stopped at the world's result
     assert view.counts["scan"] == sum(1 for kind, _, _ in run_messages() if kind == "scan")
     rows = rrd_rows(out)
