@@ -17,6 +17,7 @@ PRELOAD_COMMON = (
     "agent.planners",
     "agent.planners.direct",
     "agent.projection",
+    "agent.guide_kernels",
     "comms.trajectory",
     "world.scenarios",
     "comms.bus",
@@ -38,5 +39,7 @@ def preload(planner: str) -> float:
     gc.disable()  # no collection between the imports and the freeze (it would leave holes in pages)
     for module in PRELOAD[planner]:
         importlib.import_module(module)
+    # The guide's compiled search, loaded from numba's cache (or compiled) once here, not in each child.
+    importlib.import_module("agent.guide_kernels").ready()
     gc.freeze()  # children's collections never touch (so never copy) the parent's objects
     return time.perf_counter() - t0

@@ -14,9 +14,10 @@ Unknown space (beyond R, behind what the scan hit) counts as free; the cost beyo
 straight distance to the goal. Guidance only: keeping clear is the corridor's and the QP's job.
 
 Fast and bit-exact: the guide's output is a trained network's input, so the speed-ups below
-(_cells_near, _in_sight, _shortest_paths, the array voxel memory) give the very same floats as the
-straightforward version (kept as the reference in agent/scan_guide_bench.py, which times it
-against this one: `python -m agent.scan_guide_bench`; tests/agent/test_scan_guide_speed.py).
+(_cells_near, _in_sight, the compiled search of agent/guide_kernels.py, the array voxel memory) give
+the very same floats as the straightforward version (kept as the reference in
+launch/benchmarks/scan_guide.py, which times it against this one: `python launch/bench.py scan-guide`;
+tests/agent/test_scan_guide_speed.py, tests/agent/test_guide_kernels.py).
 """
 
 from __future__ import annotations
@@ -28,9 +29,9 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
+
+from agent import guide_kernels
 
 # What a planner's goal points at: "straight" (the goal projected onto the R-sphere, the paper's goal
 # feature), "scan_guide" (ScanGuide below, one per drone) or "scan_memory" (the same guide over the
@@ -151,54 +152,31 @@ def _grid(cells_per_side: int, resolution: float) -> tuple[np.ndarray, ...]:
     return centres, np.concatenate(src), np.concatenate(dst), np.concatenate(length), surface
 
 
-# Row width of _Tables' neighbour table: a cell's 13 neighbours of higher index, padded to 16 so
-# that a row's flags are two 8-byte words (_shortest_paths counts them with a multiply).
-_ROW = 16
-
-
 @dataclass(frozen=True, eq=False)
 class _Tables:
-    """What every search over one grid shares (_tables caches it): the centres, and each cell's
-    neighbours of higher index (one direction of each edge, as _grid's src < dst) in ascending
-    order, the order csr_matrix sorts a row's entries into."""
+    """What every search over one grid shares (_tables caches it)."""
 
     n: int
     resolution: float
     centres: np.ndarray  # (C, 3), _grid's
     norms: np.ndarray  # (C,) np.linalg.norm(centres, axis=1)
     surface: np.ndarray  # (C,) bool, _grid's
-    offsets: np.ndarray  # (_ROW,) neighbour = cell + offset (linear index; 0 for the padding)
-    inside: np.ndarray  # (C, _ROW) bool: that neighbour exists (in the grid, not padding)
-    cols: np.ndarray  # (C * _ROW,) int32, the neighbour's index
-    lengths: np.ndarray  # (C * _ROW,) the edge's length, bit for bit _grid's
+    steps: np.ndarray  # (13, 3) int64: each neighbour direction once (the edges' dst - src in _grid)
+    step_lengths: np.ndarray  # (13,) the edges' lengths, bit for bit _grid's
 
 
 @lru_cache(maxsize=4)
 def _tables(cells_per_side: int, resolution: float) -> _Tables:
-    n = cells_per_side
-    centres, _, _, _, surface = _grid(n, resolution)
-    forward = sorted(
-        (off for off in itertools.product((-1, 0, 1), repeat=3) if off > (0, 0, 0)),
-        key=lambda off: (off[0] * n + off[1]) * n + off[2],
-    )
-    ijk = np.stack(np.unravel_index(np.arange(n**3), (n,) * 3), axis=1)
-    inside = np.zeros((n**3, _ROW), bool)
-    offsets = np.zeros(_ROW, np.int64)
-    lengths = np.zeros(_ROW)
-    for k, off in enumerate(forward):
-        inside[:, k] = np.all((ijk + off >= 0) & (ijk + off < n), axis=1)
-        offsets[k] = (off[0] * n + off[1]) * n + off[2]
-        lengths[k] = resolution * float(np.linalg.norm(off))  # as _grid computes it
+    centres, _, _, _, surface = _grid(cells_per_side, resolution)
+    steps = [off for off in itertools.product((-1, 0, 1), repeat=3) if off > (0, 0, 0)]
     return _Tables(
-        n=n,
+        n=cells_per_side,
         resolution=resolution,
         centres=centres,
         norms=np.linalg.norm(centres, axis=1),
         surface=surface,
-        offsets=offsets,
-        inside=inside,
-        cols=(np.arange(n**3)[:, None] + offsets).astype(np.int32).reshape(-1),
-        lengths=np.tile(lengths, n**3),
+        steps=np.array(steps, np.int64),
+        step_lengths=np.array([resolution * float(np.linalg.norm(off)) for off in steps]),  # as _grid
     )
 
 
@@ -720,35 +698,14 @@ def _shortest_paths(
     grid: _Tables, free: np.ndarray, start: int, first: np.ndarray, first_length: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """scipy's dijkstra (cost, predecessor) from `start` over the undirected graph of _grid's edges
-    between free cells plus the edges (start, first) of length `first_length`, on the very CSR
-    matrix (indptr, indices, data) that csr_matrix((data, (row, col))) builds from that edge list
-    (rows of ascending columns), so the same search and ties: masked out of _tables' fixed neighbour
-    table instead of sorted. `free[start]` must be False (the start's row is its `first` edges)."""
-    c = grid.n**3
-    pad = int(grid.offsets.max())
-    free_pad = np.zeros(c + pad + 1, bool)
-    free_pad[:c] = free
-    window = np.lib.stride_tricks.sliding_window_view(free_pad, pad + 1)[:c]  # window[i, o]: free[i + o]
-    edge = np.ascontiguousarray(window[:, grid.offsets])  # (C, _ROW): is that neighbour free
-    edge &= grid.inside
-    edge &= free[:, None]
-    kept = np.flatnonzero(edge)
-    # Entries per row: a row's _ROW flags are two words of 0/1 bytes; times 0x0101... sums the
-    # bytes into the top one.
-    words = edge.view(np.uint64)
-    ones, top = np.uint64(0x0101010101010101), np.uint64(56)
-    count = (((words[:, 0] * ones) >> top) + ((words[:, 1] * ones) >> top)).astype(np.int64)
-    count[start] += len(first)
-    indptr = np.zeros(c + 1, np.int32)  # the index dtype csr_matrix picks at this size
-    indptr[1:] = np.cumsum(count)
-    at = int(indptr[start])  # where the start's row goes (its grid edges are all masked out)
-    indices = np.empty(len(kept) + len(first), np.int32)
-    data = np.empty(len(kept) + len(first))
-    grid.cols.take(kept[:at], out=indices[:at])
-    grid.lengths.take(kept[:at], out=data[:at])
-    indices[at : at + len(first)] = first
-    data[at : at + len(first)] = first_length
-    grid.cols.take(kept[at:], out=indices[at + len(first) :])
-    grid.lengths.take(kept[at:], out=data[at + len(first) :])
-    graph = csr_matrix((data, indices, indptr), shape=(c, c))
-    return dijkstra(graph, directed=False, indices=start, return_predecessors=True)
+    between free cells plus the edges (start, first) of length `first_length`, ties included
+    (agent/guide_kernels.py, compiled). `free[start]` must be False (the start's edges are `first`)."""
+    return guide_kernels.shortest_paths(
+        np.ascontiguousarray(free, bool),
+        grid.n,
+        grid.steps,
+        grid.step_lengths,
+        int(start),
+        np.ascontiguousarray(first, np.int64),
+        np.ascontiguousarray(first_length, float),
+    )

@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 import agent.scan_guide as sg
@@ -18,7 +16,6 @@ from launch.benchmarks.scan_guide import (
     RefScanGuide,
     forest,
     random_calls,
-    ref_grid,
     ref_guide,
     ref_segments_clear,
     scan,
@@ -89,45 +86,6 @@ def test_cells_near_is_the_trees_answer_ties_included(radius):
         tree = cKDTree(points)
         expected = np.isfinite(tree.query(grid.centres, distance_upper_bound=radius)[0])
         assert np.array_equal(sg._cells_near(points, radius, grid, lambda tree=tree: tree), expected)
-
-
-def test_the_graph_is_the_csr_matrix_of_the_edge_list():
-    """_shortest_paths's CSR arrays are csr_matrix((data, (row, col)))'s, and dijkstra agrees."""
-    grid = sg._tables(19, 0.5)
-    centres, src, dst, length, _ = ref_grid(19, 0.5)
-    rng = np.random.default_rng(5)
-    original = sg.dijkstra
-    for _ in range(15):
-        free = rng.random(len(centres)) < rng.uniform(0.0, 1.0)
-        start = len(centres) // 2
-        free[start] = False
-        first = np.flatnonzero(free & (grid.norms <= 1.0))
-        first = first[rng.random(len(first)) < 0.7]
-        first_length = np.linalg.norm(centres[first], axis=1)
-        ok = free[src] & free[dst]
-        expected = csr_matrix(
-            (
-                np.concatenate([length[ok], first_length]),
-                (np.concatenate([src[ok], np.full(first.size, start)]), np.concatenate([dst[ok], first])),
-            ),
-            shape=(len(centres),) * 2,
-        )
-        graphs = []
-
-        def spy(graph, graphs=graphs, **kw):
-            graphs.append(graph)
-            return original(graph, **kw)
-
-        sg.dijkstra = spy
-        try:
-            cost, pred = sg._shortest_paths(grid, free, start, first, first_length)
-        finally:
-            sg.dijkstra = original
-        for name in ("indptr", "indices", "data"):
-            mine, theirs = getattr(graphs[0], name), getattr(expected, name)
-            assert mine.dtype == theirs.dtype and np.array_equal(mine, theirs), name
-        ref_cost, ref_pred = dijkstra(expected, directed=False, indices=start, return_predecessors=True)
-        assert np.array_equal(cost, ref_cost) and np.array_equal(pred, ref_pred)
 
 
 def test_in_sight_is_the_two_segment_checks_ties_included():
