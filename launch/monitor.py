@@ -5,7 +5,8 @@ subscribe-only credentials; `--connect ENDPOINT` alone reaches an --insecure run
 
 Subscribes to swarm/** (world poses and events, every agent's trajectories and layer messages)
 and prints a refreshing table: per agent its position, speed, last plan's age and status, and the
-message rates. It publishes nothing, so any number of monitors can watch one run.
+message rates. It publishes nothing, so any number of monitors can watch one run, and takes no
+network-fault flags (faults are launch/swarm.py's, for the run's own processes).
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ import numpy as np
 from comms import keys
 from comms.bus import Bus
 from comms.exit import run_then_exit
-from comms.session import ZenohOptions, add_zenoh_args
+from comms.session import ZenohOptions
+from launch.viewing.attach import add_watcher_args
 
 
 class SwarmView:
@@ -103,7 +105,7 @@ class SwarmView:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="launch/monitor.py", description=__doc__)
-    add_zenoh_args(parser)
+    add_watcher_args(parser)
     parser.add_argument("--period", type=float, default=0.5, help="refresh period, s")
     parser.add_argument(
         "--once",

@@ -29,7 +29,8 @@ import time
 from comms.exit import run_then_exit
 from comms.recording import RecordingError
 from comms.replay import PACES, Player
-from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions, add_zenoh_args
+from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions
+from launch.viewing.attach import add_watcher_args
 from launch.viewing.options import add_viewer_args, make_viz
 from launch.viewing.recorded import recorded_run_info, view_recording
 from launch.viewing.rerun_stream import VizUnavailable, close_stream
@@ -84,7 +85,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="write the run as an MCAP file Foxglove draws (its schemas, sim-time stamps) instead of"
         " publishing it (the 'foxglove' extra)",
     )
-    add_zenoh_args(parser)  # without --connect: our own router, listening on the first --listen
+    add_watcher_args(parser)  # without --connect: our own router, listening on the first --listen
     add_viewer_args(parser)
     args = parser.parse_args(argv)
     viewer_flags = [

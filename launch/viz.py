@@ -35,7 +35,8 @@ import sys
 import threading
 
 from comms.exit import run_then_exit
-from comms.session import ZenohOptions, add_zenoh_args
+from comms.session import ZenohOptions
+from launch.viewing.attach import add_watcher_args
 from launch.viewing.live import view_live
 from launch.viewing.options import add_viewer_args, make_viz
 from launch.viewing.rerun_stream import VizUnavailable, close_stream
@@ -45,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="launch/viz.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    add_zenoh_args(parser)
+    add_watcher_args(parser)
     add_viewer_args(parser)
     parser.add_argument(
         "--duration",
