@@ -289,6 +289,27 @@ def test_a_recording_replays_into_an_rrd_with_every_layer(recording, tmp_path, c
 
 
 @needs_rerun
+def test_a_recording_without_run_metadata_needs_the_geometry_flags(tmp_path, capsys):
+    path = tmp_path / "bare.mcap"  # as python -m comms.recorder writes one: no run metadata
+    with RecordingWriter(path) as w:
+        for kind, key, msg in run_messages():
+            w.add(key, codec.encode(kind, msg))
+    out = tmp_path / "view.rrd"
+    assert replay.main([str(path), "--viz", "--save", str(out)]) == 2
+    assert "give --scenario FILE, or --comm-radius and --radius" in capsys.readouterr().err
+    assert not out.exists()
+    argv = [
+        str(path),
+        "--viz",
+        "--save",
+        str(out),
+        "--scenario",
+        str(ROOT / "scenarios" / "empty-crossing.yaml"),
+    ]
+    assert replay.main(argv) == 0 and rrd_rows(out)["/world/drones"] == TICKS
+
+
+@needs_rerun
 def test_until_stops_the_view_at_that_sim_time(recording, tmp_path):
     out = tmp_path / "view.rrd"
     assert replay.main([str(recording), "--viz", "--save", str(out), "--until", str(1.5 / 15)]) == 0
