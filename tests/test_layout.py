@@ -200,9 +200,7 @@ BENCHMARKS_HOME = ROOT / "launch" / "benchmarks"
 BENCH_ENTRY_POINT = ROOT / "launch" / "bench.py"
 # Benchmark modules still outside the home, each waiting on its folder's rework: they may only leave
 # this list (and must then be gone from their old place).
-BENCHMARKS_TO_MOVE = {
-    "agent/policy/benchmarks.py",  # the policy section's bench_policy / bench_memory
-}
+BENCHMARKS_TO_MOVE: set[str] = set()
 
 
 def test_benchmark_modules_live_only_under_launch_benchmarks() -> None:

@@ -49,7 +49,7 @@ def sections() -> dict[str, Callable[[], dict]]:
     def policy() -> dict:
         import numpy as np
 
-        from agent.policy.benchmarks import bench_memory, bench_policy
+        from launch.benchmarks.policy import bench_memory, bench_policy
         from launch.benchmarks.world import scan_point_counts
 
         # The must-show's second point count: what the default scene's LiDAR returns (median).

@@ -1,6 +1,6 @@
 """Speed and memory of the learned planner as one drone runs it: `bench_policy()` (latency of a full
 plan, network FLOPs against the machine's single-thread sgemm rate, per-stage breakdown, saliency
-cost) and `bench_memory()` (PSS of a fresh agent-like process). `python -m agent.policy.benchmarks`.
+cost) and `bench_memory()` (PSS of a fresh agent-like process). `launch/bench.py --only policy`.
 
 Weights are random (a trained network does the same arithmetic); the QP is agent/projection.py's (ProxQP)
 or agent/projection_daqp.py's (DAQP).
@@ -382,7 +382,3 @@ def bench_memory(
         "goal_forked_pss<=100MiB": worst_forked is not None and worst_forked <= 100.0,
         "n_plans": n_plans,
     }
-
-
-if __name__ == "__main__":
-    print(json.dumps({"policy": bench_policy(), "memory": bench_memory()}, indent=2))

@@ -3,14 +3,25 @@ not asserted)."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 import pytest
 import torch
 
-from agent.policy.benchmarks import analytic_flops, bench_memory, bench_policy, network_flops
 from agent.policy.config import default_config
 from agent.policy.features import build_observation
 from agent.policy.model import PolicyNet
+from launch.benchmarks.policy import analytic_flops, bench_memory, bench_policy, network_flops
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread() -> Iterator[None]:
+    """One torch thread, as an agent runs (tests/agent/policy/conftest.py says why), then restored."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 @pytest.mark.parametrize(
