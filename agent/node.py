@@ -170,7 +170,7 @@ class PrivilegedFeed:
     Real time: delivered as they arrive. Sim time, so that a seed gives one result: before `infer`
     the planner gets this tick's obstacles and every trajectory of earlier ticks; before `project`
     (MADER's check-recheck) the trajectories of this tick from the lower-id drones, in id order.
-    That is the order agent/inprocess.py uses too."""
+    That is the order launch/evaluation/inprocess.py uses too."""
 
     def __init__(
         self,

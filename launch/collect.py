@@ -1,7 +1,8 @@
 """`python launch/collect.py --seeds 0-19 --out data/forest-d10-n8`: the imitation data set.
 
 Flies the privileged expert (MADER-style, unlimited budget, as the paper's data source) in process
-(agent/inprocess.py: the runtime's sim-time semantics, no Zenoh) over the given seeds of a scenario
+(launch/evaluation/inprocess.py: the runtime's sim-time semantics, no Zenoh) over the given seeds of a
+scenario
 (default: the paper's training setting, scenarios/forest-d10-n8.yaml), with the LiDAR on, and
 records at every tick, for every flying drone, its scan, state, goal and the expert's trajectory
 from that instant, plus `--random` random feasible trajectories from its state labelled by
@@ -27,7 +28,6 @@ import numpy as np
 
 from agent.corridor import CorridorConfig
 from agent.expert.config import GUIDANCE_SCOPES, ExpertConfig
-from agent.inprocess import run_inprocess
 from agent.planners.base import DroneConfig, Plan, ScanInput
 from agent.planners.dagger import DaggerPlanner
 from agent.planners.expert import ExpertPlanner
@@ -38,6 +38,7 @@ from agent.policy.safe_set import SafeSetLabeller, cloud_without_self, joint_clo
 from agent.policy.training import end_point_angles
 from agent.projection import Projector
 from comms.ranges import parse_ranges
+from launch.evaluation.inprocess import run_inprocess
 from launch.evaluation.progress import progress_bar, progress_line
 from world.scenarios import ScenarioError, expand, load_scenario
 from world.sim import World

@@ -1,5 +1,6 @@
 """`python launch/evaluate.py --scenario FILE --seeds 0-9 [--planner learned|direct|expert]
-[--checkpoint PT] [--n 8] [--budget-s X] [--json]`: fly a planner in process (agent/inprocess.py: the
+[--checkpoint PT] [--n 8] [--budget-s X] [--json]`: fly a planner in process
+(launch/evaluation/inprocess.py: the
 sim-time runtime's tick order, no Zenoh, fast) over seeds and report, per seed, success, collisions,
 travel times and replan latency, then the success rate and the mean travel time of the agents that
 reached their goals. The planner and its settings default as `launch/swarm.py --sim-time` flies them

@@ -1,7 +1,7 @@
 """`python launch/saliency_failure.py --checkpoint PT --seed S [--out FILE.png]`: look at one failure of
 a learned planner with PointBackProp (the paper's Algorithm 1, agent/policy/saliency.py).
 
-Flies the seed in process (agent/inprocess.py; the learned planner's flags and defaults as
+Flies the seed in process (launch/evaluation/inprocess.py; the learned planner's flags and defaults as
 `evaluate.py --planner learned` takes them: agent/planners/settings.py), takes the first drone
 that collides, and at the tick before its collision draws, from above and from the side: its scan with
 each point's saliency as opacity, the obstacle it then hit, the trajectory it committed and the
@@ -19,11 +19,11 @@ from typing import Any
 
 import numpy as np
 
-from agent.inprocess import run_inprocess
 from agent.planners.base import DroneConfig
 from agent.planners.settings import add_planner_args, settings_from_args
 from agent.policy.saliency import scan_saliency
 from comms.trajectory import control_points_from_q
+from launch.evaluation.inprocess import run_inprocess
 from world.collisions import ObstacleGeometry
 from world.scenarios import expand, load_scenario
 

@@ -22,11 +22,11 @@ from typing import Any
 
 import numpy as np
 
-from agent.inprocess import run_inprocess
 from agent.planners.base import DroneConfig
 from agent.planners.settings import PlannerSettings, add_planner_args, settings_from_args
 from agent.policy.saliency import scan_saliency
 from comms.trajectory import control_points_from_q
+from launch.evaluation.inprocess import run_inprocess
 from world.collisions import ObstacleGeometry
 from world.scenarios import Obstacle, Scenario, expand, load_scenario
 

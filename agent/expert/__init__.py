@@ -1,7 +1,8 @@
 """The privileged MADER-style expert (Tordesillas & How, 2021), the paper's data source and baseline:
 grown hulls of obstacles and committed trajectories (`hulls`), a sampling search for a first guess
 (`search`), separating planes + QP alternation (`qp`, `core`), all world-frame and messaging-free.
-`agent/planners/expert.py` wraps it as the `expert` planner; `agent/inprocess.py` flies it without Zenoh.
+`agent/planners/expert.py` wraps it as the `expert` planner; `launch/evaluation/inprocess.py` flies
+it without Zenoh.
 """
 
 from agent.expert.config import ExpertConfig, default_config

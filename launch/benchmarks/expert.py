@@ -11,9 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from agent.inprocess import run_inprocess
 from agent.planners.base import DroneConfig
 from agent.planners.expert import ExpertPlanner
+from launch.evaluation.inprocess import run_inprocess
 from world.scenarios import expand, load_scenario
 
 FOREST = Path(__file__).resolve().parents[2] / "scenarios" / "forest-d10-n8.yaml"

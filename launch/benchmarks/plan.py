@@ -20,9 +20,9 @@ def bench_shipped_plan(
     REAL_TIME_QP); gnn_layers: `--gnn-layers` (real time: numpy, REAL_TIME_GNN_LAYERS)."""
     import functools
 
-    from agent.inprocess import run_inprocess
     from agent.planners import DroneConfig
     from agent.planners.settings import resolve
+    from launch.evaluation.inprocess import run_inprocess
     from launch.swarm import ROOT
     from world.scenarios import expand, load_scenario
 

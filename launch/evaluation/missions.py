@@ -1,4 +1,5 @@
-"""Missions flown in process (agent/inprocess.py: the sim-time runtime's tick order, no Zenoh, fast) over
+"""Missions flown in process (launch/evaluation/inprocess.py: the sim-time runtime's tick order, no
+Zenoh, fast) over
 seeds: one mission's report line, and `evaluate`, the sweep behind launch/evaluate.py and training's
 checks (each drone's planner is its PlannerSettings' build, in sim time)."""
 
@@ -14,9 +15,9 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from agent.inprocess import run_inprocess
 from agent.planners.base import DroneConfig
 from agent.planners.settings import PlannerSettings
+from launch.evaluation.inprocess import run_inprocess
 from launch.evaluation.progress import progress_bar, progress_line
 from world.scenarios import Scenario, expand, load_scenario
 from world.sim import write_result

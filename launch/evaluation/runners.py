@@ -18,7 +18,7 @@ from typing import Any
 
 import yaml
 
-from agent.inprocess import run_inprocess
+from launch.evaluation.inprocess import run_inprocess
 from world.scenarios import ExpandedScenario, expand, scenario_to_dict
 
 ROOT = Path(__file__).resolve().parents[2]

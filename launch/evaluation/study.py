@@ -1,6 +1,7 @@
 """The paper's success-rate and travel-time study (Sec. EXPERIMENTS, Fig. "success rate"): planners flown
 over the number of drones at 10 % density and over the obstacle density at 8 drones, in forest and
-corridor scenes, in process (agent/inprocess.py; each row's planner resolved as `swarm.py --sim-time`
+corridor scenes, in process (launch/evaluation/inprocess.py; each row's planner resolved as
+`swarm.py --sim-time`
 resolves it, agent/planners/settings.py).
 
 `python launch/evaluate.py --protocol paper|quick --planners ... --out DIR` dispatches here. DIR gets

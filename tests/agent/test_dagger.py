@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.inprocess import run_inprocess
 from agent.planners.dagger import DaggerPlanner
 from agent.planners.direct import DirectPlanner
 from agent.planners.expert import ExpertPlanner
+from launch.evaluation.inprocess import run_inprocess
 
 sys.path.insert(0, str(Path(__file__).parent / "expert"))
 from expert_test_helpers import DRONE, scenario  # noqa: E402

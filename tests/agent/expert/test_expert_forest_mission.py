@@ -6,8 +6,8 @@ from pathlib import Path
 import pytest
 from expert_test_helpers import DRONE
 
-from agent.inprocess import run_inprocess
 from agent.planners.expert import ExpertPlanner
+from launch.evaluation.inprocess import run_inprocess
 from world.scenarios import expand, load_scenario
 
 SCENARIOS = Path(__file__).resolve().parents[3] / "scenarios"

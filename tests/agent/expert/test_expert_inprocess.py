@@ -1,15 +1,16 @@
-"""Missions flown in process (agent/inprocess.py) with the expert, and the guidance around obstacles."""
+"""Missions flown in process (launch/evaluation/inprocess.py) with the expert, and the guidance around
+obstacles."""
 
 import numpy as np
 import pytest
 from expert_test_helpers import DRONE, obstacles_msg, scenario
 
 from agent.expert.guidance import Guidance
-from agent.inprocess import run_inprocess
 from agent.planners.base import Inference, Plan
 from agent.planners.direct import DirectPlanner
 from agent.planners.expert import ExpertPlanner
 from comms.messages import PlanStatus
+from launch.evaluation.inprocess import run_inprocess
 
 
 def test_two_drones_pass_a_pillar_and_each_other_without_collision():
