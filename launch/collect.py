@@ -236,7 +236,12 @@ def _collect_one(args: tuple[CollectConfig, int]) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="launch/collect.py", description=__doc__)
-    parser.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO)
+    parser.add_argument(
+        "--scenario",
+        type=Path,
+        default=DEFAULT_SCENARIO,
+        help="scenario YAML the missions are drawn from (default: scenarios/forest-d10-n8.yaml)",
+    )
     parser.add_argument("--seeds", default="0-19", help="e.g. 0-19 or 0,3,5-7")
     parser.add_argument("--out", type=Path, required=True, help="folder for the mission files")
     parser.add_argument("--random", type=int, default=35, help="random labelled trajectories per sample")

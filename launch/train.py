@@ -1,4 +1,4 @@
-"""`python launch/train.py --data data/forest-d10-n8 --out models/forest-d10-n8.pt`: train the policy.
+"""`python launch/train.py --data data/forest-d10-n8 --out my-model.pt`: train the policy.
 
 Behavioural cloning on the missions `launch/collect.py` wrote (agent/policy/training.py: the paper's
 losses, Adam 1e-3, 200 epochs of which the first 50 without the QP layer). The network's limits,
