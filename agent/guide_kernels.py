@@ -45,6 +45,53 @@ def _take_in_order(cost: np.ndarray, cell: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
+def _padded(free: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The n^3 grid padded by one blocked cell each side: (open (P,) bool: free cells, the unpadded
+    index (P,) of each padded cell). A padded index orders cells as the unpadded one does."""
+    wp = n + 2
+    open_p = np.zeros(wp**3, np.bool_)
+    unpadded = np.full(wp**3, -1, np.int64)
+    for i in range(n):
+        for j in range(n):
+            row, row_p = (i * n + j) * n, ((i + 1) * wp + j + 1) * wp + 1
+            for k in range(n):
+                open_p[row_p + k] = free[row + k]
+                unpadded[row_p + k] = row + k
+    return open_p, unpadded
+
+
+@njit(cache=True, nogil=True)
+def _queue(
+    v: int,
+    total: float,
+    cost: np.ndarray,
+    head: np.ndarray,
+    nxt: np.ndarray,
+    prv: np.ndarray,
+    width: float,
+) -> bool:
+    """Set cell v's cost to `total` and list it in that cost's bucket, out of the one it was in; True if
+    it was in none (newly queued)."""
+    ring = head.size
+    old = cost[v]
+    queued_before = old < np.inf
+    if queued_before:
+        if prv[v] >= 0:
+            nxt[prv[v]] = nxt[v]
+        else:
+            head[int(old / width) % ring] = nxt[v]
+        if nxt[v] >= 0:
+            prv[nxt[v]] = prv[v]
+    cost[v] = total
+    slot = int(total / width) % ring
+    nxt[v], prv[v] = head[slot], -1
+    if head[slot] >= 0:
+        prv[head[slot]] = v
+    head[slot] = v
+    return not queued_before
+
+
+@njit(cache=True, nogil=True)
 def shortest_paths(
     free: np.ndarray,
     n: int,
@@ -60,82 +107,50 @@ def shortest_paths(
     first_length[m] > 0: agent/scan_guide.py `_shortest_paths`'s graph and answer. free[start] must be
     False (the start joins the grid only through `first`).
 
-    The grid is padded by one blocked cell each side, so a neighbour is one add away; the padded index
-    orders cells as the unpadded one does, so scipy's tie rule holds on either. The queue is a ring of
-    buckets narrower than the shortest edge (Dial's), each a linked list of the cells it holds: a cell
-    leaving bucket b only reaches cells of later buckets, so a bucket's cells are final when it is
-    opened, and they are taken in scipy's order by sorting that bucket alone."""
-    c = n * n * n
-    wp = n + 2
-    cp = wp * wp * wp
-    cost = np.full(c, np.inf)
-    pred = np.full(c, NO_PREDECESSOR, np.int32)
+    On the padded grid (_padded) a neighbour is one add away. The queue is a ring of buckets narrower
+    than the shortest edge (Dial's), each a linked list of the cells it holds: a cell leaving bucket b
+    only reaches cells of later buckets, so a bucket's cells are final when it is opened, and they are
+    taken in scipy's order by sorting that bucket alone."""
+    cost = np.full(n**3, np.inf)
+    pred = np.full(n**3, NO_PREDECESSOR, np.int32)
     cost[start] = 0.0
     if first.size == 0:
         return cost, pred
-    shortest, longest = lengths.min(), lengths.max()
-    for m in range(first.size):
-        shortest = min(shortest, first_length[m])
-        longest = max(longest, first_length[m])
+    shortest = min(lengths.min(), first_length.min())
     if not shortest > 0:
         raise ValueError("guide search: every edge must be longer than zero")
     width = 0.75 * shortest
-    ring = int(longest / width) + 3  # a queued cost lies within `longest` of the bucket being opened
+    # A queued cost lies within the longest edge of the bucket being opened: the ring's size.
+    head = np.full(int(max(lengths.max(), first_length.max()) / width) + 3, -1, np.int64)
 
-    cost_p = np.full(cp, np.inf)
-    came = np.full(cp, -1, np.int64)  # the direction (index into step) a cell was reached by
-    open_p = np.zeros(cp, np.bool_)  # free and not yet taken from the queue
-    unpadded = np.empty(cp, np.int64)
-    for i in range(n):
-        for j in range(n):
-            row, row_p = (i * n + j) * n, ((i + 1) * wp + j + 1) * wp + 1
-            for k in range(n):
-                open_p[row_p + k] = free[row + k]
-                unpadded[row_p + k] = row + k
+    wp = n + 2
+    open_p, unpadded = _padded(free, n)
     ne = steps.shape[0]
-    step = np.empty(2 * ne, np.int64)  # padded
-    step_c = np.empty(2 * ne, np.int64)  # unpadded
+    step = np.empty(2 * ne, np.int64)  # both ways, on the padded grid
     length = np.empty(2 * ne)
     for e in range(ne):
         step[e] = (steps[e, 0] * wp + steps[e, 1]) * wp + steps[e, 2]
-        step_c[e] = (steps[e, 0] * n + steps[e, 1]) * n + steps[e, 2]
-        step[ne + e], step_c[ne + e] = -step[e], -step_c[e]
+        step[ne + e] = -step[e]
         length[e] = length[ne + e] = lengths[e]
+    cost_p = np.full(wp**3, np.inf)
+    nxt = np.empty(wp**3, np.int64)
+    prv = np.empty(wp**3, np.int64)
+    came = np.full(wp**3, -1, np.int64)  # the direction (index into step) a cell was last reached by
 
-    head = np.full(ring, -1, np.int64)
-    nxt = np.empty(cp, np.int64)
-    prv = np.empty(cp, np.int64)
-    from_start = np.zeros(cp, np.bool_)  # reached by an edge from the start
-
+    queued = 0
     for m in range(first.size):  # the start leaves the queue first, alone (cost 0)
-        cell = first[m]
-        i, rest = divmod(cell, n * n)
+        i, rest = divmod(first[m], n * n)
         j, k = divmod(rest, n)
         v = ((i + 1) * wp + j + 1) * wp + k + 1
-        total = first_length[m]
-        if total < cost_p[v]:
-            if cost_p[v] < np.inf:  # listed already (a cell named twice): unlink it
-                if prv[v] >= 0:
-                    nxt[prv[v]] = nxt[v]
-                else:
-                    head[int(cost_p[v] / width) % ring] = nxt[v]
-                if nxt[v] >= 0:
-                    prv[nxt[v]] = prv[v]
-            cost_p[v] = total
-            from_start[v] = True
-            slot = int(total / width) % ring
-            nxt[v], prv[v] = head[slot], -1
-            if head[slot] >= 0:
-                prv[head[slot]] = v
-            head[slot] = v
-    queued = first.size
-    taken = np.empty(cp, np.int64)  # padded cells in the order they left the queue
-    batch_cost = np.empty(cp)
-    batch_cell = np.empty(cp, np.int64)
+        if first_length[m] < cost_p[v]:
+            queued += _queue(v, first_length[m], cost_p, head, nxt, prv, width)
+    taken = np.empty(wp**3, np.int64)  # padded cells in the order they left the queue
+    batch_cost = np.empty(wp**3)
+    batch_cell = np.empty(wp**3, np.int64)
     n_taken = 0
     bucket = 0
     while queued > 0:
-        slot = bucket % ring
+        slot = bucket % head.size
         bucket += 1
         m = 0
         v = head[slot]
@@ -144,43 +159,23 @@ def shortest_paths(
             batch_cost[m], batch_cell[m] = cost_p[v], v
             m += 1
             v = nxt[v]
-        if m == 0:
-            continue
         queued -= m
         for i in _take_in_order(batch_cost[:m], batch_cell[:m]):
             v = batch_cell[i]
-            here = batch_cost[i]
             open_p[v] = False
             taken[n_taken] = v
             n_taken += 1
             for d in range(2 * ne):
                 w = v + step[d]
                 if open_p[w]:
-                    total = here + length[d]
-                    old = cost_p[w]
-                    if total < old:
-                        if old < np.inf:  # move it out of its bucket
-                            if prv[w] >= 0:
-                                nxt[prv[w]] = nxt[w]
-                            else:
-                                head[int(old / width) % ring] = nxt[w]
-                            if nxt[w] >= 0:
-                                prv[nxt[w]] = prv[w]
-                        else:
-                            queued += 1
-                        cost_p[w] = total
+                    total = batch_cost[i] + length[d]
+                    if total < cost_p[w]:
+                        queued += _queue(w, total, cost_p, head, nxt, prv, width)
                         came[w] = d
-                        from_start[w] = False
-                        slot = int(total / width) % ring
-                        nxt[w], prv[w] = head[slot], -1
-                        if head[slot] >= 0:
-                            prv[head[slot]] = w
-                        head[slot] = w
     for t in range(n_taken):  # back to unpadded cells
         v = taken[t]
-        cell = unpadded[v]
-        cost[cell] = cost_p[v]
-        pred[cell] = start if from_start[v] else unpadded[v - step[came[v]]]
+        cost[unpadded[v]] = cost_p[v]
+        pred[unpadded[v]] = start if came[v] < 0 else unpadded[v - step[came[v]]]
     return cost, pred
 
 
