@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 import torch
@@ -119,7 +119,16 @@ def state_vector(
     )
 
 
-def build_observation(
+class PresentInputs(NamedTuple):
+    """build_observation's numbers without the padding: what the runtime feeds the network."""
+
+    points: np.ndarray  # (n, 3) float32, n <= n_points: the present points / R, in slot order
+    state: np.ndarray  # (13,) float32
+    n_dropped: int
+    n_truncated: int
+
+
+def present_inputs(
     scan_points: ArrayLike,
     velocity: ArrayLike,
     acceleration: ArrayLike,
@@ -127,8 +136,9 @@ def build_observation(
     goal_rel: ArrayLike,
     config: PolicyConfig,
     points_frame: Literal["world", "body"] = "world",
-) -> Observation:
-    """Features of one drone at one tick (see the module docstring for frames and units)."""
+) -> PresentInputs:
+    """build_observation's points (the present ones only, no padded slots) and state: the same
+    numbers, bit for bit, without the n_points-slot arrays."""
     pts = np.asarray(scan_points, dtype=np.float64)
     if pts.size == 0:
         pts = pts.reshape(0, 3)
@@ -148,19 +158,35 @@ def build_observation(
         # Stable sort: among equal distances the scan order decides, so the result is reproducible.
         keep = np.argsort(np.einsum("ij,ij->i", pts, pts), kind="stable")[: config.n_points]
         pts = pts[np.sort(keep)]
-    n = pts.shape[0]
-    points = np.zeros((config.n_points, 3), dtype=np.float32)
-    np.multiply(pts, 1.0 / config.R, out=points[:n], casting="same_kind")
-    mask = np.zeros(config.n_points, dtype=bool)
-    mask[:n] = True
+    points = np.empty((pts.shape[0], 3), dtype=np.float32)
+    np.multiply(pts, 1.0 / config.R, out=points, casting="same_kind")
     state = state_vector(velocity, acceleration, quaternion, goal_rel, config).astype(np.float32)
     assert state.shape == (STATE_SIZE,)
+    return PresentInputs(points, state, n_dropped, n_truncated)
+
+
+def build_observation(
+    scan_points: ArrayLike,
+    velocity: ArrayLike,
+    acceleration: ArrayLike,
+    quaternion: ArrayLike,
+    goal_rel: ArrayLike,
+    config: PolicyConfig,
+    points_frame: Literal["world", "body"] = "world",
+) -> Observation:
+    """Features of one drone at one tick (see the module docstring for frames and units)."""
+    present = present_inputs(scan_points, velocity, acceleration, quaternion, goal_rel, config, points_frame)
+    n = present.points.shape[0]
+    points = np.zeros((config.n_points, 3), dtype=np.float32)
+    points[:n] = present.points
+    mask = np.zeros(config.n_points, dtype=bool)
+    mask[:n] = True
     return Observation(
         points=torch.from_numpy(points),
         mask=torch.from_numpy(mask),
-        state=torch.from_numpy(state),
-        n_dropped=n_dropped,
-        n_truncated=n_truncated,
+        state=torch.from_numpy(present.state),
+        n_dropped=present.n_dropped,
+        n_truncated=present.n_truncated,
     )
 
 

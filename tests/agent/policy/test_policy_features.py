@@ -10,6 +10,7 @@ from agent.policy.config import default_config
 from agent.policy.features import (
     build_observation,
     canonical_quaternion,
+    present_inputs,
     quaternion_to_matrix,
     stack_observations,
 )
@@ -65,6 +66,22 @@ def test_too_many_points_keeps_the_nearest() -> None:
     dist = np.linalg.norm(pts, axis=1)
     kept = np.sort(np.linalg.norm(o.points.numpy() * 4.0, axis=1))
     np.testing.assert_allclose(kept, np.sort(dist)[:32], rtol=1e-5)
+
+
+@pytest.mark.parametrize("n_points", [0, 5, 32, 100])
+@pytest.mark.parametrize("frame", ["world", "body"])
+def test_present_inputs_are_the_observations_present_slots_bit_for_bit(n_points: int, frame: str) -> None:
+    rng = np.random.default_rng(n_points)
+    pts = rng.normal(size=(n_points, 3)) * 3
+    if n_points:
+        pts[0, 1] = np.nan  # dropped by both
+    args = (pts, rng.normal(size=3), rng.normal(size=3), rng.normal(size=4), rng.normal(size=3) * 9, CFG)
+    o = build_observation(*args, points_frame=frame)
+    p = present_inputs(*args, points_frame=frame)
+    assert p.points.dtype == p.state.dtype == np.float32 and p.points.shape == (o.n_valid, 3)
+    np.testing.assert_array_equal(p.points, o.points.numpy()[: o.n_valid])
+    np.testing.assert_array_equal(p.state, o.state.numpy())
+    assert (p.n_dropped, p.n_truncated) == (o.n_dropped, o.n_truncated)
 
 
 def test_world_frame_points_are_not_rotated_body_frame_points_are() -> None:
