@@ -39,6 +39,13 @@ _BINDING_TOLERANCE = 1e-4
 # largest such multiplier of a cold solve was 6e-8; those of the warm solves it caught, 1e-5 to 1.
 _MULTIPLIER_TOLERANCE = 1e-6
 _COMPLEMENTARITY_SLACK = 1e-3
+# `tuned=True` (ProxQP in real time, `make_projector`): every problem on the PrimalDualLDLT backend, which
+# proxsuite's Automatic choice takes only up to about 100 rows (so not for the corridor's 116 to 228),
+# and the duality gap checked, which proxsuite 0.8 does not do by default: small primal and dual
+# residuals alone let it stop away from the optimum (see `_solve`). Faster per call and closer to the
+# optimum on recorded flights: the figures, their date, commit and CPU are in docs/benchmarks.md,
+# "The projection's QP solvers".
+_TUNED_BACKEND = proxsuite.proxqp.dense.DenseBackend.PrimalDualLDLT
 
 
 @dataclass(frozen=True)
@@ -119,8 +126,18 @@ def _check_vector(name: str, value: np.ndarray, size: int) -> np.ndarray:
     return value
 
 
-def _new_qp(n: int, n_eq: int, n_in: int, eps_abs: float) -> proxsuite.proxqp.dense.QP:
-    qp = proxsuite.proxqp.dense.QP(n, n_eq, n_in)
+def _new_qp(n: int, n_eq: int, n_in: int, eps_abs: float, tuned: bool = False) -> proxsuite.proxqp.dense.QP:
+    """A problem with the projection's settings; `tuned`: Projector's option of that name (the
+    backend and the duality-gap check, _TUNED_BACKEND); without it the settings sim time has always
+    had (the defaults' backend choice, no gap check)."""
+    if tuned:
+        dense = proxsuite.proxqp.dense
+        qp = dense.QP(n, n_eq, n_in, False, dense.HessianType.Dense, _TUNED_BACKEND)
+        qp.settings.check_duality_gap = True
+        qp.settings.eps_duality_gap_abs = eps_abs
+        qp.settings.eps_duality_gap_rel = 0.0
+    else:
+        qp = proxsuite.proxqp.dense.QP(n, n_eq, n_in)
     qp.settings.eps_abs = eps_abs
     qp.settings.eps_rel = 0.0
     # Feasible problems were reported infeasible with the default 1e-4 (about 1 in 16) and still with
@@ -151,9 +168,11 @@ def _solve(
     qp: proxsuite.proxqp.dense.QP, rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 ) -> np.ndarray | None:
     """Solve warm when a previous result exists, cold otherwise; None unless solved. `rows`, the
-    problem's (C, l, u), lets a warm solution be checked (`_misplaced_multipliers`)."""
+    problem's (C, l, u), lets a warm solution be checked (`_misplaced_multipliers`). A tuned
+    problem's infeasibility report is checked (`_confirm_infeasible`)."""
     guess = proxsuite.proxqp.InitialGuess
     solved = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+    infeasible = proxsuite.proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE
     # proxsuite 0.8 segfaults when asked to warm start a freshly initialised problem, so the first
     # solve after init is cold (NO_INITIAL_GUESS, set by _new_qp).
     qp.solve()
@@ -170,7 +189,34 @@ def _solve(
         qp.settings.initial_guess = guess.NO_INITIAL_GUESS
         qp.solve()
     qp.settings.initial_guess = guess.WARM_START_WITH_PREVIOUS_RESULT
-    return np.array(qp.results.x) if qp.results.info.status == solved else None
+    if qp.results.info.status == solved:
+        return np.array(qp.results.x)
+    if qp.settings.check_duality_gap and qp.results.info.status == infeasible:
+        return _confirm_infeasible(qp)
+    return None
+
+
+def _confirm_infeasible(qp: proxsuite.proxqp.dense.QP) -> np.ndarray | None:
+    """A tuned problem's infeasibility report checked by the same problem on the PrimalLDLT backend,
+    set up afresh: ProxQP misreports some feasible corridor problems as infeasible whatever the
+    backend, PrimalDualLDLT on more of them than PrimalLDLT (docs/benchmarks.md, "The projection's
+    QP solvers"). The check's iterations are not counted in the problem's results. Its solution or
+    None."""
+    dense, m = proxsuite.proxqp.dense, qp.model
+    check = dense.QP(m.dim, m.n_eq, m.n_in, False, dense.HessianType.Dense, dense.DenseBackend.PrimalLDLT)
+    for name in ("eps_abs", "eps_rel", "eps_primal_inf", "max_iter", "verbose", "check_duality_gap"):
+        setattr(check.settings, name, getattr(qp.settings, name))
+    check.settings.eps_duality_gap_abs = qp.settings.eps_duality_gap_abs
+    check.settings.eps_duality_gap_rel = qp.settings.eps_duality_gap_rel
+    check.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+    eq = (m.A, m.b) if m.n_eq else (None, None)
+    check.init(m.H, m.g, *eq, m.C, m.l, m.u)
+    check.solve()
+    return (
+        np.array(check.results.x)
+        if check.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+        else None
+    )
 
 
 class Projector:
@@ -198,14 +244,26 @@ class Projector:
     `warm_start=False` solves every problem from a fresh initialisation (about 1 ms instead of 0.1):
     ProxQP's results vary in their last bits with heap alignment, and through warm starts such
     differences grow into different iterates, so sim-time runs, which must repeat exactly, use it.
+
+    `tuned=True` sets every problem on the PrimalDualLDLT backend with the duality gap checked
+    (_TUNED_BACKEND): faster on the corridor problems and closer to the optimum, the same answers
+    within the solver's tolerance but not the same bits. `make_projector` takes it where ProxQP
+    serves real time (warm_start=True); the default keeps the settings sim time and the expert have
+    always had.
     """
 
     def __init__(
-        self, spline: BSpline, limits: Limits, eps_abs: float = 1e-6, warm_start: bool = True
+        self,
+        spline: BSpline,
+        limits: Limits,
+        eps_abs: float = 1e-6,
+        warm_start: bool = True,
+        tuned: bool = False,
     ) -> None:
         self.spline = spline
         self.limits = limits
         self.warm_start = warm_start
+        self.tuned = tuned
         self._eps_abs = eps_abs
         base = qp_constraints(spline, limits, np.zeros(N_AXES), np.zeros(N_AXES))
         # Unit-norm rows: the acceleration rows scale with 1/dt^2 and would otherwise dominate.
@@ -238,7 +296,7 @@ class Projector:
             raise AssertionError("initial conditions must depend only on the first three control points")
         self._pin_solve = np.linalg.inv(base.A[:, self._pinned])
         self._axis_qps = [
-            _AxisQP(self._c, self._bound, axis, spline.n_control, eps_abs) for axis in range(N_AXES)
+            _AxisQP(self._c, self._bound, axis, spline.n_control, eps_abs, tuned) for axis in range(N_AXES)
         ]
         self._braking = _BrakingSolver(spline, self._pinned, np.flatnonzero(~pinned))
         self.last_iterations = 0
@@ -326,11 +384,13 @@ class Projector:
         slots = max(1, -(-n_rows // step)) * step
         qp = self._corridor_qps.get(slots)
         if qp is None:
-            qp = self._corridor_qps[slots] = _CorridorQP(self._a, self._c, self._bound, slots, self._eps_abs)
+            qp = self._corridor_qps[slots] = _CorridorQP(
+                self._a, self._c, self._bound, slots, self._eps_abs, self.tuned
+            )
         return qp
 
     def _init_qp(self, g: np.ndarray, b: np.ndarray, c: np.ndarray, lo: np.ndarray, hi: np.ndarray):
-        qp = _new_qp(Q_SIZE, self._a.shape[0], c.shape[0], self._eps_abs)
+        qp = _new_qp(Q_SIZE, self._a.shape[0], c.shape[0], self._eps_abs, self.tuned)
         qp.init(self._h, g, self._a, b, c, lo, hi)
         return qp
 
@@ -481,7 +541,9 @@ class _CorridorQP:
     the limits rows alone (the slots zero), and kept (`update_preconditioner=False`); any positive
     diagonal scaling is valid, and the corridor's rows are unit rows like the limits'."""
 
-    def __init__(self, a: np.ndarray, c: np.ndarray, bound: np.ndarray, slots: int, eps_abs: float) -> None:
+    def __init__(
+        self, a: np.ndarray, c: np.ndarray, bound: np.ndarray, slots: int, eps_abs: float, tuned: bool = False
+    ) -> None:
         self._n_limits, self._used = c.shape[0], 0
         n_in = c.shape[0] + slots + 1
         self._c = np.zeros((n_in, Q_SIZE))
@@ -490,7 +552,7 @@ class _CorridorQP:
         lo[: c.shape[0]] = -bound
         self._hi = np.full(n_in, _INF)
         self._hi[: c.shape[0]] = bound
-        self.qp = _new_qp(Q_SIZE, a.shape[0], n_in, eps_abs)
+        self.qp = _new_qp(Q_SIZE, a.shape[0], n_in, eps_abs, tuned)
         self.qp.init(np.eye(Q_SIZE), np.zeros(Q_SIZE), a, np.zeros(a.shape[0]), self._c, lo, self._hi)
 
     def load(
@@ -521,7 +583,9 @@ class _AxisQP:
     """One axis of the limits-only problem with that axis's pinned control points eliminated:
     7 variables, the axis's velocity and acceleration rows, bounds shifted by the pinned points."""
 
-    def __init__(self, c: np.ndarray, bound: np.ndarray, axis: int, n_control: int, eps_abs: float) -> None:
+    def __init__(
+        self, c: np.ndarray, bound: np.ndarray, axis: int, n_control: int, eps_abs: float, tuned: bool = False
+    ) -> None:
         cols = np.arange(axis * n_control, (axis + 1) * n_control)
         self._rows = np.flatnonzero(np.abs(c[:, cols]).sum(axis=1) > 0)
         self._pinned_cols, self._free_cols = cols[:3], cols[3:]
@@ -529,12 +593,13 @@ class _AxisQP:
         self._c_free = np.ascontiguousarray(c[np.ix_(self._rows, self._free_cols)])
         self._bound = bound[self._rows]
         self._eps_abs = eps_abs
+        self._tuned = tuned
         self.iterations = 0
 
     def solve(self, q_star: np.ndarray, q_pinned_all: np.ndarray, out: np.ndarray) -> bool:
         """Write this axis's free control points into `out` (axis-major q); False if infeasible."""
         shift = self._c_pinned @ out[self._pinned_cols]
-        qp = _new_qp(self._free_cols.size, 0, self._rows.size, self._eps_abs)
+        qp = _new_qp(self._free_cols.size, 0, self._rows.size, self._eps_abs, self._tuned)
         qp.init(
             np.eye(self._free_cols.size),
             -q_star[self._free_cols],

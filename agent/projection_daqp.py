@@ -87,11 +87,19 @@ class DAQPProjector(Projector):
         lo[: self._n_eq] = hi[: self._n_eq] = b / self._eq_norms
         sense = np.zeros(len(hi), dtype=np.intc)
         sense[: self._n_eq] = _EQUALITY
-        x, _, flag, info = daqp.solve(self._hessian, -q_star, np.vstack(c), hi, lo, sense)
-        self.last_iterations += int(info["iterations"])
-        if flag not in _OPTIMAL:
+        x, iterations = self._solve_qp(-q_star, np.vstack(c), hi, lo, sense)
+        self.last_iterations += iterations
+        if x is None:
             return None
         return self._accept(np.array(x, dtype=float), q_pinned, g, rows)
+
+    def _solve_qp(
+        self, cost: np.ndarray, rows: np.ndarray, hi: np.ndarray, lo: np.ndarray, sense: np.ndarray
+    ) -> tuple[np.ndarray | None, int]:
+        """min 1/2 q^T q + cost^T q subject to lo <= rows q <= hi (sense: DAQP's row flags, the
+        equalities marked): the solution (None unless optimal) and the iterations."""
+        x, _, flag, info = daqp.solve(self._hessian, cost, rows, hi, lo, sense)
+        return (x if flag in _OPTIMAL else None), int(info["iterations"])
 
     def project(
         self,
@@ -121,9 +129,11 @@ class DAQPProjector(Projector):
 
 
 def make_projector(solver: str, spline: BSpline, limits: Limits, warm_start: bool = True) -> Projector:
-    """The projection by QP solver name ("proxqp": agent/projection.py, "daqp": this module)."""
+    """The projection by QP solver name ("proxqp": agent/projection.py, "daqp": this module). ProxQP
+    in real time (warm_start=True) gets Projector's `tuned` settings; in sim time the settings it
+    has always had, so sim-time runs keep their bits."""
     if solver == "proxqp":
-        return Projector(spline, limits, warm_start=warm_start)
+        return Projector(spline, limits, warm_start=warm_start, tuned=warm_start)
     if solver == "daqp":
         return DAQPProjector(spline, limits, warm_start=warm_start)
     raise ValueError(f"unknown QP solver {solver!r}; valid: {', '.join(QP_SOLVERS)}")
