@@ -8,6 +8,14 @@ random forests. Prints the statuses' agreement, the worst objective ||q - q*||^2
 worst row violation, and the per-call time (p50, mean) of both with their ratio. Timings on a
 shared machine are noisy: both run in the same loop, alternating which goes first.
 
+`--solvers` replays the same calls instead through the four projectors (ProxQP with its settings of
+sim time, ProxQP with `tuned=True` as real time builds it, DAQP's, and OSQP's below), their order
+rotating call by call, over several repeats: per call p50 and p90, their ratios to DAQP's, the
+statuses against DAQP's (an exact active-set solution) and the worst cost above its optimum.
+`--shipped` records the calls first from the shipped model's in-process flight (16 drones, 60
+ticks, real time's warm mode with ProxQP, as `launch/bench.py --only shipped` does); `--save FILE`
+keeps that recording for `--calls`.
+
 `LegacyProjector` below is a verbatim copy of agent/projection.py's solving code as of commit
 d2463a6 (only the class renamed): the reference the bench and
 tests/agent/test_projection_warm_corridor.py compare against. In sim time (`warm_start=False`,
@@ -26,7 +34,9 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+import osqp
 import proxsuite
+from scipy import sparse
 
 from agent.corridor import Corridor, CorridorConfig, scan_corridor
 from agent.projection import (
@@ -41,7 +51,7 @@ from agent.projection import (
     _check_vector,
     qp_constraints,
 )
-from agent.projection_daqp import DAQPProjector
+from agent.projection_daqp import _DAQP_INF, DAQPProjector
 from comms.messages import PlanStatus
 from comms.trajectory import (
     N_AXES,
@@ -455,6 +465,112 @@ def compare(
     }
 
 
+class OSQPProjector(DAQPProjector):
+    """DAQPProjector's problems, order of solves, acceptance checks and statuses with every solve
+    done by OSQP (1.x; the projection section's settings: eps_abs 1e-6, eps_rel 0, no polishing),
+    set up per solve since the rows change with the corridor and g: a reference for the bench only."""
+
+    def _solve_qp(
+        self, cost: np.ndarray, rows: np.ndarray, hi: np.ndarray, lo: np.ndarray, sense: np.ndarray
+    ) -> tuple[np.ndarray | None, int]:
+        solver = osqp.OSQP()
+        solver.setup(
+            P=sparse.eye(Q_SIZE, format="csc"),
+            q=cost,
+            A=sparse.csc_matrix(rows),
+            l=np.where(lo <= -_DAQP_INF, -np.inf, lo),
+            u=np.where(hi >= _DAQP_INF, np.inf, hi),
+            eps_abs=1e-6,
+            eps_rel=0.0,
+            polishing=False,
+            verbose=False,
+        )
+        result = solver.solve(raise_error=False)
+        return (result.x.copy() if result.info.status == "solved" else None), int(result.info.iter)
+
+
+# The projectors `--solvers` compares, by the name its table gives them.
+SOLVER_PROJECTORS = {
+    "ProxQP (sim-time settings)": lambda spline, limits: Projector(spline, limits, warm_start=True),
+    "ProxQP tuned (real time)": lambda spline, limits: Projector(spline, limits, warm_start=True, tuned=True),
+    "DAQP": DAQPProjector,
+    "OSQP": OSQPProjector,
+}
+
+
+def compare_solvers(calls: list[tuple], spline: BSpline, limits: Limits, repeats: int = 3) -> dict:
+    """Replay `calls` through every projector of SOLVER_PROJECTORS (fresh ones each repeat, one per
+    projector id; warm mode for ProxQP), the order of the four rotating call by call and repeat by
+    repeat. Per solver: every call's time, and from the first repeat the statuses and costs, which
+    are compared with DAQP's."""
+    names = list(SOLVER_PROJECTORS)
+    times: dict[str, list[float]] = {name: [] for name in names}
+    statuses: dict[str, list[PlanStatus]] = {name: [] for name in names}
+    costs: dict[str, list[float]] = {name: [] for name in names}
+    for repeat in range(repeats):
+        projectors: dict[str, dict] = {name: {} for name in names}
+        for k, (pid, q_star, v0, a0, g, corridor, _) in enumerate(calls):
+            shift = (k + repeat) % len(names)
+            for name in names[shift:] + names[:shift]:
+                projector = projectors[name].get(pid)
+                if projector is None:
+                    projector = projectors[name][pid] = SOLVER_PROJECTORS[name](spline, limits)
+                start = time.perf_counter()
+                result = projector.project(q_star, v0, a0, g, corridor)
+                times[name].append(time.perf_counter() - start)
+                if repeat == 0:
+                    statuses[name].append(result.status)
+                    costs[name].append(float(np.sum((result.q - q_star) ** 2)))
+    out: dict = {"calls": len(calls), "repeats": repeats, "solvers": {}}
+    exact = "DAQP"
+    t_exact = np.array(times[exact])
+    for name in names:
+        t = np.array(times[name])
+        same = [a is b for a, b in zip(statuses[name], statuses[exact], strict=True)]
+        both_ok = [
+            (c - e) / max(e, 1e-9)
+            for a, b, c, e in zip(statuses[name], statuses[exact], costs[name], costs[exact], strict=True)
+            if a is b is PlanStatus.OK
+        ]
+        out["solvers"][name] = {
+            "p50_us": float(np.median(t) * 1e6),
+            "p90_us": float(np.percentile(t, 90) * 1e6),
+            "p50_over_daqp": float(np.median(t) / np.median(t_exact)),
+            "p90_over_daqp": float(np.percentile(t, 90) / np.percentile(t_exact, 90)),
+            "statuses_as_daqp": int(sum(same)),
+            "cost_above_daqp_max": max(both_ok, default=0.0),
+        }
+    return out
+
+
+def report_solvers(stats: dict) -> str:
+    """`compare_solvers`'s figures as a markdown table."""
+    lines = [
+        f"{stats['calls']} calls x {stats['repeats']} repeats, per projection call",
+        "",
+        "| solver | p50 us | p90 us | p50 / DAQP | p90 / DAQP | status as DAQP | cost above DAQP, max |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, s in stats["solvers"].items():
+        lines.append(
+            f"| {name} | {s['p50_us']:.0f} | {s['p90_us']:.0f} | {s['p50_over_daqp']:.2f} |"
+            f" {s['p90_over_daqp']:.2f} | {s['statuses_as_daqp']}/{stats['calls']} |"
+            f" {s['cost_above_daqp_max']:+.1e} |"
+        )
+    return "\n".join(lines)
+
+
+def shipped_calls() -> list[tuple]:
+    """The projections of the shipped model's in-process flight in real time's warm mode with
+    ProxQP (launch/benchmarks/plan.py bench_shipped_plan: 16 drones, 60 ticks, the guide on one
+    tick in 2), in the recording format."""
+    from launch.benchmarks.plan import bench_shipped_plan
+
+    with recorded_calls() as calls:
+        bench_shipped_plan(guide_every=2)
+    return calls
+
+
 def report(stats: dict) -> str:
     t_old, t_new = stats["times"]["old"], stats["times"]["new"]
     lines = [
@@ -486,6 +602,14 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--calls", type=Path, help="a recording of Projector.project calls (pickle)")
     parser.add_argument(
+        "--shipped", action="store_true", help="record the calls from the shipped model's in-process flight"
+    )
+    parser.add_argument("--save", type=Path, help="with --shipped: write the recording to this file")
+    parser.add_argument(
+        "--solvers", action="store_true", help="compare ProxQP (both settings), DAQP and OSQP on the calls"
+    )
+    parser.add_argument("--repeats", type=int, default=3, help="with --solvers: replays of the calls")
+    parser.add_argument(
         "--scenario",
         default="scenarios/default.yaml",
         help="with --calls: the scenario whose spline and limits the recorded projectors had",
@@ -498,16 +622,27 @@ def main(argv: list[str] | None = None) -> None:
         help="compare today's ProxQP Projector (old) with DAQP's (new, agent/projection_daqp.py)",
     )
     args = parser.parse_args(argv)
-    if args.calls is not None:
+    if args.calls is not None or args.shipped:
         from agent.planners.base import DroneConfig
         from world.scenarios import load_scenario
 
-        with open(args.calls, "rb") as f:
-            calls = pickle.load(f)["calls"]
-        config = DroneConfig.from_scenario(load_scenario(args.scenario))
+        if args.shipped:
+            calls = shipped_calls()
+            if args.save is not None:
+                with open(args.save, "wb") as f:
+                    pickle.dump({"calls": calls}, f)
+        else:
+            with open(args.calls, "rb") as f:
+                calls = pickle.load(f)["calls"]
+        config = DroneConfig.from_scenario(
+            load_scenario("scenarios/default.yaml" if args.shipped else args.scenario)
+        )
         spline, limits = config.spline, config.limits
     else:
         calls = synthetic_calls(seed=args.seed)
         spline, limits = BSpline(1.0), Limits([3.5] * 3, [20.0, 20.0, 9.6])
+    if args.solvers:
+        print(report_solvers(compare_solvers(calls, spline, limits, repeats=args.repeats)))
+        return
     pair = {"old": Projector, "new": DAQPProjector} if args.daqp else {}
     print(report(compare(calls, spline, limits, warm_start=not args.cold, **pair)))
