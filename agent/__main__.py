@@ -18,8 +18,9 @@ from agent.planners.settings import PlannerSettings, add_planner_args, settings_
 from agent.warm_up import warm_up
 from comms.exit import run_then_exit
 from comms.layer_routes import LAYER_ROUTES, RouteConfig
+from comms.scenario_files import load_scenario
+from comms.scenario_schema import Scenario, ScenarioError
 from comms.session import ZenohOptions, add_zenoh_args
-from world.scenarios import Scenario, ScenarioError, load_scenario
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

@@ -19,7 +19,7 @@ PRELOAD_COMMON = (
     "agent.projection",
     "agent.guide_kernels",
     "comms.trajectory",
-    "world.scenarios",
+    "comms.scenario_files",
     "comms.bus",
     "comms.codec",
     "comms.keys",

@@ -16,7 +16,7 @@ cuts the same messages run after run.
 
 Process faults (SIGKILL, SIGSTOP/SIGCONT, the world's death) are the launcher's (launch/swarm.py); their
 specs (`KillSpec`, `StopSpec`, `KillRandomSpec`) are here, beside the network ones, so that a scenario
-file's `faults:` block (`FaultPlan`, read by world/scenario_files.py) is parsed by the same code as the flags.
+file's `faults:` block (`FaultPlan`, read by comms/scenario_files.py) is parsed by the same code as the flags.
 """
 
 from __future__ import annotations

@@ -1,7 +1,9 @@
 """World generators: `forest`, `corridor` and `none` (registry `GENERATORS`, `get_generator`), the agent
 placements they use, the fill of a region to a target obstacle density, and `Region`, `occupied` and
 `measure_density` (the density's definition is in world/README.md). Each turns a typed config, the agents'
-spec, a count and an rng into a `GeneratedWorld`; world/scenarios.py's `expand` calls them.
+spec, a count and an rng into a `GeneratedWorld`; world/scenarios.py's `expand` calls them. Which
+generators a scenario file may name, with their configs and placements, is the file format's business
+(`GENERATOR_FORMATS`, comms/scenario_schema.py): there is one generator here for each.
 """
 
 from __future__ import annotations
@@ -14,8 +16,9 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
-from world import geometry
-from world.scenario_schema import (
+from comms import obstacle_geometry
+from comms.scenario_schema import (
+    GENERATOR_FORMATS,
     AgentsSpec,
     CorridorConfig,
     ForestConfig,
@@ -336,7 +339,7 @@ def _build_forest(
 
     def make_dynamic() -> Obstacle | None:
         r = rng_obs.uniform(*cfg.dynamic_radius)
-        inner = R - geometry.trefoil_reach(cfg.trefoil_width) - r
+        inner = R - obstacle_geometry.trefoil_reach(cfg.trefoil_width) - r
         if inner <= 0:
             return None
         d = rng_obs.normal(size=3)
@@ -382,7 +385,7 @@ def _build_corridor(
 
     def make_dynamic() -> Obstacle | None:
         r = float(rng_obs.uniform(*cfg.dynamic_radius))
-        m = geometry.trefoil_reach(cfg.trefoil_width) + r
+        m = obstacle_geometry.trefoil_reach(cfg.trefoil_width) + r
         half = np.array([L / 2, W / 2, H / 2]) - m
         if np.any(half <= 0):
             return None
@@ -498,10 +501,11 @@ def _build_none(
     return GeneratedWorld((), starts, goals, None, None)
 
 
+_BUILDS = {"forest": _build_forest, "corridor": _build_corridor, "none": _build_none}
+# One generator per name the file format knows, with the format's config type and placements.
 GENERATORS: dict[str, Generator] = {
-    "forest": Generator("forest", ForestConfig, ("antipodal_sphere", "explicit"), _build_forest),
-    "corridor": Generator("corridor", CorridorConfig, ("corridor_ends", "explicit"), _build_corridor),
-    "none": Generator("none", NoneConfig, ("antipodal_sphere", "explicit"), _build_none),
+    name: Generator(name, fmt.config_type, fmt.placements, _BUILDS[name])
+    for name, fmt in GENERATOR_FORMATS.items()
 }
 
 

@@ -1,8 +1,9 @@
-"""Scenarios, the public entry point: `expand` turns a validated scenario (generator + seed + agent
+"""Scenarios, the world's entry point: `expand` turns a validated scenario (generator + seed + agent
 count) into the concrete obstacles and agent starts/goals (`ExpandedScenario`) that `world.model`
-builds and `world.sim.World` flies. No MuJoCo here. The parts live in world/scenario_schema.py (the
-dataclasses), world/scenario_files.py (loading and validation) and world/generators.py; their names are
-re-exported here, so `from world.scenarios import ...` reaches all of them.
+builds and `world.sim.World` flies. No MuJoCo here. The parts live in comms/scenario_schema.py (the
+dataclasses), comms/scenario_files.py (loading and validation: the file format, which the agents read
+too) and world/generators.py; their names are re-exported here, so that the world and the launchers reach
+all of them with `from world.scenarios import ...` (agent/ imports them from comms/).
 """
 
 from __future__ import annotations
@@ -12,17 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from world.generators import (
-    GENERATORS,
-    GeneratedWorld,
-    Generator,
-    Region,
-    get_generator,
-    measure_density,
-    occupied,
-)
-from world.scenario_files import load_scenario, obstacle_to_dict, parse_scenario, scenario_to_dict
-from world.scenario_schema import (
+from comms.scenario_files import load_scenario, obstacle_to_dict, parse_scenario, scenario_to_dict
+from comms.scenario_schema import (
     DYNAMICS,
     MOTION_KINDS,
     PLACEMENTS,
@@ -43,6 +35,15 @@ from world.scenario_schema import (
     Vec3,
     WorldSpec,
     _vec,
+)
+from world.generators import (
+    GENERATORS,
+    GeneratedWorld,
+    Generator,
+    Region,
+    get_generator,
+    measure_density,
+    occupied,
 )
 
 __all__ = [

@@ -37,9 +37,9 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from comms import obstacle_geometry
 from comms.messages import AgentStatus, EventKind, MotionColumn, MotionKind, ObstacleShape
 from comms.trajectory import N_CONTROL_POINTS, BSpline
-from world import geometry
 from world.collisions import ObstacleGeometry, check_contacts
 from world.controller import LeeController, Reference
 from world.lidar import Lidar
@@ -358,7 +358,7 @@ class World:
         """Every obstacle's centre at each of `times`: (T, k, 3), dynamic ones in one array operation."""
         centers = np.repeat(self._static_centers[None], len(times), axis=0)
         if self._dynamic.size:
-            offsets = geometry.trefoil_offset(
+            offsets = obstacle_geometry.trefoil_offset(
                 self._dyn_width[None], self._dyn_speed[None], self._dyn_phase[None], times[:, None]
             )
             centers[:, self._dynamic] = self._dyn_center[None] + offsets
@@ -379,7 +379,8 @@ class World:
         """Privileged (expert only): every obstacle's exact shape and motion now, in the layout of the
         `obstacles` message (comms/messages.py): `shapes` (K,) ObstacleShape codes, `centers` (K, 3) at
         time t, `sizes` (K, 3), `axes` (K, 3), `motion` (K, 7) columns MotionColumn (code, base xyz,
-        width, speed, phase). `geometry.motion_positions(motion, t)` gives the centres at any time t."""
+        width, speed, phase). `obstacle_geometry.motion_positions(motion, t)` gives the centres at any
+        time t."""
         obstacles = self.expanded.obstacles
         k = len(obstacles)
         shapes = np.zeros(k, dtype=np.int64)

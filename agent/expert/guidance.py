@@ -14,7 +14,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from agent.scan_guide import path_prefix
 from comms.messages import MotionColumn, MotionKind, ObstacleShape
-from world.geometry import box_sdf, cylinder_sdf, sphere_sdf
+from comms.obstacle_geometry import box_sdf, cylinder_sdf, sphere_sdf
 
 
 def _blocked(lo: np.ndarray, res: float, shape: tuple[int, ...], msg: dict, clearance: float) -> np.ndarray:

@@ -17,8 +17,8 @@ import numpy as np
 from scipy.optimize import linprog
 
 from comms.messages import MotionColumn, MotionKind, ObstacleShape
+from comms.obstacle_geometry import trefoil_offset
 from comms.trajectory import BSpline, minvo_basis, monomials
-from world.geometry import trefoil_offset
 
 _TINY = 1e-12
 

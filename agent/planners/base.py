@@ -9,12 +9,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
 from agent.projection import Limits
 from comms.messages import WIRE_QUANTUM_M, PlanStatus
+from comms.scenario_schema import Scenario
 from comms.trajectory import BSpline, control_points_from_q
 
 
@@ -32,9 +33,9 @@ class DroneConfig:
         return BSpline(self.horizon)
 
     @classmethod
-    def from_scenario(cls, scenario: Any) -> DroneConfig:
-        """The drone's own parameters from a loaded scenario (world.scenarios.Scenario): its limits and
-        sensing range only (the obstacles are the world's business)."""
+    def from_scenario(cls, scenario: Scenario) -> DroneConfig:
+        """The drone's own parameters from a loaded scenario (comms/scenario_files.py `load_scenario`): its
+        limits and sensing range only (the obstacles are the world's business)."""
         lim = scenario.limits
         return cls(Limits(lim.v_max, lim.a_max), lim.horizon, scenario.sensing.range, lim.radius)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from world import geometry
+from comms import obstacle_geometry
 from world.collisions import ObstacleGeometry, check_contacts
 from world.scenarios import Motion, Obstacle
 
@@ -13,23 +13,23 @@ D = 0.15
 
 
 def test_sphere_distance():
-    d = geometry.sphere_sdf(np.array([[2.0, 0, 0], [0, 0, 0]]), np.zeros(3), 1.0)
+    d = obstacle_geometry.sphere_sdf(np.array([[2.0, 0, 0], [0, 0, 0]]), np.zeros(3), 1.0)
     np.testing.assert_allclose(d, [1.0, -1.0])
 
 
 def test_capped_cylinder_distance_side_cap_rim_inside():
     pts = np.array([[2.0, 0, 0], [0, 0, 3.0], [2.0, 0, 3.0], [0.5, 0, 0], [0, 0, 1.9]])
-    d = geometry.cylinder_sdf(pts, np.zeros(3), np.array([0, 0, 1.0]), 1.0, 2.0)
+    d = obstacle_geometry.cylinder_sdf(pts, np.zeros(3), np.array([0, 0, 1.0]), 1.0, 2.0)
     np.testing.assert_allclose(d, [1.0, 1.0, np.sqrt(2.0), -0.5, -0.1])
     # Tilted axis: the same geometry rotated.
     axis = np.array([1.0, 1.0, 0.0]) / np.sqrt(2)
-    d = geometry.cylinder_sdf(np.array([axis * 3.0]), np.zeros(3), axis, 1.0, 2.0)
+    d = obstacle_geometry.cylinder_sdf(np.array([axis * 3.0]), np.zeros(3), axis, 1.0, 2.0)
     np.testing.assert_allclose(d, [1.0])
 
 
 def test_box_distance_face_edge_corner_inside():
     pts = np.array([[2.0, 0, 0], [2.0, 2.0, 0], [2.0, 2.0, 2.0], [0.5, 0, 0]])
-    d = geometry.box_sdf(pts, np.zeros(3), np.ones(3))
+    d = obstacle_geometry.box_sdf(pts, np.zeros(3), np.ones(3))
     np.testing.assert_allclose(d, [1.0, np.sqrt(2), np.sqrt(3), -0.5])
 
 

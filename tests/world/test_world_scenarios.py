@@ -9,7 +9,7 @@ import pytest
 import yaml
 from world_test_helpers import SCENARIO_DIR, scenario_dict
 
-from world import geometry
+from comms import obstacle_geometry
 from world.scenarios import (
     GENERATORS,
     CorridorConfig,
@@ -291,12 +291,12 @@ def test_explicit_count_override_must_match():
 def test_trefoil_width_and_speed_cap():
     width, speed = 1.0, 2.0
     t = np.linspace(0.0, 20.0, 200_001)
-    p = geometry.trefoil_offset(width, speed, 0.3, t)
+    p = obstacle_geometry.trefoil_offset(width, speed, 0.3, t)
     assert abs((p.max(axis=0) - p.min(axis=0)).max() - width) < 1e-6
     np.testing.assert_allclose(p.max(axis=0) + p.min(axis=0), 0.0, atol=1e-6)  # centred on its centre
     v = np.linalg.norm(np.diff(p, axis=0), axis=1) / (t[1] - t[0])
     assert abs(v.max() - speed) < 1e-3
-    v_analytic = np.linalg.norm(geometry.trefoil_velocity(width, speed, 0.3, t), axis=1)
+    v_analytic = np.linalg.norm(obstacle_geometry.trefoil_velocity(width, speed, 0.3, t), axis=1)
     assert abs(v_analytic.max() - speed) < 1e-6
 
 

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from world_test_helpers import SCENARIO_DIR, make_world
 
+from comms import obstacle_geometry
 from comms.messages import AgentStatus, EventKind, MotionColumn, MotionKind, ObstacleShape
 from comms.trajectory import BSpline
 from launch.benchmarks.world import commit_straight, straight_line_control_points
-from world import geometry
 from world.scenarios import expand, load_scenario
 from world.sim import World, attitude_from_acceleration, write_result
 
@@ -223,7 +223,7 @@ def test_obstacle_snapshot_is_the_obstacles_message_layout():
     # The expert's predictor reproduces the world's poses at any time from the message alone.
     for t in (0.0, w.t, 7.3):
         np.testing.assert_allclose(
-            geometry.motion_positions(snap["motion"], t), w.obstacle_centers(t), atol=1e-12
+            obstacle_geometry.motion_positions(snap["motion"], t), w.obstacle_centers(t), atol=1e-12
         )
 
 

@@ -11,7 +11,7 @@ from scipy.optimize import linprog
 from agent.planners.base import DroneConfig, ScanInput
 from agent.projection import Limits
 from comms.messages import MotionColumn, MotionKind, ObstacleShape
-from world.geometry import motion_positions
+from comms.obstacle_geometry import motion_positions
 
 # A scenario of the paper's kinematic drone without generated obstacles (explicit endpoints and obstacles).
 BASE_SCENARIO = {

@@ -12,8 +12,8 @@ from agent.expert.hulls import (
     separating_plane,
     trajectory_interval_vertices,
 )
+from comms.obstacle_geometry import trefoil_offset
 from comms.trajectory import BSpline
-from world.geometry import trefoil_offset
 
 CUBE = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=float)
 

@@ -1,7 +1,9 @@
 """The scenario schema: the format's constants, `ScenarioError`, and the frozen dataclasses a validated
 scenario file becomes (limits, sensing, obstacles and their motion, agents, the generator configs with the
-bounds the parser checks). Plain data and the obstacle's geometry only: parsing is in
-world/scenario_files.py, the generators in world/generators.py, `expand` in world/scenarios.py.
+bounds the parser checks, and `GENERATOR_FORMATS`: each generator's config type and placements). Plain data
+and the obstacle's geometry only: parsing is in comms/scenario_files.py; the generators that build a world
+from a config are in world/generators.py, `expand` in world/scenarios.py. The scenario file is a contract
+between the world, the agents and the launchers (docs/scenarios.md), so it stands on the lowest floor.
 """
 
 from __future__ import annotations
@@ -12,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from comms import obstacle_geometry
 from comms.faults import FaultPlan
-from world import geometry
 
 SCHEMA_VERSION = 1
 Vec3 = tuple[float, float, float]
@@ -74,13 +76,13 @@ class Motion:
     phase: float = 0.0
 
     def offset(self, t: float | np.ndarray) -> np.ndarray:
-        return geometry.trefoil_offset(self.width, self.speed, self.phase, t)
+        return obstacle_geometry.trefoil_offset(self.width, self.speed, self.phase, t)
 
     def velocity(self, t: float | np.ndarray) -> np.ndarray:
-        return geometry.trefoil_velocity(self.width, self.speed, self.phase, t)
+        return obstacle_geometry.trefoil_velocity(self.width, self.speed, self.phase, t)
 
     def reach(self) -> float:
-        return geometry.trefoil_reach(self.width)
+        return obstacle_geometry.trefoil_reach(self.width)
 
 
 @dataclass(frozen=True)
@@ -109,7 +111,7 @@ class Obstacle:
 
     def sdf(self, points: np.ndarray, t: float = 0.0) -> np.ndarray:
         """Signed distance (m) from points (n, 3) to this obstacle's surface at time t."""
-        return geometry.shape_sdf(
+        return obstacle_geometry.shape_sdf(
             points,
             self.shape,
             self.position(t),
@@ -120,7 +122,7 @@ class Obstacle:
         )
 
     def bounding_radius(self) -> float:
-        return geometry.shape_bounding_radius(
+        return obstacle_geometry.shape_bounding_radius(
             self.shape,
             radius=self.radius,
             half_length=self.half_length,
@@ -218,6 +220,34 @@ class NoneConfig:
 
 
 GeneratorConfig = ForestConfig | CorridorConfig | NoneConfig
+
+
+@dataclass(frozen=True)
+class GeneratorFormat:
+    """What a scenario file may say about a generator: the typed config of its `world:` block and the
+    agent placements it supports (the first is the default). The generator itself (world/generators.py)
+    builds a world from that config."""
+
+    name: str
+    config_type: type
+    placements: tuple[str, ...]
+
+
+GENERATOR_FORMATS: dict[str, GeneratorFormat] = {
+    "forest": GeneratorFormat("forest", ForestConfig, ("antipodal_sphere", "explicit")),
+    "corridor": GeneratorFormat("corridor", CorridorConfig, ("corridor_ends", "explicit")),
+    "none": GeneratorFormat("none", NoneConfig, ("antipodal_sphere", "explicit")),
+}
+
+
+def generator_format(name: str) -> GeneratorFormat:
+    """The format of the generator named `name`; the error lists the valid names."""
+    try:
+        return GENERATOR_FORMATS[name]
+    except (KeyError, TypeError):
+        raise ValueError(
+            f"unknown generator {name!r}; valid: {', '.join(sorted(GENERATOR_FORMATS))}"
+        ) from None
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,8 @@
 """Analytic geometry of the world's obstacles: signed distances to spheres, capped cylinders and
-boxes, and the trefoil-knot motion of dynamic obstacles. numpy only, no MuJoCo: the scenario
-generator (density), the collision checker and the privileged expert all share these formulas.
+boxes, and the trefoil-knot motion of dynamic obstacles. It is what a scenario file's obstacles and the
+obstacles message (`comms.messages.MotionColumn`) describe, so it stands beside them: numpy only, no
+MuJoCo; the scenario generators (density), the collision checker and the privileged expert all share
+these formulas.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """Scenario files: the strict YAML loader (duplicate keys are errors), `load_scenario` and
-`parse_scenario`, which validate plain data into the dataclasses of world/scenario_schema.py, and
+`parse_scenario`, which validate plain data into the dataclasses of comms/scenario_schema.py, and
 `scenario_to_dict` / `obstacle_to_dict`, which write a scenario back in the same format. Errors are
 `ScenarioError`s naming the file, the field path (`obstacles[2].motion.speed`) and what was expected;
 unknown keys are errors.
@@ -18,8 +18,7 @@ import numpy as np
 import yaml
 
 from comms.faults import FAULT_FILE_KEYS, FaultFieldError, FaultPlan
-from world.generators import get_generator
-from world.scenario_schema import (
+from comms.scenario_schema import (
     DYNAMICS,
     MOTION_KINDS,
     PLACEMENTS,
@@ -36,6 +35,7 @@ from world.scenario_schema import (
     Vec3,
     WorldSpec,
     _vec,
+    generator_format,
 )
 
 # ---------------------------------------------------------------------------------------------
@@ -276,7 +276,7 @@ def _parse_world(ctx: _Ctx, node: Any) -> WorldSpec:
         raise ctx.error("world", f"expected a mapping, got {_describe(node)}")
     name = ctx.string(node.get("generator"), "world.generator")
     try:
-        gen = get_generator(name)
+        gen = generator_format(name)
     except ValueError as exc:
         raise ctx.error("world.generator", str(exc)) from None
     names = ["generator", *(f.name for f in dataclasses.fields(gen.config_type))]
@@ -286,7 +286,7 @@ def _parse_world(ctx: _Ctx, node: Any) -> WorldSpec:
 
 def _parse_agents(ctx: _Ctx, node: Any, world: WorldSpec) -> AgentsSpec:
     m = ctx.mapping(node, "agents", ("count", "placement", "explicit", "goal_tolerance", "min_separation"))
-    gen = get_generator(world.generator)
+    gen = generator_format(world.generator)
     placement = ctx.string(m.get("placement", gen.placements[0]), "agents.placement", PLACEMENTS)
     if placement not in gen.placements:
         raise ctx.error(
