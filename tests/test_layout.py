@@ -1,5 +1,6 @@
 """The folder layout is the architecture (docs/INTERFACES.md): launch/ holds entry points and may import
-anything; agent/, world/ and comms/ never import launch/, and only comms/ imports Zenoh."""
+anything; agent/, world/ and comms/ never import launch/, agent/ and world/ never import each other, and
+only comms/ imports Zenoh."""
 
 from __future__ import annotations
 
@@ -62,8 +63,10 @@ def test_only_comms_imports_zenoh(path: Path) -> None:
 # --- the import graph ----------------------------------------------------------------------------
 
 PROJECT = ("agent", "world", "comms", "launch")
-# The packages by floor, lowest first: a package imports only from its own floor or below.
-FLOORS = {"comms": 0, "world": 1, "agent": 2, "launch": 3}
+# The packages by floor, lowest first: a package imports only from its own floor or below. The world
+# and the agents share a floor and never import each other (SIDE_BY_SIDE): what both need is in comms/.
+FLOORS = {"comms": 0, "world": 1, "agent": 1, "launch": 2}
+SIDE_BY_SIDE = (("agent", "world"), ("world", "agent"))
 
 
 def project_files() -> list[Path]:
@@ -144,7 +147,23 @@ def test_packages_import_only_from_their_floor_or_below() -> None:
             there = m.split(".")[0]
             if there in FLOORS and FLOORS[there] > FLOORS[here]:
                 upward.add((str(path.relative_to(ROOT)), m))
-    assert not upward, f"imports that run up a floor ({' < '.join(FLOORS)}): {sorted(upward)}"
+    floors = " < ".join(
+        "/".join(sorted(p for p, f in FLOORS.items() if f == floor)) for floor in sorted(set(FLOORS.values()))
+    )
+    assert not upward, f"imports that run up a floor ({floors}): {sorted(upward)}"
+
+
+@pytest.mark.parametrize(("here", "there"), SIDE_BY_SIDE, ids=lambda name: name)
+def test_the_world_and_the_agents_do_not_import_each_other(here: str, there: str) -> None:
+    """A drone's process and the simulator meet only on the wire: the scenario file's format, the
+    obstacles' geometry and the trajectory type they share stand in comms/."""
+    sideways = sorted(
+        (str(path.relative_to(ROOT)), m)
+        for path in sorted((ROOT / here).rglob("*.py"))
+        for m in imported_modules(path)
+        if m == there or m.startswith(f"{there}.")
+    )
+    assert not sideways, f"{here}/ imports {there}/: {sideways}"
 
 
 @pytest.mark.parametrize("path", project_files(), ids=lambda p: str(p.relative_to(ROOT)))
