@@ -1,19 +1,25 @@
-"""Benchmark of the QP projection (agent/projection.py) against OSQP on the same problems.
+"""Benchmark of the QP projection (agent/projection.py) against OSQP and DAQP on the same problems.
 
 The problems are those an agent solves in flight: a drone replanning at 15 Hz toward goals that
-change every few seconds, each new problem starting from the previous plan's state 1/15 s in. Both
-solvers are warm-started the way they would be in the agent; both run on one thread.
+change every few seconds, each new problem starting from the previous plan's state 1/15 s in (the
+limits only: no corridor, no learned row). Every solver is warm-started the way it would be in the
+agent (DAQP keeps nothing between calls); all run on one thread, in the same loop, their order
+rotating problem by problem. ProxQP runs twice: with the settings sim time uses and with
+`tuned=True`, the settings real time gives it (agent/projection_daqp.py make_projector).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 import osqp
 from scipy import sparse
 
 from agent.projection import Limits, Projector, qp_constraints
+from agent.projection_daqp import DAQPProjector
+from comms.messages import PlanStatus
 from comms.trajectory import BSpline, control_points_from_q, q_from_control_points
 
 REPLAN_DT = 1.0 / 15.0
@@ -40,23 +46,20 @@ def flight_sequence(
     return out
 
 
-def _time_projector(
-    sequence: list, spline: BSpline, limits: Limits
-) -> tuple[np.ndarray, list[np.ndarray], dict]:
-    projector = Projector(spline, limits)
-    times, solutions, statuses = [], [], {}
-    for q_star, v0, a0 in sequence:
-        start = time.perf_counter()
+Step = Callable[[np.ndarray, np.ndarray, np.ndarray], "np.ndarray | None"]
+
+
+def _projector_step(projector: Projector, statuses: dict) -> Step:
+    def step(q_star: np.ndarray, v0: np.ndarray, a0: np.ndarray) -> np.ndarray | None:
+        """The solution if OK (None otherwise); `statuses` counts every status."""
         result = projector.project(q_star, v0, a0)
-        times.append(time.perf_counter() - start)
-        solutions.append(result.q)
         statuses[result.status.value] = statuses.get(result.status.value, 0) + 1
-    return np.array(times), solutions, statuses
+        return result.q if result.status is PlanStatus.OK else None
+
+    return step
 
 
-def _time_osqp(
-    sequence: list, spline: BSpline, limits: Limits
-) -> tuple[np.ndarray, list[np.ndarray | None], int]:
+def _osqp_step(spline: BSpline, limits: Limits) -> Step:
     base = qp_constraints(spline, limits, np.zeros(3), np.zeros(3))
     n_eq = base.A.shape[0]
     matrix = sparse.csc_matrix(np.vstack([base.A, base.C]))
@@ -75,40 +78,68 @@ def _time_osqp(
         polishing=False,
         verbose=False,
     )
-    times, solutions, unsolved = [], [], 0
-    for q_star, v0, a0 in sequence:
+
+    def step(q_star: np.ndarray, v0: np.ndarray, a0: np.ndarray) -> np.ndarray | None:
         b = np.stack([np.zeros(3), v0, a0], axis=1).reshape(-1)
         lower[:n_eq], upper[:n_eq] = b, b
-        start = time.perf_counter()
         solver.update(q=-q_star, l=lower, u=upper)
         result = solver.solve(raise_error=False)
-        times.append(time.perf_counter() - start)
-        solved = result.info.status == "solved"
-        unsolved += not solved
-        solutions.append(result.x.copy() if solved else None)
-    return np.array(times), solutions, unsolved
+        return result.x.copy() if result.info.status == "solved" else None
+
+    return step
+
+
+def _percentiles(t: list[float]) -> dict:
+    return {"p50": float(np.median(t) * 1e6), "p99": float(np.percentile(t, 99) * 1e6)}
 
 
 def bench_projection(n: int = 1500) -> dict:
-    """Warm projection latency (us) on flight-like sequences, ProxQP (ours) vs OSQP, same run."""
+    """Warm projection latency (us) on flight-like sequences: ProxQP (sim-time settings; tuned, as in
+    real time), DAQP and OSQP in the same run."""
     spline, limits = BSpline(1.0), Limits([3.5] * 3, [20.0, 20.0, 9.6])
     out = {}
     for label, distance in (("cruise", 2.0), ("saturated", 4.0)):
         sequence = flight_sequence(n, distance)
-        ours, our_q, statuses = _time_projector(sequence, spline, limits)
-        theirs, their_q, unsolved = _time_osqp(sequence, spline, limits)
-        # Largest control-point difference (m) where both solved: the two agree on the optimum.
-        gap = max(
-            (float(np.abs(a - b).max()) for a, b in zip(our_q, their_q, strict=True) if b is not None),
-            default=float("nan"),
-        )
+        statuses: dict[str, dict] = {"proxqp": {}, "proxqp_tuned": {}, "daqp": {}}
+        steps = {
+            "proxqp": _projector_step(Projector(spline, limits), statuses["proxqp"]),
+            "proxqp_tuned": _projector_step(Projector(spline, limits, tuned=True), statuses["proxqp_tuned"]),
+            "daqp": _projector_step(DAQPProjector(spline, limits), statuses["daqp"]),
+            "osqp": _osqp_step(spline, limits),
+        }
+        names = list(steps)
+        times: dict[str, list[float]] = {name: [] for name in names}
+        solutions: dict[str, list] = {name: [] for name in names}
+        for k, (q_star, v0, a0) in enumerate(sequence):
+            shift = k % len(names)
+            for name in names[shift:] + names[:shift]:
+                start = time.perf_counter()
+                q = steps[name](q_star, v0, a0)
+                times[name].append(time.perf_counter() - start)
+                solutions[name].append(q)
+        # Largest control-point difference (m) from DAQP's exact optimum where both solved (OK).
+        gap = {
+            name: max(
+                (
+                    float(np.abs(a - b).max())
+                    for a, b in zip(solutions[name], solutions["daqp"], strict=True)
+                    if a is not None and b is not None
+                ),
+                default=float("nan"),
+            )
+            for name in names
+            if name != "daqp"
+        }
         out[label] = {
-            "proxqp_us": {"p50": float(np.median(ours) * 1e6), "p99": float(np.percentile(ours, 99) * 1e6)},
-            "osqp_us": {"p50": float(np.median(theirs) * 1e6), "p99": float(np.percentile(theirs, 99) * 1e6)},
-            "speedup_p50": float(np.median(theirs) / np.median(ours)),
-            "proxqp_statuses": statuses,
-            "osqp_unsolved": int(unsolved),
-            "max_solution_gap": gap,
+            **{f"{name}_us": _percentiles(times[name]) for name in names},
+            "speedup_p50": float(np.median(times["osqp"]) / np.median(times["proxqp"])),
+            "tuned_over_proxqp_p50": float(np.median(times["proxqp_tuned"]) / np.median(times["proxqp"])),
+            "proxqp_tuned_over_daqp_p50": float(np.median(times["proxqp_tuned"]) / np.median(times["daqp"])),
+            "proxqp_statuses": statuses["proxqp"],
+            "proxqp_tuned_statuses": statuses["proxqp_tuned"],
+            "daqp_statuses": statuses["daqp"],
+            "osqp_unsolved": sum(q is None for q in solutions["osqp"]),
+            "max_solution_gap_from_daqp": gap,
             "problems": n,
             "goal_distance_m": distance,
         }

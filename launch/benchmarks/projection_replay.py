@@ -8,10 +8,11 @@ random forests. Prints the statuses' agreement, the worst objective ||q - q*||^2
 worst row violation, and the per-call time (p50, mean) of both with their ratio. Timings on a
 shared machine are noisy: both run in the same loop, alternating which goes first.
 
-`--solvers` replays the same calls instead through the four projectors (ProxQP with its settings of
-sim time, ProxQP with `tuned=True` as real time builds it, DAQP's, and OSQP's below), their order
-rotating call by call, over several repeats: per call p50 and p90, their ratios to DAQP's, the
-statuses against DAQP's (an exact active-set solution) and the worst cost above its optimum.
+`--solvers` replays the same calls instead through four warm projectors (ProxQP with the settings it
+had before `tuned`, which sim time keeps; ProxQP with `tuned=True`, as real time builds it; DAQP's;
+OSQP's below), their order rotating call by call, over several repeats: per call p50 and p90, their
+ratios to DAQP's, the statuses against DAQP's (an exact active-set solution) and the worst cost
+above its optimum.
 `--shipped` records the calls first from the shipped model's in-process flight (16 drones, 60
 ticks, real time's warm mode with ProxQP, as `launch/bench.py --only shipped` does); `--save FILE`
 keeps that recording for `--calls`.
@@ -491,8 +492,8 @@ class OSQPProjector(DAQPProjector):
 
 # The projectors `--solvers` compares, by the name its table gives them.
 SOLVER_PROJECTORS = {
-    "ProxQP (sim-time settings)": lambda spline, limits: Projector(spline, limits, warm_start=True),
-    "ProxQP tuned (real time)": lambda spline, limits: Projector(spline, limits, warm_start=True, tuned=True),
+    "ProxQP, untuned (before)": lambda spline, limits: Projector(spline, limits, warm_start=True),
+    "ProxQP, tuned (after)": lambda spline, limits: Projector(spline, limits, warm_start=True, tuned=True),
     "DAQP": DAQPProjector,
     "OSQP": OSQPProjector,
 }
