@@ -14,6 +14,9 @@ Sections (select with --only):
   world's default (10 s), which they never reach.
 
 One swarm at a time (the machine may be shared). Prints a table; `--json` prints the figures as JSON.
+
+`python launch/bench.py faults study [...]` is the fault study instead (launch/benchmarks/fault_study.py):
+success rates per scene, planner and fault condition, with intervals, a CSV that a rerun resumes, a plot.
 """
 
 from __future__ import annotations
@@ -184,10 +187,17 @@ def loss_vs_clean(out: Path, seeds: list[int], tick_deadline: float, planner: st
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    from launch.benchmarks import fault_study
+
+    if argv[:1] == ["study"]:
+        return fault_study.main(argv[1:])
     parser = argparse.ArgumentParser(
         prog="launch/bench.py faults",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="the study's options (launch/bench.py faults study --help):\n"
+        + fault_study.build_parser().format_usage().removeprefix("usage: "),
     )
     parser.add_argument("--only", choices=("kill", "loss"), action="append", default=None)
     parser.add_argument("--kill-runs", type=int, default=5, help="runs of 4 kills each (default %(default)s)")
