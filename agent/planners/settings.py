@@ -48,8 +48,8 @@ REAL_TIME_GUIDE_EVERY = 2
 # In real time the learned planner's projection is solved by DAQP (agent/projection_daqp.py): the same
 # problem, exact where ProxQP stops at its tolerance, 6.8x less CPU per call on a recorded flight.
 REAL_TIME_QP = "daqp"
-# In real time the learned planner's GNN layers run in numpy (agent/policy/numpy_layers.py): torch's
-# numbers within 1e-5, 0.32 against 0.55 ms isolated on one core.
+# In real time the learned planner's GNN layers (and its PointNet) run in numpy
+# (agent/policy/numpy_layers.py): torch's numbers within 1e-5, less CPU per plan (docs/benchmarks.md).
 REAL_TIME_GNN_LAYERS = "numpy"
 # Everywhere else (sim time, and every other planner) the reference settings the model cards were
 # measured with: the guide's route every tick, ProxQP, the GNN in torch; the expert guided globally.
@@ -396,8 +396,8 @@ def add_planner_args(
         "--gnn-layers",
         choices=GNN_LAYERS,
         default=None,
-        help="learned: the GNN layers in torch or numpy (agent/policy/numpy_layers.py: the same numbers"
-        f" within 1e-5, less CPU; default: {REAL_TIME_GNN_LAYERS} in real time, else torch)",
+        help="learned: the GNN layers and PointNet in torch or numpy (agent/policy/numpy_layers.py: the"
+        f" same numbers within 1e-5, less CPU; default: {REAL_TIME_GNN_LAYERS} in real time, else torch)",
     )
     add(
         "narrow_passages",

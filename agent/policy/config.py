@@ -14,8 +14,9 @@ from typing import Any
 
 from agent.scan_guide import GOAL_SOURCES
 
-# How the runtime computes the GNN layers and heads (LearnedPolicy's gnn_layers): "torch" is
-# model.agent_layers, "numpy" agent/policy/numpy_layers.py. Kept here, free of torch, for the CLIs.
+# How the runtime computes the network after the features (LearnedPolicy's gnn_layers): "torch" is
+# model.summarise_points + agent_layers, "numpy" agent/policy/numpy_layers.py (the GNN layers and
+# heads, and PointNet where it is the point encoder). Kept here, free of torch, for the CLIs.
 GNN_LAYERS = ("torch", "numpy")
 
 Q_BASES = ("velocity", "goal")  # PolicyConfig.q_base

@@ -21,9 +21,10 @@ from numpy.typing import ArrayLike
 
 from agent.policy.checkpoint import load_checkpoint
 from agent.policy.config import GNN_LAYERS, PolicyConfig
-from agent.policy.features import build_observation
+from agent.policy.features import present_inputs
 from agent.policy.model import PolicyNet
-from agent.policy.numpy_layers import NumpyAgentLayers
+from agent.policy.numpy_layers import NumpyAgentLayers, NumpyPointNet, limit_blas_threads
+from agent.policy.pointnet import PointNet
 from agent.scan_guide import guide_for
 
 log = logging.getLogger(__name__)
@@ -79,7 +80,8 @@ class LearnedPolicy:
         guide_every, at this phase (ScanGuideConfig.route_every, route_phase: a CPU saving); a runtime
         setting, not the checkpoint's (training searches every tick). 1: every plan.
         gnn_layers: "torch" (model.agent_layers, the form every model card was measured with) or
-        "numpy" (agent/policy/numpy_layers.py: the same numbers within 1e-5, less CPU per plan).
+        "numpy" (agent/policy/numpy_layers.py, PointNet included: the same numbers within 1e-5, less
+        CPU per plan).
         guide_narrow_m: override the checkpoint's PolicyConfig.guide_narrow_m (None keeps it)."""
         ckpt = load_checkpoint(checkpoint, mapped=True)  # one copy of the weights for all agents
         self._setup(
@@ -132,15 +134,21 @@ class LearnedPolicy:
         if gnn_layers not in GNN_LAYERS:
             raise ValueError(f"unknown GNN layers {gnn_layers!r}; valid: {', '.join(GNN_LAYERS)}")
         torch.set_num_threads(threads)
+        if not limit_blas_threads(threads):  # numpy's BLAS too: it would spread a product over every core
+            log.debug("numpy's BLAS thread count not settable; products may use every core")
         if tune_allocator and not keep_freed_heap_memory():
             log.debug("mallopt not available; plans will page-fault their activations")
         self.model = model.eval()
         for p in self.model.parameters():
             p.requires_grad_(False)
-        # "numpy": the GNN layers and heads in numpy (agent/policy/numpy_layers.py says why); PointNet
-        # stays torch either way.
+        # "numpy": the GNN layers and heads in numpy, and PointNet where it is the point encoder
+        # (agent/policy/numpy_layers.py says why); PointNet++ stays torch.
         self.gnn_layers = gnn_layers
-        self._numpy_layers = NumpyAgentLayers(self.model) if gnn_layers == "numpy" else None
+        numpy_form = gnn_layers == "numpy"
+        self._numpy_layers = NumpyAgentLayers(self.model) if numpy_form else None
+        self._numpy_pointnet = (
+            NumpyPointNet(self.model) if numpy_form and isinstance(model.point_encoder, PointNet) else None
+        )
         self.config: PolicyConfig = model.config
         if goal_source is not None:
             self.config = self.config.replace(goal_source=goal_source)
@@ -201,25 +209,31 @@ class LearnedPolicy:
         t0, c0 = time.perf_counter(), time.thread_time()
         target = np.asarray(goal_rel, float) if self.guide is None else self.guide.aim(scan_points, goal_rel)
         c_guide = time.thread_time()
-        obs = build_observation(scan_points, velocity, acceleration, quaternion, target, self.config)
+        # build_observation's numbers without its padded slots (the network never reads them).
+        obs = present_inputs(scan_points, velocity, acceleration, quaternion, target, self.config)
         heard, rejected = self._accept(neighbour_messages)
         t1, c1 = time.perf_counter(), time.thread_time()
-        # model.forward_agent's two halves: the padded points cut off, PointNet, then the GNN layers
-        # and heads (in torch, or in numpy).
-        with torch.inference_mode():
-            summary = self.model.summarise_points(obs.points[obs.mask], None)
+        # model.forward_agent's two halves: PointNet on the present points, then the GNN layers and
+        # heads (in torch, or in numpy).
+        if self._numpy_pointnet is not None:
+            traj, pooled = self._numpy_pointnet(obs.points)
             c_pointnet = time.thread_time()
-            if self._numpy_layers is None:
-                out = self.model.agent_layers(summary, obs.state, torch.from_numpy(heard))
-                q, g, outgoing = (
-                    out.q_star.numpy(),
-                    None if out.g is None else out.g.numpy(),
-                    out.outgoing.numpy(),
-                )
+        else:
+            with torch.inference_mode():
+                summary = self.model.summarise_points(torch.from_numpy(obs.points), None)
+                c_pointnet = time.thread_time()
+                if self._numpy_layers is None:
+                    out = self.model.agent_layers(
+                        summary, torch.from_numpy(obs.state), torch.from_numpy(heard)
+                    )
+                    q, g, outgoing = (
+                        out.q_star.numpy(),
+                        None if out.g is None else out.g.numpy(),
+                        out.outgoing.numpy(),
+                    )
+            traj, pooled = summary.traj.numpy(), summary.pooled.numpy()
         if self._numpy_layers is not None:
-            q, g, outgoing = self._numpy_layers(
-                summary.traj.numpy(), summary.pooled.numpy(), obs.state.numpy(), heard
-            )
+            q, g, outgoing = self._numpy_layers(traj, pooled, obs.state, heard)
         t2, c2 = time.perf_counter(), time.thread_time()
         q_star = q.astype(np.float64)
         g = None if g is None else g.astype(np.float64)

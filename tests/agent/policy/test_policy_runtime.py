@@ -63,10 +63,12 @@ def test_plan_equals_the_network(policy_path: Path) -> None:
             ref = policy.model.forward_agent(
                 obs, {k: torch.tensor(v, dtype=torch.float32) for k, v in msgs.items()}
             )
-        np.testing.assert_allclose(out.q_star, ref.q_star.numpy(), rtol=0, atol=1e-7)
-        np.testing.assert_allclose(out.outgoing, ref.outgoing.numpy(), rtol=0, atol=1e-7)
-        # The GNN layers in numpy (agent/policy/numpy_layers.py): torch's numbers up to summation
-        # order, within the 1e-5 of the batched and distributed forms.
+        # Bit for bit: the runtime feeds PointNet the present points without padding them first.
+        np.testing.assert_array_equal(out.q_star, ref.q_star.numpy().astype(np.float64))
+        np.testing.assert_array_equal(out.g, ref.g.numpy().astype(np.float64))
+        np.testing.assert_array_equal(out.outgoing, ref.outgoing.numpy())
+        # The network in numpy (agent/policy/numpy_layers.py): torch's numbers up to float rounding,
+        # within the 1e-5 of the batched and distributed forms.
         fast = LearnedPolicy(policy_path, gnn_layers="numpy").plan(**args, neighbour_messages=msgs)
         np.testing.assert_allclose(fast.q_star, out.q_star, rtol=0, atol=1e-5)
         np.testing.assert_allclose(fast.g, out.g, rtol=0, atol=1e-5)
