@@ -152,8 +152,8 @@ def require_foxglove() -> Any:
         import foxglove.messages
     except ImportError as err:
         raise FoxgloveUnavailable(
-            f"writing Foxglove MCAP needs foxglove-sdk, the project's optional 'foxglove' extra:"
-            f" {INSTALL_HINT} ({err})"
+            "Foxglove output (an MCAP file, the live server) needs foxglove-sdk, the project's optional"
+            f" 'foxglove' extra: {INSTALL_HINT} ({err})"
         ) from None
     return foxglove
 
@@ -428,21 +428,20 @@ def result_summary(result: Mapping[str, Any]) -> dict[str, str]:
 # --- the converter ---------------------------------------------------------------------------------------
 
 
-class _Writer:
-    """The Foxglove side: channels made on first use, counted; Log messages held and written in time
-    order at the end (they come from several sources whose times interleave)."""
+class Channels:
+    """The Foxglove side of a conversion: channels of one SDK context, made on first use and counted in
+    `counts.channels` (a ConversionReport, or the live server's stats). The converter logs through
+    `log` and `event`, and asks `wants` before it builds a message that only a reader would use."""
 
-    def __init__(self, fg: Any, path: Path, report: ConversionReport) -> None:
+    def __init__(self, fg: Any, ctx: Any, counts: Any) -> None:
         self.fg = fg
-        self.ctx = fg.Context()  # our own: channels of an earlier conversion stay out of this file
-        self.mcap = fg.open_mcap(str(path), allow_overwrite=True, context=self.ctx)
-        self.report = report
+        self.ctx = ctx
+        self.counts = counts
         self._channels: dict[str, Any] = {}
-        self._logs: list[tuple[int, int, Any]] = []
 
-    def log(self, topic: str, channel_type: str, message: Any, t_ns: int) -> None:
-        """One message on `topic`; `channel_type` names the SDK's typed channel (`PointCloud` for
-        foxglove.channels.PointCloudChannel) or is `json` for /metrics."""
+    def channel(self, topic: str, channel_type: str) -> Any:
+        """The channel of `topic`, made now if new: `channel_type` names the SDK's typed channel
+        (`PointCloud` for foxglove.channels.PointCloudChannel) or is `json` for /metrics."""
         ch = self._channels.get(topic)
         if ch is None:
             if channel_type == "json":
@@ -450,9 +449,32 @@ class _Writer:
             else:
                 ch = getattr(self.fg.channels, f"{channel_type}Channel")(topic, context=self.ctx)
             self._channels[topic] = ch
-            self.report.channels[topic] = ChannelCount(topic, ch.schema_name() or "")
-        ch.log(message, log_time=t_ns)
-        self.report.channels[topic].messages += 1
+            self.counts.channels[topic] = ChannelCount(topic, ch.schema_name() or "")
+        return ch
+
+    def log(self, topic: str, channel_type: str, message: Any, t_ns: int) -> None:
+        """One message on `topic` (see `channel`), at log time `t_ns`."""
+        self.channel(topic, channel_type).log(message, log_time=t_ns)
+        self.counts.channels[topic].messages += 1
+
+    def wants(self, topic: str, channel_type: str) -> bool:
+        """Whether a message on `topic` would reach anyone (a file takes everything)."""
+        return True
+
+    def event(self, t_ns: int, message: Any) -> None:
+        """A Log message for EVENTS_TOPIC."""
+        self.log(EVENTS_TOPIC, "Log", message, t_ns)
+
+
+class _Writer(Channels):
+    """The MCAP file: Log messages held and written in time order at the end (they come from several
+    sources whose times interleave)."""
+
+    def __init__(self, fg: Any, path: Path, report: ConversionReport) -> None:
+        ctx = fg.Context()  # our own: channels of an earlier conversion stay out of this file
+        super().__init__(fg, ctx, report)
+        self.mcap = fg.open_mcap(str(path), allow_overwrite=True, context=ctx)
+        self._logs: list[tuple[int, int, Any]] = []
 
     def event(self, t_ns: int, message: Any) -> None:
         self._logs.append((t_ns, len(self._logs), message))
@@ -471,13 +493,13 @@ class _Writer:
         self.mcap.close()
 
 
-class _Converter:
-    """Decoded swarm messages -> Foxglove messages, through a writer's `log` and `event`: the per-kind
-    conversion, which keeps only what it needs between messages (statuses, paths, goals, obstacles)."""
+class Converter:
+    """Decoded swarm messages -> Foxglove messages, through `Channels` (the file's `_Writer`, the live
+    server's channels in launch/viewing/foxglove_live.py): the per-kind conversion, which keeps only
+    what it needs between messages (statuses, paths, goals, obstacles). `handle(key, cls, msg)` takes
+    one message of a class in CONVERTED (comms/recording.py `key_class`)."""
 
-    def __init__(
-        self, fg: Any, writer: _Writer, report: ConversionReport, radius: float, piece_ticks: int
-    ) -> None:
+    def __init__(self, fg: Any, writer: Channels, report: Any, radius: float, piece_ticks: int) -> None:
         self.piece_ticks = piece_ticks
         self.fg, self.m = fg, fg.messages
         self.w = writer
@@ -563,18 +585,19 @@ class _Converter:
         positions = np.asarray(msg["positions"], dtype=np.float64).reshape(-1, 3)
         statuses = [str(s) for s in msg["statuses"]]
         self.drones.update(ids)
-        identity = m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
-        transforms = [
-            m.FrameTransform(
-                timestamp=ts,
-                parent_frame_id=WORLD_FRAME,
-                child_frame_id=drone_frame(i),
-                translation=m.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                rotation=identity,
-            )
-            for i, p in zip(ids, positions, strict=True)
-        ]
-        self.w.log(TF_TOPIC, "FrameTransforms", m.FrameTransforms(transforms=transforms), t_ns)
+        if self.w.wants(TF_TOPIC, "FrameTransforms"):
+            identity = m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+            transforms = [
+                m.FrameTransform(
+                    timestamp=ts,
+                    parent_frame_id=WORLD_FRAME,
+                    child_frame_id=drone_frame(i),
+                    translation=m.Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+                    rotation=identity,
+                )
+                for i, p in zip(ids, positions, strict=True)
+            ]
+            self.w.log(TF_TOPIC, "FrameTransforms", m.FrameTransforms(transforms=transforms), t_ns)
 
         changed = False
         for i, p, s in zip(ids, positions, statuses, strict=True):
@@ -602,13 +625,14 @@ class _Converter:
                 if self.piece_start.get(i, 0) > 0
             ]
             self.w.log(PATH_HISTORY_TOPIC, "SceneUpdate", m.SceneUpdate(entities=history), t_ns)
-        pieces = [
-            self.path_entity(i, pts[self.piece_start.get(i, 0) :], "recent", ts)
-            for i, pts in sorted(self.paths.items())
-            if len(pts) - self.piece_start.get(i, 0) > 1
-        ]
-        if pieces:
-            self.w.log(PATHS_TOPIC, "SceneUpdate", m.SceneUpdate(entities=pieces), t_ns)
+        if self.w.wants(PATHS_TOPIC, "SceneUpdate"):
+            pieces = [
+                self.path_entity(i, pts[self.piece_start.get(i, 0) :], "recent", ts)
+                for i, pts in sorted(self.paths.items())
+                if len(pts) - self.piece_start.get(i, 0) > 1
+            ]
+            if pieces:
+                self.w.log(PATHS_TOPIC, "SceneUpdate", m.SceneUpdate(entities=pieces), t_ns)
         if changed:
             self.w.log(DRONES_TOPIC, "SceneUpdate", self.bodies(ts), t_ns)
         self.flush_metrics()
@@ -629,7 +653,7 @@ class _Converter:
         """The /metrics message of the poses held back: the world sends a tick's obstacles after its
         poses, so a poses message waits for them (or the next poses) to measure against the same tick."""
         msg, self.pending_metrics = self.pending_metrics, None
-        if msg is not None:
+        if msg is not None and self.w.wants(METRICS_TOPIC, "json"):
             metrics = pose_metrics(msg, self.radius, self.geometry, self.centers)
             self.w.log(METRICS_TOPIC, "json", metrics, ns_of(msg["t"]))
 
@@ -701,17 +725,19 @@ class _Converter:
         t_ns = self.at(msg["t"])
         self.drones.add(agent)
         # The message's points are world-aligned offsets from the drone: exactly the drone_<id> frame.
-        self.w.log(scan_topic(agent), "PointCloud", self.cloud(agent, msg["points"], t_ns), t_ns)
+        if self.w.wants(scan_topic(agent), "PointCloud"):
+            self.w.log(scan_topic(agent), "PointCloud", self.cloud(agent, msg["points"], t_ns), t_ns)
         self.has_scan.add(agent)
-        qw, qx, qy, qz = (float(c) for c in np.asarray(msg["quaternion"]).reshape(4))
-        attitude = m.FrameTransform(
-            timestamp=self.stamp(t_ns),
-            parent_frame_id=drone_frame(agent),
-            child_frame_id=body_frame(agent),
-            translation=m.Vector3(x=0.0, y=0.0, z=0.0),
-            rotation=m.Quaternion(x=qx, y=qy, z=qz, w=qw),
-        )
-        self.w.log(ATTITUDE_TOPIC, "FrameTransform", attitude, t_ns)
+        if self.w.wants(ATTITUDE_TOPIC, "FrameTransform"):
+            qw, qx, qy, qz = (float(c) for c in np.asarray(msg["quaternion"]).reshape(4))
+            attitude = m.FrameTransform(
+                timestamp=self.stamp(t_ns),
+                parent_frame_id=drone_frame(agent),
+                child_frame_id=body_frame(agent),
+                translation=m.Vector3(x=0.0, y=0.0, z=0.0),
+                rotation=m.Quaternion(x=qx, y=qy, z=qz, w=qw),
+            )
+            self.w.log(ATTITUDE_TOPIC, "FrameTransform", attitude, t_ns)
         goal = np.asarray(msg["goal"], dtype=np.float64).reshape(3)
         old = self.goals.get(agent)
         if old is None or np.abs(old - goal).max() > 1e-3:
@@ -742,6 +768,9 @@ class _Converter:
         m = self.m
         t_ns = self.at(msg["t0"])
         self.drones.add(agent)
+        self.has_plan.add(agent)
+        if not self.w.wants(plan_topic(agent), "SceneUpdate"):
+            return
         samples = sample_trajectory(msg)
         pts = [m.Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in samples]
         status = str(msg["status"])
@@ -779,7 +808,6 @@ class _Converter:
             texts=texts,
         )
         self.w.log(plan_topic(agent), "SceneUpdate", m.SceneUpdate(entities=[entity]), t_ns)
-        self.has_plan.add(agent)
 
     def obstacles(self, msg: Mapping[str, Any]) -> None:
         m = self.m
@@ -791,9 +819,12 @@ class _Converter:
         if self.pending_metrics is not None and int(self.pending_metrics["tick"]) == int(msg["tick"]):
             self.flush_metrics()
         static, moving = [], []
+        show_moving = self.w.wants(MOVING_OBSTACLES_TOPIC, "SceneUpdate")
         for k, shape, is_moving, c, size, q in obstacle_primitives(msg):
             if not is_moving and self.static_drawn:
                 continue  # static obstacles do not move: drawn once, for the whole run
+            if is_moving and not show_moving:
+                continue
             r, g, b, a = MOVING_OBSTACLE_RGBA if is_moving else STATIC_OBSTACLE_RGBA
             color = m.Color(r=r, g=g, b=b, a=a)
             prim = {
@@ -868,11 +899,11 @@ def convert(
         converted: Counter[str] = Counter()
         bad: Counter[str] = Counter()
         skipped: Counter[str] = Counter()
-        conv: _Converter | None = None
+        conv: Converter | None = None
         result_msg: dict[str, Any] | None = None
         for m in iter_messages(path, None, allow_truncated, metadata):
             if conv is None:  # the launcher's run metadata opens the file: the radius is known now
-                conv = _Converter(fg, writer, report, _radius(metadata), path_piece_ticks)
+                conv = Converter(fg, writer, report, radius_of(metadata), path_piece_ticks)
             cls = key_class(m.key, m.kind)
             inputs[cls] += 1
             if cls not in CONVERTED:
@@ -927,7 +958,7 @@ def convert(
     return report
 
 
-def _radius(metadata: Mapping[str, Mapping[str, str]]) -> float:
+def radius_of(metadata: Mapping[str, Mapping[str, str]]) -> float:
     """The drone radius d of the run's metadata (the launcher writes it), else the default."""
     raw = metadata.get("run", {}).get("radius")
     try:
