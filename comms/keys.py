@@ -24,6 +24,9 @@ WORLD_PRESENCE = f"{PREFIX}/{WORLD}/alive"
 # The 3D view (launch/viz.py, on a monitor's credentials) holds this token once it has subscribed to the
 # run's keys; `swarm.py --viz` waits for it before the world starts. `viewer` is no agent id either.
 VIEWER_PRESENCE = f"{PREFIX}/viewer/alive"
+# The live Foxglove server (launch/foxglove_live.py, on a monitor's credentials) holds this one once it has
+# subscribed; `swarm.py --foxglove` waits for it before the world starts. `foxglove` is no agent id.
+FOXGLOVE_PRESENCE = f"{PREFIX}/foxglove/alive"
 
 LAUNCH = "launch"  # the launcher's chunk (fault injection), never an agent id either
 # Launcher -> world: an "event" (kind "killed") sent just before a fault injector kills an agent, so the

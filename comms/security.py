@@ -9,7 +9,7 @@ router's `access_control` block:
 | `agent-K` | `swarm/K/traj`, `swarm/K/layer$*` | `swarm/K/alive` |
 | `world` | `swarm/world/**`, `swarm/*/scan` | `swarm/world/**` |
 | `launcher` (launcher and recorder) | `swarm/launch/**` (kill and stop notices) | nothing |
-| `monitor` | nothing | `swarm/viewer/alive` (the 3D view's "subscribed", launch/viz.py) |
+| `monitor` | nothing | `swarm/viewer/alive`, `swarm/foxglove/alive` (the views' "subscribed") |
 
 Everyone may subscribe (data and liveliness) under `swarm/**` and receive what is published there;
 everything else (other keys, queries, queryables, the admin space) is denied. The router enforces this on
@@ -164,6 +164,8 @@ def access_control(n_agents: int, hosts: Mapping[str, Iterable[int]] | None = No
         # The 3D view runs on the monitor's credentials and says with this token that it has subscribed
         # (the launcher waits for it before the world starts): that one token, nothing it could put.
         _rule("viewer-presence", ["ingress"], ["liveliness_token"], [keys.VIEWER_PRESENCE]),
+        # The live Foxglove server likewise (launch/viewing/foxglove_live.py), with its own token.
+        _rule("foxglove-presence", ["ingress"], ["liveliness_token"], [keys.FOXGLOVE_PRESENCE]),
     ]
     subjects = [
         {"id": WORLD_USER, "usernames": [WORLD_USER]},
@@ -173,7 +175,7 @@ def access_control(n_agents: int, hosts: Mapping[str, Iterable[int]] | None = No
     policies = [
         _policy(WORLD_USER, ["world-publishes"]),
         _policy(LAUNCHER_USER, ["launcher-publishes"]),
-        _policy(MONITOR_USER, ["viewer-presence"]),
+        _policy(MONITOR_USER, ["viewer-presence", "foxglove-presence"]),
     ]
     for k in range(n_agents):
         user = agent_user(k)
