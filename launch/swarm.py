@@ -200,6 +200,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         " the run: a native viewer, or with FILE.rrd a Rerun file to open later (headless machines)",
     )
     everyday.add_argument(
+        "--foxglove",
+        nargs="?",
+        type=int,
+        const=8765,
+        default=None,
+        metavar="PORT",
+        help="serve the run live to the Foxglove app (launch/foxglove_live.py, the optional foxglove-sdk"
+        " extra: pip install -e .[foxglove]) on ws://localhost:PORT (default 8765; docs/FOXGLOVE.md)",
+    )
+    everyday.add_argument(
         "--record",
         action=argparse.BooleanOptionalAction,
         default=True,

@@ -71,6 +71,7 @@ class RunConfig:
     grace_s: float = 3.0
     quiet: bool = False
     viz: str | None = None  # None: no 3D view; "": a native viewer; else an .rrd file
+    foxglove: int | None = None  # None: no live Foxglove server; else its port (launch/foxglove_live.py)
     record: bool = True
     insecure: bool = False
     argv: tuple[str, ...] = ()  # the command line, as the recording's metadata keeps it
@@ -169,6 +170,8 @@ def config_from_args(args: argparse.Namespace, say: Callable[[str], object] | No
         raise ConfigError(f"--tick-deadline must be positive seconds, got {args.tick_deadline}")
     if args.agent_nice is not None and not 0 <= args.agent_nice <= 19:
         raise ConfigError(f"--agent-nice must be 0-19 (a lower priority), got {args.agent_nice}")
+    if args.foxglove is not None and not 0 <= args.foxglove <= 65535:
+        raise ConfigError(f"--foxglove takes a port 0-65535 (0: any free one), got {args.foxglove}")
     for flag, ids in (
         *((label, (spec.agent,)) for spec, label, _ in run_faults.kills),
         *((label, (spec.agent,)) for spec, label, _ in run_faults.stops),
@@ -203,6 +206,7 @@ def config_from_args(args: argparse.Namespace, say: Callable[[str], object] | No
         grace_s=args.grace,
         quiet=bool(args.quiet),
         viz=args.viz,
+        foxglove=args.foxglove,
         record=bool(args.record),
         insecure=bool(args.insecure),
         argv=tuple(sys.argv[1:]),

@@ -34,6 +34,7 @@ from launch.run.faults import fault_source_lines
 from launch.run.remote import hosts_entry, wait_for_remote, write_host_files
 from launch.run.results import finish, partial_result, run_metadata
 from launch.run.supervise import Outcome, supervise
+from launch.viewing.foxglove_live import start_server_process, stop_server_process
 from launch.viewing.live import wait_for_viewer
 
 VIEWER_START_S = 30.0  # how long --viz waits for the viewer to subscribe before the world starts
@@ -51,6 +52,9 @@ def run(config: RunConfig) -> int:
     if config.viz is not None and importlib.util.find_spec("rerun") is None:
         print("swarm: --viz needs the optional viewer: pip install -e .[viz] (rerun-sdk)", file=sys.stderr)
         return 2
+    if config.foxglove is not None and importlib.util.find_spec("foxglove") is None:
+        print("swarm: --foxglove needs the optional extra: pip install -e .[foxglove]", file=sys.stderr)
+        return 2
 
     run_dir = run_dir_for(str(config.out), scenario.name)
     try:
@@ -64,6 +68,7 @@ def run(config: RunConfig) -> int:
     recorder: Recorder | None = None
     recording: dict | None = None
     viewer: subprocess.Popen | None = None
+    foxglove: subprocess.Popen | None = None
     outcome = Outcome()
     host_files: dict[str, Path] = {}  # remote host -> its host file (--remote-agents)
     previous = {
@@ -107,6 +112,9 @@ def run(config: RunConfig) -> int:
             recorder = Recorder(launcher_opts, run_dir / RECORDING_NAME, metadata) if config.record else None
             # The viewer subscribes like any monitor, before the world starts, so it misses nothing.
             viewer = start_viewer(config.viz, monitor_config, run_dir, config.scenario_file, launcher_opts)
+            if config.foxglove is not None:  # likewise, at a lower CPU priority than the agents
+                fox = config.foxglove, monitor_config, run_dir, config.scenario_file, launcher_opts
+                foxglove = start_server_process(*fox, nice=min(19, config.agent_nice + 5))
             world_session = session_options(router.endpoint, security, WORLD_USER, faults)
             env = child_environment()
             if config.fork_server:
@@ -136,6 +144,7 @@ def run(config: RunConfig) -> int:
             recorder.close()
         group.stop_all(grace_s=config.grace_s)
         stop_viewer(viewer, config.grace_s)
+        stop_server_process(foxglove, config.grace_s)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return finish(
