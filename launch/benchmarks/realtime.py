@@ -1,5 +1,6 @@
-"""`python launch/bench.py realtime --compare record|security|routes|guide|guide4|qp|nice|layers|slots
-[--n 16] [--planners direct,learned]`: what an option of the default run costs in real time.
+"""`python launch/bench.py realtime --compare
+record|security|routes|guide|guide4|qp|nice|layers|slots|foxglove [--n 16] [--planners direct,learned]`:
+what an option of the default run costs in real time.
 
 The default swarm (real time, the default scene) flown without and with the option, alternating,
 `--trials` times per planner, one swarm at a time. `record`: `--no-record` against `--record` (for a
@@ -13,6 +14,9 @@ planner's route on one tick in two in real time); `guide4`: the default against 
 agent/projection_daqp.py). `nice`: `--agent-nice 0` (agents at the world's CPU priority) against the
 default (below it in real time). `layers`: `--gnn-layers torch` against the default (numpy in real time).
 `slots`: `--plan-slots off` (every agent plans as its scan comes) against the default plan slots.
+`foxglove`: the default against `--foxglove 0` (the live Foxglove server, launch/foxglove_live.py, on a
+free port, with no app connected: it subscribes and keeps its state, and builds messages only for
+channels a client subscribed to).
 `--n 8,16,24,32` sweeps the swarm size. Per run: the scan ticks answered in time (min and mean over
 agents), planning latency p50/p99, deliveries per agent per second, CPU seconds per agent per second, the
 world's CPU share and LiDAR round p99, how old the flown trajectories were (ticks), drones reached and
@@ -56,6 +60,8 @@ COMPARISONS = {
     # Every agent planning when its scan comes against the real-time default, plan slots
     # (REAL_TIME_PLAN_SLOTS, agent/plan_slots.py).
     "slots": (("--plan-slots", "off", "--no-record"), ("--no-record",)),
+    # The live Foxglove server (one more subscribing process) against none; port 0: any free one.
+    "foxglove": (("--no-record",), ("--foxglove", "0", "--no-record")),
 }
 
 
