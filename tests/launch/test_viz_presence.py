@@ -72,11 +72,11 @@ def poses(tick: int) -> dict:
     }
 
 
-def test_the_acl_gives_the_monitor_the_viewers_token_and_nothing_else() -> None:
+def test_the_acl_gives_the_monitor_the_viewers_tokens_and_nothing_else() -> None:
     acl = access_control(3, {"b": [2]})
     rules = {r["id"]: r for r in acl["rules"]}
     policies = {p["id"]: p["rules"] for p in acl["policies"]}
-    assert policies[MONITOR_USER] == ["receive", "subscribe", "viewer-presence"]
+    assert policies[MONITOR_USER] == ["receive", "subscribe", "viewer-presence", "foxglove-presence"]
     assert rules["viewer-presence"] == {
         "id": "viewer-presence",
         "permission": "allow",
