@@ -41,11 +41,11 @@ from comms.bus import Bus
 from comms.ranges import format_ranges, parse_ranges
 from comms.security import LAUNCHER_USER, HostCredentials, HostSecurity, SecurityError, agent_user
 from comms.session import LOOPBACK_ANY_PORT, Router, ZenohOptions
+from launch.paths import ROOT
 from launch.processes import FORKABLE_PLANNERS, ProcessGroup, agent_argv, child_environment
 from launch.run.run import run_dir_for
 from world.scenarios import ScenarioError, parse_scenario
 
-ROOT = Path(__file__).resolve().parents[1]
 HOST_RESULT_NAME = "host_result.json"
 # Wall seconds to wait for the run's world to appear (the run's launcher starts it with its own agents).
 WORLD_WAIT_S = 120.0

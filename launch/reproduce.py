@@ -27,8 +27,8 @@ import yaml
 
 from agent.policy.ablations import ABLATIONS, AblationError, ablated_options
 from launch import collect, train
+from launch.paths import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 _COLLECT_KEYS = {
     "seeds", "out", "random", "workers", "guidance", "dagger", "round", "takeover_margin", "n", "max_ticks",
     "corridor", "corridor_share", "guide_narrow", "scenario",

@@ -24,10 +24,9 @@ from agent.planners.settings import add_planner_args, settings_from_args
 from agent.policy.saliency import scan_saliency
 from comms.trajectory import control_points_from_q
 from launch.evaluation.inprocess import run_inprocess
+from launch.paths import ROOT
 from world.collisions import ObstacleGeometry
 from world.scenarios import expand, load_scenario
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -27,10 +27,10 @@ from agent.planners.settings import PlannerSettings, add_planner_args, settings_
 from agent.policy.saliency import scan_saliency
 from comms.trajectory import control_points_from_q
 from launch.evaluation.inprocess import run_inprocess
+from launch.paths import ROOT
 from world.collisions import ObstacleGeometry
 from world.scenarios import Obstacle, Scenario, expand, load_scenario
 
-ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "scenarios" / "pillar-two-drones.yaml"
 DEFAULT_MODELS = (
     ("ours", ROOT / "models" / "forest-d10-n8.pt"),

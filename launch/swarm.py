@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from agent.planners.settings import add_planner_args
 from comms.faults import (
@@ -48,13 +47,13 @@ from comms.faults import (
 from comms.layer_routes import LAYER_ROUTES
 from comms.recording import RECORDING_NAME
 from comms.session import LOOPBACK_ANY_PORT
+from launch.paths import ROOT
 from launch.run.config import REAL_TIME_AGENT_NICE, REAL_TIME_PLAN_SLOTS, ConfigError, config_from_args
 from launch.run.faults import FAULT_PRECEDENCE_HELP
 from launch.run.remote import REMOTE_TIMEOUT_S, RemoteSpec
 from launch.run.run import run
 from launch.run.supervise import WORLD_LOSS_EXIT_BOUND_S
 
-ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIO = ROOT / "scenarios" / "default.yaml"
 
 

@@ -37,10 +37,9 @@ from agent.policy.training import (
 from agent.scan_guide import GOAL_SOURCES
 from comms.ranges import parse_ranges
 from launch.evaluation.missions import evaluate
+from launch.paths import ROOT
 from world.scenarios import load_scenario
 from world.sim import attitude_from_acceleration
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def load_missions(folder: Path, limit: int | None = None) -> list[MissionData]:

@@ -34,8 +34,8 @@ from comms import keys, probe
 from comms.bus import Bus
 from comms.security import HostSecurity, RunSecurity, agent_user
 from comms.session import Router, ZenohOptions
+from launch.paths import ROOT
 
-ROOT = Path(__file__).resolve().parents[2]
 GRID_HEAD = """\
 version: 1
 name: grid-16

@@ -19,9 +19,9 @@ from typing import Any
 import yaml
 
 from launch.evaluation.inprocess import run_inprocess
+from launch.paths import ROOT
 from world.scenarios import ExpandedScenario, expand, scenario_to_dict
 
-ROOT = Path(__file__).resolve().parents[2]
 Row = dict[str, Any]
 # (mission, its expanded world, the world's result dict) -> the CSV row: study.py's mission_row.
 RowOf = Callable[[Any, ExpandedScenario, dict[str, Any]], Row]

@@ -37,9 +37,9 @@ from agent.policy.files import project_path
 from launch.evaluation.missions import collision_kinds, with_density
 from launch.evaluation.progress import progress_bar, progress_line
 from launch.evaluation.runners import Job, MissionError, run_distributed, run_pool, run_ray
+from launch.paths import ROOT
 from world.scenarios import ExpandedScenario, Scenario, ScenarioError, load_scenario
 
-ROOT = Path(__file__).resolve().parents[2]
 # The paper's two test scenes; each condition is derived from them by overriding N and density.
 DEFAULT_SCENES = ("scenarios/forest-d10-n8.yaml", "scenarios/corridor-d10-n8.yaml")
 EXPERT_BUDGET_S = 0.35  # the paper's MADER budget per optimisation

@@ -16,13 +16,13 @@ from agent.planners import DroneConfig
 from agent.planners.settings import PlannerSettings, settings_from_args
 from comms.faults import FaultConfig, FaultPlan, faults_from_args
 from comms.session import LOOPBACK_ANY_PORT
+from launch.paths import ROOT
 from launch.processes import FORKABLE_PLANNERS
 from launch.run.faults import RunFaults, resolve_faults
 from launch.run.remote import REMOTE_TIMEOUT_S, remote_hosts
 from world.pacing import PaceConfig
 from world.scenarios import ExpandedScenario, Scenario, ScenarioError, expand, load_scenario
 
-ROOT = Path(__file__).resolve().parents[2]
 # In real time the agents run 10 steps of CPU priority below the world and the launcher (the router):
 # the world stands in for physics and sensors, which no drone's computer slows down, and at equal
 # priority, with each agent a scheduling group of its own (Linux autogroup), 16 learned agents left

@@ -37,6 +37,7 @@ from comms import keys
 from comms.bus import Bus
 from comms.recording import key_class
 from comms.session import ZenohOptions
+from launch.paths import ROOT
 from launch.viewing.foxglove_mcap import (
     DEFAULT_RADIUS_M,
     DRONES_TOPIC,
@@ -50,7 +51,6 @@ from launch.viewing.foxglove_mcap import (
     require_foxglove,
 )
 
-ROOT = Path(__file__).resolve().parents[2]
 FRONT_END = ROOT / "launch" / "foxglove_live.py"
 DEFAULT_PORT = 8765
 SERVER_START_S = 30.0  # how long swarm.py --foxglove waits for the server's token before the world starts

@@ -16,7 +16,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[2]
+from launch.paths import ROOT
+
 DEFAULT_RADIUS_M = 0.15  # the kinematic drone's d, when neither the run nor a scenario says
 
 
