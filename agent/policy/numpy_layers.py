@@ -2,19 +2,21 @@
 and the PointNet summary (pointnet.py, dmon.py), for inference.
 
 Why: at one drone's sizes (one feature vector, a few neighbours) the GNN is about 60 small products
-and elementwise steps, and torch's per-operation dispatch cost as much as the arithmetic: on the
-shipped model, 0.55 ms for torch's agent_layers against 0.32 ms here, isolated on one core (the
+and elementwise steps, and torch's per-operation dispatch cost as much as the arithmetic (the
 real-time plan pays it on every scan). PointNet is a few GEMMs over the scan's points, where torch's
-dispatch and its cold start after the scan guide cost more than the FLOPs.
+dispatch and its cold start after the scan guide cost more than the FLOPs. On a recorded flight of
+the shipped model (docs/benchmarks.md), per plan: PointNet 0.48 ms against torch's 0.77, GNN layers
+and heads 0.26 ms against 0.61 before the folds below.
 
 Folds, computed once at construction (in float64, rounded to float32): the decoder's last layer into
 the graph filter, d(z) H_1 = relu(z D_1 + c_1) (D_2 H_1) + c_2 H_1 (two affine maps with no
-nonlinearity between are one), so the (F -> out) product on the decoded aggregate becomes a
-(codec_hidden -> out) one; with no neighbour that whole term is a constant; q_scale into the last
-trajectory layer (it has no ReLU; a power of two scales exactly); the T-Net's identity into its output
-bias. The remaining weights are views of the model's tensors (no copy, so memory-mapped weights stay
-shared between agents); the folded ones are small copies (codec_hidden columns). The numbers are the
-torch form's up to float32 rounding: within 1e-5 of it (tests/agent/policy/test_policy_numpy_layers.py).
+nonlinearity between are one; the model has no batch norm to fold), so the (F -> out) product on
+the decoded aggregate becomes a (codec_hidden -> out) one; with no neighbour that whole term is a
+constant; q_scale into the last trajectory layer (it has no ReLU; a power of two scales exactly); the
+T-Net's identity into its output bias. The remaining weights are views of the model's tensors (no
+copy, so memory-mapped weights stay shared between agents); the folded ones are small copies
+(codec_hidden columns, about 0.4 MB per agent for the shipped model). The numbers are the torch
+form's up to float32 rounding: within 1e-5 of it (tests/agent/policy/test_policy_numpy_layers.py).
 Training and the batched form stay in torch; PointNet++ has no numpy form.
 
 Products go through numpy's BLAS (OpenBLAS), which splits a product over every core unless told
