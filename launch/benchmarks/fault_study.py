@@ -37,8 +37,8 @@ from typing import Any
 
 from comms.ranges import format_ranges, parse_ranges
 from launch.evaluation.study import wilson_interval
+from launch.paths import ROOT
 
-ROOT = Path(__file__).resolve().parents[2]
 SWARM = ROOT / "launch" / "swarm.py"
 
 SCENES = {  # name -> (scenario file, default seeds)

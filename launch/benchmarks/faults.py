@@ -31,7 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[2]
+from launch.paths import ROOT
+
 SWARM = ROOT / "launch" / "swarm.py"
 
 
