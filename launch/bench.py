@@ -1,17 +1,17 @@
 """`python launch/bench.py --json`: measured figures, each beside its baseline from the same run.
 
-Sections (select with --only): projection (ProxQP vs OSQP on flight-like QP sequences), codec (scan message
-encode+decode), zenoh (put-to-callback latency between two processes vs a TCP echo), lidar (16 drones x 1504
-rays: the ray scene vs a Python mj_ray loop), world (step rate), policy (one learned plan at 1500 points and
-at the default scene's median scan, FLOPs vs sgemm rate, memory), expert (replan time, 8 drones at 10%
-density), tracking (Crazyflie mode: SE(3) controller errors on a figure-eight and on B-spline plans at 1
-m/s, and the sim-time speed of 16 Crazyflies against the kinematic mode), shipped (the shipped model's whole
-plan, scan guide and corridor QP included, 16 drones in process), replay (a recorded 16-drone flight
-replayed plan by plan on one core, per-stage CPU, outputs checked: agent/plan_replay.py; `--recording`
-replays a given one), and only when asked, swarm (8, 16, 24 and 32 learned agents in real time through
-the real processes, each size with the per-neighbour layer routes and with the old all-layers wildcard:
-`launch/bench.py realtime --compare routes`). Speed figures are not asserted by tests: run this by hand
-and read the ratios.
+Sections (select with --only): projection (ProxQP, tuned ProxQP, DAQP and OSQP on flight-like QP sequences),
+codec (scan message encode+decode), zenoh (put-to-callback latency between two processes vs a TCP echo),
+lidar (16 drones x 1504 rays: the ray scene vs a Python mj_ray loop), world (step rate), policy (one learned
+plan at 1500 points and at the default scene's median scan, FLOPs vs sgemm rate, memory), expert (replan
+time, 8 drones at 10% density), tracking (Crazyflie mode: SE(3) controller errors on a figure-eight and on
+B-spline plans at 1 m/s, and the sim-time speed of 16 Crazyflies against the kinematic mode), shipped (the
+shipped model's whole plan, scan guide and corridor QP included, 16 drones in process), replay (a recorded
+16-drone flight replayed plan by plan on one core, per-stage CPU, outputs checked: agent/plan_replay.py;
+`--recording` replays a given one), and only when asked, swarm (8, 16, 24 and 32 learned agents in real time
+through the real processes, each size with the per-neighbour layer routes and with the old all-layers
+wildcard: `launch/bench.py realtime --compare routes`). Speed figures are not asserted by tests: run this by
+hand and read the ratios.
 
 The slower experiments are sub-commands, each with its own --help (see the list below). The code of
 every benchmark lives in launch/benchmarks/.
@@ -37,7 +37,8 @@ SUBCOMMANDS = {
     ),
     "faults": (
         "launch.benchmarks.faults",
-        "faults [--only kill|loss]: how fast neighbours drop a SIGKILLed agent; success under loss",
+        "faults [--only kill|loss] | faults study: how fast neighbours drop a SIGKILLed agent; success under"
+        " loss; the fault study (scenes x seeds x planners x faults)",
     ),
     "hosts": (
         "launch.benchmarks.hosts",

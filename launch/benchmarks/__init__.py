@@ -1,6 +1,7 @@
 """Every benchmark of the project, run through one entry point, `launch/bench.py` (docs/benchmarks.md).
 
-The sections of `launch/bench.py [--only SECTION]` (sections.py): projection.py (ProxQP against OSQP),
+The sections of `launch/bench.py [--only SECTION]` (sections.py): projection.py (ProxQP, tuned ProxQP,
+DAQP, OSQP),
 comms.py (codec, one-way latency; the raw-Zenoh end is comms/latency.py's), world.py (LiDAR, step rate,
 Crazyflie tracking), expert.py (replan time), plan.py (the shipped model's plan in process, and a
 recorded flight replayed plan by plan); the policy section's code is still agent/policy/benchmarks.py.
