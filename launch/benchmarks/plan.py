@@ -73,6 +73,7 @@ def bench_plan_replay(recording: str | None = None, n_agents: int = 16) -> dict:
     import torch
 
     from agent import __main__ as agent_main
+    from agent import guide_kernels
     from agent.plan_replay import read_flight, replay
     from launch.swarm import ROOT
     from world.scenarios import load_scenario
@@ -103,6 +104,9 @@ def bench_plan_replay(recording: str | None = None, n_agents: int = 16) -> dict:
         )
         return agent_main.planner_from_args(args, scenario)
 
+    # The compiled guide search loaded first, as the fork server loads it before the agents exist: its
+    # one-off load is not a plan's cost.
+    guide_kernels.ready()
     # One core, one thread: the plan's own cost, not the machine's parallelism.
     cores, threads = os.sched_getaffinity(0), torch.get_num_threads()
     os.sched_setaffinity(0, {min(cores)})
