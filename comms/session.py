@@ -140,8 +140,9 @@ class ZenohOptions:
         return json.loads(_base_config(self.config_path).get_json("transport/auth/usrpwd/user"))
 
 
-def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add the Zenoh flags every launch script shares; read them back with `ZenohOptions.from_args`."""
+def add_zenoh_args(parser: argparse.ArgumentParser, faults: bool = True) -> argparse.ArgumentParser:
+    """Add the Zenoh flags every launch script shares; read them back with `ZenohOptions.from_args`.
+    faults=False leaves out the network-fault flags (a process that only watches a run)."""
     g = parser.add_argument_group("zenoh")
     g.add_argument(
         "--connect",
@@ -174,7 +175,8 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
         default=None,
         help="Zenoh session mode (default: the --config file's, else peer)",
     )
-    add_fault_args(parser)
+    if faults:
+        add_fault_args(parser)
     return parser
 
 

@@ -50,7 +50,7 @@ def test_the_launcher_still_takes_them(capsys) -> None:
 
 
 def test_the_watchers_flags_are_the_zenoh_flags_without_the_faults() -> None:
-    """attach.py's flags repeat add_zenoh_args' own: the same names and defaults, faults left out."""
+    """The watchers take add_zenoh_args' flags with the same names and defaults, faults left out."""
     zenoh_flags = vars(add_zenoh_args(argparse.ArgumentParser()).parse_args([]))
     watcher = add_watcher_args(argparse.ArgumentParser())
     assert vars(watcher.parse_args([])) == {k: v for k, v in zenoh_flags.items() if k not in FAULT_DESTS}
