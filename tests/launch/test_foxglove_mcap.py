@@ -20,6 +20,7 @@ from mcap.reader import make_reader
 from comms import keys
 from comms.recording import RecordingError, RecordingWriter, iter_messages, key_class, read_recording
 from launch import replay
+from launch.viewing import foxglove_layout
 from launch.viewing import foxglove_mcap as fm
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -262,7 +263,7 @@ def test_without_the_extra_the_error_names_it(tmp_path, monkeypatch, capsys):
 def test_the_committed_layout_is_the_generated_one():
     path = ROOT / "docs" / "foxglove-layout.json"
     doc = json.loads(path.read_text())
-    assert doc == fm.layout(), "regenerate with launch.viewing.foxglove_mcap.write_layout(path)"
+    assert doc == foxglove_layout.layout(), "regenerate with foxglove_layout.write_layout(path)"
     assert set(doc) >= {"configById", "layout", "globalVariables", "userNodes", "playbackConfig"}
     panels = doc["configById"]
     topics = panels["3D!swarm"]["topics"]
