@@ -34,7 +34,7 @@ from comms.session import ZenohOptions, open_session
 log = logging.getLogger(__name__)
 
 PACES = ("wall", "sim")
-# After the last message: time for the blocking ones to leave the session before it closes.
+# After the last message: time for the blocking ones to leave the Zenoh session before it closes.
 DRAIN_S = 0.3
 
 

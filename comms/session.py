@@ -110,7 +110,7 @@ class ZenohOptions:
         return conf
 
     def endpoints(self) -> list[str]:
-        """Where this session connects: `connect`, else the config file's `connect/endpoints`."""
+        """Where these options connect: `connect`, else the config file's `connect/endpoints`."""
         if self.connect or not self.config_path:
             return list(self.connect)
         conf = _base_config(self.config_path)
@@ -213,7 +213,7 @@ def open_session(opts: ZenohOptions, name: str | None = None) -> zenoh.Session:
     conf = opts.to_config(name)
     mode = json.loads(conf.get_json("mode"))
     if not opts.endpoints():
-        log.warning("no --connect endpoint: this session only sees itself (multicast scouting is off)")
+        log.warning("no --connect endpoint: the Zenoh session only sees itself (multicast scouting is off)")
     try:
         return zenoh.open(conf)
     except zenoh.ZError as err:

@@ -40,10 +40,11 @@ from agent.projection import Projector
 from comms.ranges import parse_ranges
 from launch.evaluation.inprocess import run_inprocess
 from launch.evaluation.progress import progress_bar, progress_line
+from launch.paths import ROOT
 from world.scenarios import ScenarioError, expand, load_scenario
 from world.sim import World
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "forest-d10-n8.yaml"
+DEFAULT_SCENARIO = ROOT / "scenarios" / "forest-d10-n8.yaml"
 
 
 @dataclass(frozen=True)

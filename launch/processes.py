@@ -23,18 +23,18 @@ from typing import IO, Any
 from agent.plan_slots import PLAN_SLOT_DIR
 from agent.planners.settings import PlannerSettings
 from agent.preload import PRELOAD
+from launch.paths import ROOT
 
 ZYGOTE = Path(__file__).resolve().parent / "zygote.py"
 ZYGOTE_NAME = "zygote"
 # The planners the fork server knows how to preload: the others start as plain processes.
 FORKABLE_PLANNERS = tuple(PRELOAD)
-PROJECT_ROOT = Path(__file__).resolve().parents[1]
 
 
 def child_environment() -> dict[str, str]:
     """This process's environment with the project first on PYTHONPATH: what every world, agent and
     fork server the launchers start runs under (`python -m agent` finds the project from anywhere)."""
-    path = os.pathsep.join(filter(None, [str(PROJECT_ROOT), os.environ.get("PYTHONPATH")]))
+    path = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
     return dict(os.environ, PYTHONPATH=path)
 
 

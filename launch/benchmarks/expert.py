@@ -6,7 +6,6 @@ thread, with the time spent in each stage: `launch/bench.py --only expert`.
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -14,9 +13,10 @@ import numpy as np
 from agent.planners.base import DroneConfig
 from agent.planners.expert import ExpertPlanner
 from launch.evaluation.inprocess import run_inprocess
+from launch.paths import ROOT
 from world.scenarios import expand, load_scenario
 
-FOREST = Path(__file__).resolve().parents[2] / "scenarios" / "forest-d10-n8.yaml"
+FOREST = ROOT / "scenarios" / "forest-d10-n8.yaml"
 
 
 def bench_expert(ticks: int = 45, seed: int = 0, budget_s: float | None = None) -> dict[str, Any]:

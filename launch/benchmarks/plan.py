@@ -9,6 +9,8 @@ import os
 import sys
 import time
 
+from launch.paths import ROOT
+
 
 def bench_shipped_plan(
     ticks: int = 60, guide_every: int = 1, qp: str = "proxqp", gnn_layers: str = "torch"
@@ -23,7 +25,6 @@ def bench_shipped_plan(
     from agent.planners import DroneConfig
     from agent.planners.settings import resolve
     from launch.evaluation.inprocess import run_inprocess
-    from launch.swarm import ROOT
     from world.scenarios import expand, load_scenario
 
     scenario = load_scenario(ROOT / "scenarios" / "default.yaml")
@@ -75,7 +76,6 @@ def bench_plan_replay(recording: str | None = None, n_agents: int = 16) -> dict:
     from agent import __main__ as agent_main
     from agent import guide_kernels
     from agent.plan_replay import read_flight, replay
-    from launch.swarm import ROOT
     from world.scenarios import load_scenario
 
     scenario_path = ROOT / "scenarios" / "default.yaml"

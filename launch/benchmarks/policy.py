@@ -9,7 +9,6 @@ or agent/projection_daqp.py's (DAQP).
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import tempfile
@@ -31,8 +30,8 @@ from agent.policy.model import PolicyNet
 from agent.policy.pointnet import masked_max
 from agent.policy.runtime import LearnedPolicy
 from agent.policy.saliency import point_saliency, pointbackprop
-
-REPO_ROOT = Path(__file__).resolve().parents[2]
+from launch.paths import ROOT
+from launch.processes import child_environment
 
 
 def _ms(samples: list[float]) -> dict[str, float]:
@@ -342,7 +341,7 @@ def bench_memory(
     forked: dict[str, dict[str, Any]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         ckpt = save_checkpoint(Path(tmp) / "policy.pt", PolicyNet(cfg))
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO_ROOT), os.environ.get("PYTHONPATH", "")]))
+        env = child_environment()
 
         def run_child(script: str, *args: object) -> dict:
             """Run a measuring child to completion; its last stdout line is its JSON report."""
@@ -352,7 +351,7 @@ def bench_memory(
                 text=True,
                 timeout=300,
                 env=env,
-                cwd=REPO_ROOT,
+                cwd=ROOT,
             )
             if proc.returncode != 0:
                 raise RuntimeError(

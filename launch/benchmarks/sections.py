@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from launch.benchmarks.plan import bench_plan_replay, bench_shipped_plan
+from launch.paths import ROOT
 
 # The swarm section flies whole swarms in real time (minutes): only with --only swarm.
 SWARM_SIZES = (8, 16, 24, 32)
@@ -87,7 +88,6 @@ def sections() -> dict[str, Callable[[], dict]]:
         from agent.projection import Projector
         from agent.projection_daqp import DAQPProjector
         from launch.benchmarks.projection_replay import compare, recorded_calls
-        from launch.swarm import ROOT
         from world.scenarios import load_scenario
 
         with recorded_calls() as calls:

@@ -13,10 +13,11 @@ from pathlib import Path
 import numpy as np
 
 from comms.trajectory import BSpline
+from launch.paths import ROOT
 from world.scenarios import expand, load_scenario
 from world.sim import World
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "default.yaml"
+DEFAULT_SCENARIO = ROOT / "scenarios" / "default.yaml"
 
 
 def _world(n_agents: int, scenario: str | Path = DEFAULT_SCENARIO, seed: int = 0) -> World:
