@@ -64,14 +64,30 @@ class DirectPlanner:
             target = self.guide.aim(scan.points, goal_rel)
         else:
             target = local_goal(goal_rel, self.config.sensing_range)
-        return Inference(q_star=self._ramp_to(target))
+        return Inference(q_star=self._arrive_at(target, self.config.sensing_range))
 
     @staticmethod
     def _ramp_to(target: np.ndarray) -> np.ndarray:
         """Control points evenly spaced on the segment to `target`, as q; the QP makes it feasible
-        (also the learned planner's base with PolicyConfig.q_base "goal")."""
+        (the learned planner's base with PolicyConfig.q_base "goal")."""
         ramp = np.linspace(0.0, 1.0, N_CONTROL_POINTS)[:, None]
         return q_from_control_points(ramp * np.asarray(target, float).reshape(1, 3))
+
+    @staticmethod
+    def _arrive_at(target: np.ndarray, reach: float) -> np.ndarray:
+        """`direct`'s guess: the even ramp to a target at the full reach; to a nearer one (the goal
+        itself, within reach) the same pace along the segment, holding at the target once there.
+        Why: the even ramp to a goal 2 m away asks for 2 m/s, to one 1 m away 1 m/s, so a drone
+        replanning it every tick closes in exponentially (time constant one horizon) and spends
+        ~2.3 s on its last 4 m; held at pace it arrives in ~1.2 s, as the expert does. Measured on
+        forest-d10-n8 seed 0 along the guide (0.3 m, share 0.5, narrow passages): mean travel
+        9.48 -> 8.57 s, the last 4 m 2.3 -> 1.3 s a drone."""
+        target = np.asarray(target, float).reshape(1, 3)
+        length = float(np.linalg.norm(target))
+        pace = np.linspace(0.0, 1.0, N_CONTROL_POINTS)[:, None]
+        if length > 1e-9:
+            pace = np.minimum(1.0, pace * max(1.0, reach / length))
+        return q_from_control_points(pace * target)
 
     def project(self, scan: ScanInput, inference: Inference) -> Plan:
         start = time.perf_counter()

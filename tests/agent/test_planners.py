@@ -64,6 +64,22 @@ def test_direct_planner_heads_for_the_goal_within_limits():
     assert speeds.max() <= 3.5 + 1e-3
 
 
+def test_direct_planner_keeps_its_pace_to_a_goal_within_reach_and_holds_there():
+    """Beyond reach its guess is the even ramp to the target at the full reach; to a goal 2 m away
+    the same spacing (4 m per horizon), holding at the goal from the middle on, not a ramp at half
+    the pace (which closes in on the goal exponentially, replanned every tick)."""
+    from agent.planners.direct import DirectPlanner
+
+    planner = make_planner("direct", CONFIG)
+    far = control_points_from_q(planner.infer(scan_at([0, 0, 2], [10, 0, 2]), {}).q_star)
+    np.testing.assert_allclose(far, control_points_from_q(DirectPlanner._ramp_to(np.array([4.0, 0, 0]))))
+    near = control_points_from_q(planner.infer(scan_at([0, 0, 2], [2, 0, 2]), {}).q_star)
+    steps = np.diff(near[:, 0])
+    np.testing.assert_allclose(steps[:4], far[1, 0] - far[0, 0])
+    np.testing.assert_allclose(near[5:], [[2.0, 0.0, 0.0]] * 5, atol=1e-12)
+    assert near[4, 0] == pytest.approx(2.0 * 4 / 9 * 2)
+
+
 def test_direct_planner_with_the_scan_guide_goes_round_a_wall():
     rng = np.random.default_rng(0)
     s, z = rng.uniform(-1.5, 1.5, 800), rng.uniform(-3.0, 3.0, 800)
