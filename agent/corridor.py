@@ -36,9 +36,8 @@ class CorridorConfig:
     (every return is taken as static), at the price of half the room near static obstacles.
     steady_share, steady_ticks: the share of a plane whose return lies on a steady surface
     (ScanGuide.steady: its guide-memory voxel hit on each of the last steady_ticks ticks: a pillar, a
-    wall, a trunk), which
-    will not fly at the drone, so there is no reciprocity to halve the room for; None: `share` for
-    every return. It needs a planner aimed along a scan guide with a memory (route_corridor). A drone
+    wall, a trunk), which will not fly at the drone, so there is no reciprocity to halve the room
+    for (never below `share`, which for_route may raise); None: `share` for every return. It needs a planner aimed along a scan guide with a memory (route_corridor). A drone
     hovering in place counts as steady too: the one that sees it claims steady_share of the gap and
     the hovering one its share, which overlap only between drones more than a few metres apart
     (0.75 and 0.5 at 0.3 m clearance: beyond 3.2 m), and both replan every tick. steady_ticks 8
@@ -63,11 +62,8 @@ class CorridorConfig:
             raise ValueError(f"CorridorConfig.max_planes must be at least 1, got {self.max_planes}")
         if self.steady_ticks < 1:
             raise ValueError(f"CorridorConfig.steady_ticks must be at least 1, got {self.steady_ticks}")
-        if self.steady_share is not None and not self.share <= self.steady_share <= 1:
-            raise ValueError(
-                f"CorridorConfig.steady_share must be in [share, 1] = [{self.share:g}, 1],"
-                f" got {self.steady_share}"
-            )
+        if self.steady_share is not None and not 0 < self.steady_share <= 1:
+            raise ValueError(f"CorridorConfig.steady_share must be in (0, 1], got {self.steady_share}")
 
 
 @dataclass(frozen=True)
@@ -135,7 +131,7 @@ def route_corridor(points: np.ndarray, config: CorridorConfig, guide: Any, goal_
     corridor = scan_corridor(points, config)
     if guide is None or corridor.n_planes == 0:
         return corridor
-    raised = config.share if config.steady_share is None else config.steady_share
+    raised = config.share if config.steady_share is None else max(config.share, config.steady_share)
     if guide.config.narrow_clearances_m:
         raised = max(raised, for_route(config, guide.route_clearance_m).share)
     if raised == config.share:

@@ -207,7 +207,7 @@ def test_steady_surfaces_claim_the_steady_share_and_newcomers_keep_the_share() -
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"share": 0.5, "steady_share": 0.4}, "steady_share"),
+        ({"share": 0.5, "steady_share": 0.0}, "steady_share"),
         ({"share": 0.5, "steady_share": 1.5}, "steady_share"),
         ({"steady_ticks": 0}, "steady_ticks"),
     ],
