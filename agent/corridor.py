@@ -33,25 +33,11 @@ class CorridorConfig:
     share: the fraction of each return's distance the drone may claim. 1 claims everything up to
     the clearance; 0.5 claims half (a buffered Voronoi cell): two drones that both fly inside such
     corridors claim disjoint space even when they fly at each other, which 1 does not guarantee
-    (every return is taken as static), at the price of half the room near static obstacles.
-    steady_share, steady_ticks: the share of a plane whose return lies on a steady surface
-    (ScanGuide.steady: its guide-memory voxel hit on each of the last steady_ticks ticks: a pillar, a
-    wall, a trunk), which will not fly at the drone, so there is no reciprocity to halve the room
-    for (never below `share`, which for_route may raise); None: `share` for every return. It needs a planner aimed along a scan guide with a memory (route_corridor). A drone
-    hovering in place counts as steady too: the one that sees it claims steady_share of the gap and
-    the hovering one its share, which overlap only between drones more than a few metres apart
-    (0.75 and 0.5 at 0.3 m clearance: beyond 3.2 m), and both replan every tick. steady_ticks 8
-    (0.53 s at 15 Hz) is what a narrow route's raised share asks of a return (a drone or an obstacle
-    flying past leaves a 0.2 m voxel within a few ticks); 3 counts far more of a pillar's returns as
-    steady while the drone flies past it at speed. Measured with `direct` along the guide, narrow
-    passages, closed corridor seeds 1001, 1005, 1009, 1016 (each failed at share 0.5): steady_share
-    0.75 at 8 ticks 2/4 missions, at 3 ticks 4/4."""
+    (every return is taken as static), at the price of half the room near static obstacles."""
 
     clearance_m: float = 0.3
     max_planes: int = 24
     share: float = 1.0
-    steady_share: float | None = None
-    steady_ticks: int = 8
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.clearance_m) and self.clearance_m > 0):
@@ -60,10 +46,6 @@ class CorridorConfig:
             raise ValueError(f"CorridorConfig.share must be in (0, 1], got {self.share}")
         if self.max_planes < 1:
             raise ValueError(f"CorridorConfig.max_planes must be at least 1, got {self.max_planes}")
-        if self.steady_ticks < 1:
-            raise ValueError(f"CorridorConfig.steady_ticks must be at least 1, got {self.steady_ticks}")
-        if self.steady_share is not None and not 0 < self.steady_share <= 1:
-            raise ValueError(f"CorridorConfig.steady_share must be in (0, 1], got {self.steady_share}")
 
 
 @dataclass(frozen=True)
@@ -122,21 +104,23 @@ def for_route(config: CorridorConfig, route_clearance_m: float) -> CorridorConfi
     return dataclasses.replace(config, share=share)
 
 
+# A return counts as steady when its guide-memory voxel was hit on each of this many ticks (0.53 s at
+# 15 Hz): a pillar's are, a drone or an obstacle flying past is not (it leaves a 0.2 m voxel in a few).
+STEADY_TICKS = 8
+
+
 def route_corridor(points: np.ndarray, config: CorridorConfig, guide: Any, goal_rel: np.ndarray) -> Corridor:
-    """The scan corridor of this tick for a planner aimed along `guide` (a ScanGuide, or None). The
-    planes of steady returns (ScanGuide.steady) claim config.steady_share, and where the guide's
-    route is a narrow one (ScanGuideConfig.narrow_clearances_m) what the route needs (for_route) if
-    that is more; the others keep the configured share, so that two drones meeting in the passage
-    still claim disjoint space."""
+    """The scan corridor of this tick for a planner aimed along `guide` (a ScanGuide, or None). Where
+    the guide's route is a narrow one (ScanGuideConfig.narrow_clearances_m), the planes of steady
+    returns (ScanGuide.steady) claim what the route needs (for_route); the others keep the configured
+    share, so that two drones meeting in the passage still claim disjoint space."""
     corridor = scan_corridor(points, config)
-    if guide is None or corridor.n_planes == 0:
+    if guide is None or not guide.config.narrow_clearances_m:
         return corridor
-    raised = config.share if config.steady_share is None else max(config.share, config.steady_share)
-    if guide.config.narrow_clearances_m:
-        raised = max(raised, for_route(config, guide.route_clearance_m).share)
-    if raised == config.share:
+    raised = for_route(config, guide.route_clearance_m).share
+    if raised == config.share or corridor.n_planes == 0:
         return corridor
-    steady = guide.steady(points, goal_rel, config.steady_ticks)
+    steady = guide.steady(points, goal_rel, STEADY_TICKS)
     return corridor.with_shares(np.where(steady[corridor.plane_points], raised, config.share))
 
 

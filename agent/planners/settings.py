@@ -38,10 +38,6 @@ DEFAULT_CORRIDOR_RADII = 2.0
 # Claiming half of each return's distance: measured on forest-d10-n8's test seeds it cut the learned
 # planner's collisions with moving obstacles (docs/decisions.md).
 DEFAULT_CORRIDOR_SHARE = 0.5
-# --corridor-steady-share: a return counts as steady once its guide-memory voxel was hit on each of
-# the last 3 ticks (CorridorConfig.steady_ticks: with 8 the planes of pillars a drone flies past at
-# speed seldom qualify; measured on the closed corridor, the docstring there).
-STEADY_SHARE_TICKS = 3
 # In real time the learned planner's scan guide searches its route on one tick in 2 (staggered by drone
 # id), keeping its last target in between: measured on forest-d10-n8's test seeds the shipped model flew
 # 17/20 missions either way (docs/decisions.md). One tick in 4 saves more CPU (8 agents
@@ -173,15 +169,11 @@ class PlannerSettings:
             argv += ["--corridor", "off"]
         else:
             clearance, share = self.corridor.clearance_m, self.corridor.share
-            steady = self.corridor.steady_share
-            if self.corridor != _corridor_config(clearance, share, steady):
+            if self.corridor != CorridorConfig(clearance, share=share):
                 raise ValueError(
-                    "the agent's flags carry a corridor's clearance, share and steady share only, not"
-                    f" {self.corridor}"
+                    f"the agent's flags carry a corridor's clearance and share only, not {self.corridor}"
                 )
             argv += ["--corridor", str(float(clearance)), "--corridor-share", str(float(share))]
-            if steady is not None:
-                argv += ["--corridor-steady-share", str(float(steady))]
         if self.goal_source is not None:
             argv += ["--goal-source", self.goal_source]
         argv += ["--guide-every", str(self.guide_every), "--qp", self.qp, "--gnn-layers", self.gnn_layers]
@@ -198,8 +190,6 @@ class PlannerSettings:
         corridor = (
             "off" if self.corridor is None else f"{self.corridor.clearance_m} m, share {self.corridor.share}"
         )
-        if self.corridor is not None and self.corridor.steady_share is not None:
-            corridor += f" ({self.corridor.steady_share} on steady surfaces)"
         if self.planner == "learned":
             guide = "" if self.guide_every == 1 else f", scan guide's route every {self.guide_every} ticks"
             return (
@@ -229,7 +219,6 @@ def resolve(
     budget_s: float | None = None,
     corridor: str | float | None = None,
     corridor_share: float | None = None,
-    corridor_steady_share: float | None = None,
     goal_source: str | None = None,
     guide_every: int | None = None,
     qp: str | None = None,
@@ -260,7 +249,7 @@ def resolve(
         planner=planner,
         checkpoint=checkpoint,
         budget_s=None if budget_s is None else float(budget_s),
-        corridor=_corridor(corridor, corridor_share, corridor_steady_share, planner, drone.radius),
+        corridor=_corridor(corridor, corridor_share, planner, drone.radius),
         goal_source=goal_source,
         guide_every=_given(
             guide_every, REAL_TIME_GUIDE_EVERY if real_time_learned else REFERENCE_GUIDE_EVERY
@@ -278,10 +267,9 @@ def _given(value: Any, default: Any) -> Any:
 
 
 def _corridor(
-    value: str | float | None, share: float | None, steady: float | None, planner: str, drone_radius: float
+    value: str | float | None, share: float | None, planner: str, drone_radius: float
 ) -> CorridorConfig | None:
-    """--corridor (metres or 'off'), --corridor-share and --corridor-steady-share as given, or the
-    planner's defaults."""
+    """--corridor (metres or 'off') and --corridor-share as given, or the planner's defaults."""
     if value is None:
         clearance = default_corridor_m(drone_radius) if planner == "learned" else None
     elif isinstance(value, str) and value.strip().lower() == "off":
@@ -298,18 +286,7 @@ def _corridor(
     share = DEFAULT_CORRIDOR_SHARE if share is None else float(share)
     if not 0 < share <= 1:
         raise ValueError(f"--corridor-share must be in (0, 1], got {share:g}")
-    if steady is not None and not share <= float(steady) <= 1:
-        raise ValueError(
-            f"--corridor-steady-share must be in [--corridor-share, 1] = [{share:g}, 1], got {steady:g}"
-        )
-    return _corridor_config(clearance, share, None if steady is None else float(steady))
-
-
-def _corridor_config(clearance: float, share: float, steady: float | None) -> CorridorConfig:
-    """The corridor the flags describe (steady surfaces after STEADY_SHARE_TICKS ticks)."""
-    if steady is None:
-        return CorridorConfig(clearance, share=share)
-    return CorridorConfig(clearance, share=share, steady_share=steady, steady_ticks=STEADY_SHARE_TICKS)
+    return CorridorConfig(clearance, share=share)
 
 
 # Each planner flag's attribute (argparse dest); the resolver reads these names.
@@ -319,7 +296,6 @@ PLANNER_DESTS = (
     "budget_s",
     "corridor",
     "corridor_share",
-    "corridor_steady_share",
     "goal_source",
     "guide_every",
     "qp",
@@ -387,17 +363,6 @@ def add_planner_args(
         help="with the corridor: the fraction of each return's distance a drone may claim (0.5: buffered"
         " Voronoi cells, so drones flying at each other keep apart; 1: up to the clearance; default"
         f" {DEFAULT_CORRIDOR_SHARE:g})",
-    )
-    add(
-        "corridor_steady_share",
-        "--corridor-steady-share",
-        type=float,
-        default=None,
-        metavar="SHARE",
-        help="with the corridor and a scan guide with a memory: the share a return may claim where it"
-        f" lies on a steady surface (its memory voxel hit on each of the last {STEADY_SHARE_TICKS} ticks:"
-        " a pillar, a wall; a moving obstacle or a flying drone keeps --corridor-share). Default: off"
-        " (--corridor-share for every return)",
     )
     add(
         "goal_source",

@@ -232,7 +232,6 @@ class FlightOptions:
 
     corridor: str | float | None = None  # metres or "off"
     corridor_share: float | None = None
-    corridor_steady_share: float | None = None
     goal_source: str | None = None
     constraint_row: bool = True
     narrow_passages: bool = False
@@ -253,7 +252,6 @@ def planner_settings(spec: PlannerSpec, scenario: Scenario, options: FlightOptio
         budget_s=spec.budget_s,
         corridor=options.corridor if guided else None,
         corridor_share=options.corridor_share if guided else None,
-        corridor_steady_share=options.corridor_steady_share if guided else None,
         goal_source=options.goal_source if guided else None,
         narrow_passages=options.narrow_passages and guided,
         constraint_row=options.constraint_row or spec.runtime != "learned",
@@ -893,7 +891,6 @@ def main_from_args(args: argparse.Namespace) -> int:
             options=FlightOptions(
                 corridor=args.corridor,
                 corridor_share=args.corridor_share,
-                corridor_steady_share=args.corridor_steady_share,
                 goal_source=args.goal_source,
                 constraint_row=not args.no_constraint_row,
                 narrow_passages=args.narrow_passages,

@@ -131,11 +131,10 @@ def test_the_corridor_claims_what_a_narrow_route_needs():
 def test_a_narrow_route_raises_the_share_of_steady_planes_only():
     """In a narrow passage the planes of a pillar seen for a while claim what the route needs (share
     1 at a 0.3 m route); a return that has just appeared (a drone flying at this one) keeps 0.5."""
-    from agent.corridor import route_corridor
+    from agent.corridor import STEADY_TICKS, route_corridor
     from agent.scan_guide import ScanGuideConfig, guide_for
 
     base = CorridorConfig(clearance_m=0.3, share=0.5)
-    STEADY_TICKS = base.steady_ticks
     guide = guide_for("scan_memory", 4.0, clearance_m=0.6, narrow_clearances_m=(0.3,))
     goal = np.array([8.0, 0.0, 0.0])
     ticks = np.arange(-4.0, 4.01, 0.05)
@@ -158,60 +157,3 @@ def test_a_narrow_route_raises_the_share_of_steady_planes_only():
     plain = route_corridor(points, base, guide_for("scan_memory", 4.0), goal)
     assert np.all(plain.share == 0.5)
     assert ScanGuideConfig().narrow_clearances_m == ()
-
-
-def _wall_with_a_newcomer(guide, ticks_seen: int, goal: np.ndarray) -> np.ndarray:
-    """A wall 2 m ahead seen for `ticks_seen` ticks, then a return that has just appeared behind
-    the drone (the last row of the points returned)."""
-    grid = np.arange(-4.0, 4.01, 0.1)
-    y, z = np.meshgrid(grid, grid, indexing="ij")
-    wall = np.stack([np.full(y.size, 2.0), y.ravel(), z.ravel()], axis=1)
-    wall = wall[np.linalg.norm(wall, axis=1) <= 4.0]
-    for _ in range(ticks_seen):
-        guide(wall, goal)
-    points = np.vstack([wall, [[-0.5, -1.0, 0.0]]])
-    guide(points, goal)
-    return points
-
-
-def test_steady_surfaces_claim_the_steady_share_and_newcomers_keep_the_share() -> None:
-    from agent.corridor import route_corridor
-    from agent.scan_guide import guide_for
-
-    goal = np.array([8.0, 0.0, 0.0])
-    config = CorridorConfig(clearance_m=0.3, share=0.5, steady_share=0.75, steady_ticks=3)
-    guide = guide_for("scan_memory", 4.0, clearance_m=0.6)
-    points = _wall_with_a_newcomer(guide, 3, goal)
-    corridor = route_corridor(points, config, guide, goal)
-    shares = np.broadcast_to(corridor.share, (corridor.n_planes,))
-    shares = dict(zip(corridor.plane_points.tolist(), shares.tolist(), strict=True))
-    assert shares[len(points) - 1] == 0.5
-    wall_shares = {s for k, s in shares.items() if k < len(points) - 1}
-    assert wall_shares == {0.75}
-    # The wall's nearest plane now lets the drone 0.75 * 2 - 0.3 = 1.2 m ahead, not 0.7 m.
-    assert corridor.violation(np.array([[1.15, 0.0, 0.0]]))[0] == 0.0
-    assert corridor.violation(np.array([[1.25, 0.0, 0.0]]))[0] > 0.0
-    # Seen for fewer ticks than steady_ticks: not steady yet, every plane at the share.
-    fresh = guide_for("scan_memory", 4.0, clearance_m=0.6)
-    points = _wall_with_a_newcomer(fresh, 1, goal)
-    assert np.all(route_corridor(points, config, fresh, goal).share == 0.5)
-    # Without a memory nothing is steady, and without steady_share the corridor is the plain one.
-    memoryless = guide_for("scan_guide", 4.0, clearance_m=0.6)
-    points = _wall_with_a_newcomer(memoryless, 5, goal)
-    assert np.all(route_corridor(points, config, memoryless, goal).share == 0.5)
-    plain = CorridorConfig(clearance_m=0.3, share=0.5)
-    points = _wall_with_a_newcomer(guide, 5, goal)
-    assert np.all(route_corridor(points, plain, guide, goal).share == 0.5)
-
-
-@pytest.mark.parametrize(
-    ("kwargs", "message"),
-    [
-        ({"share": 0.5, "steady_share": 0.0}, "steady_share"),
-        ({"share": 0.5, "steady_share": 1.5}, "steady_share"),
-        ({"steady_ticks": 0}, "steady_ticks"),
-    ],
-)
-def test_a_bad_steady_setting_is_refused_by_name(kwargs: dict, message: str) -> None:
-    with pytest.raises(ValueError, match=message):
-        CorridorConfig(**kwargs)

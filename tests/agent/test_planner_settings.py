@@ -124,17 +124,8 @@ def test_the_learned_planner_needs_a_model_and_an_agent_cannot_fly_in_process_pl
     with pytest.raises(ValueError, match="in process only"):
         PlannerSettings("expert-projected").to_argv()
     tuned = PlannerSettings("direct", corridor=CorridorConfig(0.3, max_planes=8))
-    with pytest.raises(ValueError, match="clearance, share and steady share only"):
+    with pytest.raises(ValueError, match="clearance and share only"):
         tuned.to_argv()
-    with pytest.raises(ValueError, match="--corridor-steady-share"):
-        resolve(
-            drone(KINEMATIC),
-            True,
-            planner="direct",
-            corridor=0.3,
-            corridor_share=0.5,
-            corridor_steady_share=0.4,
-        )
 
 
 ROUND_TRIPS = [
@@ -144,8 +135,6 @@ ROUND_TRIPS = [
                     constraint_row=False),
     PlannerSettings("direct", corridor=CorridorConfig(0.25, share=0.7), goal_source="scan_guide",
                     guide_every=3, qp="daqp"),
-    PlannerSettings("direct", corridor=CorridorConfig(0.3, share=0.5, steady_share=0.75, steady_ticks=3),
-                    goal_source="scan_memory", narrow_passages=True),
     PlannerSettings("direct"),
     PlannerSettings("expert", budget_s=0.35, guidance="sensed"),
     PlannerSettings("expert"),
