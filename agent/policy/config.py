@@ -103,8 +103,8 @@ class PolicyConfig:
     q_scale: float = 1.0
     q_residual: bool = False
     # What q_residual adds, one of Q_BASES: "velocity" (above) or "goal", the straight ramp of control
-    # points from the drone to its goal feature (the `direct` planner's guess): with the scan guide's
-    # aim as the goal feature, an untrained branch flies like `direct` along the guide (12/20
+    # points from the drone to its goal feature (the `direct` planner's guess beyond reach): with the
+    # scan guide's aim as the goal feature, an untrained branch flies like `direct` along the guide (12/20
     # forest-d10-n8 test missions in the corridor) and training learns the expert's corrections.
     q_base: str = "velocity"
     # With q_base "goal": within this many metres of the goal the branch's authority fades linearly to

@@ -164,7 +164,8 @@ class PolicyNet(nn.Module):
     def output_q(self, raw: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """q* from the trajectory branch's output (..., 30): scaled, plus, when q_residual, flight at the
         current velocity (q_base "velocity": state's normalised velocity times v_max at the Greville
-        times) or the even ramp to the goal feature (q_base "goal": `direct`'s guess), axis-major."""
+        times) or the even ramp to the goal feature (q_base "goal": `direct`'s guess beyond reach),
+        axis-major."""
         c = self.config
         q = raw * c.q_scale if c.q_scale != 1.0 else raw
         if c.q_residual and c.q_base == "goal":
