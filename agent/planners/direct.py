@@ -69,9 +69,8 @@ class DirectPlanner:
     @staticmethod
     def _ramp_to(target: np.ndarray) -> np.ndarray:
         """Control points evenly spaced on the segment to `target`, as q; the QP makes it feasible
-        (the learned planner's base with PolicyConfig.q_base "goal")."""
-        ramp = np.linspace(0.0, 1.0, N_CONTROL_POINTS)[:, None]
-        return q_from_control_points(ramp * np.asarray(target, float).reshape(1, 3))
+        (the learned planner's base with PolicyConfig.q_base "goal"); _arrive_at with no reach."""
+        return DirectPlanner._arrive_at(target, reach=0.0)
 
     @staticmethod
     def _arrive_at(target: np.ndarray, reach: float) -> np.ndarray:
@@ -79,7 +78,7 @@ class DirectPlanner:
         itself, within reach) the same pace along the segment, holding at the target once there.
         Why: the even ramp to a goal 2 m away asks for 2 m/s, to one 1 m away 1 m/s, so a drone
         replanning it every tick closes in exponentially (time constant one horizon) and spends
-        ~2.3 s on its last 4 m; held at pace it arrives in ~1.2 s, as the expert does. Measured on
+        ~2.3 s on its last 4 m; held at pace it takes ~1.3 s (the expert 1.2 s). Measured on
         forest-d10-n8 seed 0 along the guide (0.3 m, share 0.5, narrow passages): mean travel
         9.48 -> 8.57 s, the last 4 m 2.3 -> 1.3 s a drone."""
         target = np.asarray(target, float).reshape(1, 3)
